@@ -1,0 +1,22 @@
+"""Shared physics of the two-wheel (half-car) vehicle of Yao & Chellappa (1994), Section 2.
+
+Both the recorder (which simulates the world) and the estimators (which carry a model of it)
+import from here, so neither reaches into the other.
+"""
+
+from vehicle.camera import CameraGeometry, project_landmarks
+from vehicle.discretize import foh_discretize, zoh_discretize
+from vehicle.halfcar import HalfCarModel
+from vehicle.modal import Mode, modal_analysis
+from vehicle.parameters import VehicleParameters
+
+__all__ = [
+    "CameraGeometry",
+    "HalfCarModel",
+    "Mode",
+    "VehicleParameters",
+    "foh_discretize",
+    "modal_analysis",
+    "project_landmarks",
+    "zoh_discretize",
+]
