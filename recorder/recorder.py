@@ -108,6 +108,10 @@ class Recorder:
         sc = self.scenario
         self.out.parent.mkdir(parents=True, exist_ok=True)
         partial = self.out.with_name(self.out.name + ".part")
+        if partial.exists():
+            raise RidelogError(
+                f"{partial} exists (an interrupted recording?): move or delete it, or choose another output"
+            )
         rng_a = self.streams.accelerometer
         bias = np.array(sc.accelerometer.bias) + rng_a.normal(0.0, sc.accelerometer.bias_sigma, 2)
         self.summary.accel_bias = (float(bias[0]), float(bias[1]))

@@ -1,0 +1,107 @@
+"""Scenario files: every parameter present, the paper's tables, clear errors for bad input."""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from recorder.scenario import (
+    builtin_scenarios,
+    flatten,
+    load_scenario,
+    resolve_scenario_path,
+    scenario_to_dict,
+)
+from ridelog.errors import ConfigError
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+@pytest.mark.parametrize("name", builtin_scenarios())
+def test_every_parameter_is_in_the_file(name):
+    raw = flatten(tomllib.loads(resolve_scenario_path(name).read_text()))
+    resolved = flatten(scenario_to_dict(load_scenario(name)))
+    missing = set(resolved) - set(raw) - {"initial.state"}  # state only for mode = "state"
+    assert not missing, f"{name}.toml lacks {sorted(missing)}"
+
+
+def test_builtins():
+    assert {"bump", "rough-road", "iso-c", "iso-e"} <= set(builtin_scenarios())
+
+
+@pytest.mark.parametrize("name", builtin_scenarios())
+def test_vehicle_is_table_1(name):
+    rows = {r["symbol"]: float(r["value_si"]) for r in csv.DictReader(open(DATA / "paper/table1_parameters.csv"))}
+    sc = load_scenario(name)
+    for key, value in flatten(scenario_to_dict(sc)["vehicle"]).items():
+        assert value == rows[key], key
+    assert sc.camera.d0 == rows["d0"] and sc.camera.l == rows["l"]
+
+
+def test_landmarks_are_table_2():
+    table = {int(r["id"]): (float(r["X"]), float(r["Y"]), float(r["Z"])) for r in csv.DictReader(open(DATA / "paper/table2_landmarks.csv"))}
+    for name, ids in (("bump", [1, 2, 3, 4]), ("rough-road", [5, 6, 7, 8])):
+        positions = load_scenario(name).landmarks.positions
+        assert [p[0] for p in positions] == ids
+        assert all(tuple(p[1:]) == table[p[0]] for p in positions)
+
+
+def test_paper_settings():
+    bump, rough = load_scenario("bump"), load_scenario("rough-road")
+    assert (bump.road.height, bump.road.width, bump.road.start, bump.speed) == (0.1, 0.2, 1.345, 1.345)
+    assert (rough.road.sigma, rough.road.a, rough.speed) == (0.012, 0.40, 13.45)
+    assert bump.camera.rate_hz == 10 and rough.camera.rate_hz == 20
+    assert rough.duration * rough.camera.rate_hz == 50  # fifty frames, Section 4.2
+    assert rough.initial.mode == "run-in"
+
+
+def test_overrides():
+    sc = load_scenario("bump", ["camera.rate_hz=20", "road.height=0.05", "description=hello world"], seed=5, duration=2.0)
+    assert sc.camera.rate_hz == 20 and sc.road.height == 0.05 and sc.seed == 5 and sc.duration == 2.0
+    assert sc.description == "hello world"
+    sc = load_scenario("bump", ["initial.mode='state'", "initial.state=[0,0,0,0,0.01,0,0,0]"])
+    assert sc.initial.state[4] == 0.01
+
+
+@pytest.mark.parametrize(
+    "overrides,expected",
+    [
+        (["road.hieght=1"], "road.hieght: unknown key"),
+        (["bogus=1"], "bogus: unknown key"),
+        (["road.height=-1"], "road.height: Input should be greater than 0"),
+        (["road.height=nan"], "road.height"),
+        (["camera.rate_hz=7"], "camera.rate_hz = 7 must divide internal_rate_hz"),
+        (["road.kind='gravel'"], "road: Input tag 'gravel'"),
+        (["vehicle.K_f='soft'"], "vehicle.K_f: Input should be a valid number"),
+        (["initial.mode='state'"], "initial: mode = 'state' needs initial.state"),
+        (["duration=0.0005"], "not a whole number of internal steps"),
+        (["landmarks.positions=[[1,0,0,1],[1,0,0,2]]"], "landmark ids must be unique"),
+        (["noequals"], "expected key=value"),
+    ],
+)
+def test_bad_values_name_the_key_and_file(overrides, expected):
+    with pytest.raises(ConfigError) as info:
+        load_scenario("bump", overrides)
+    message = str(info.value)
+    assert expected in message
+    assert "\n" not in message
+    if "=" in overrides[0]:
+        assert "bump.toml" in message
+
+
+def test_bad_files(tmp_path):
+    bad = tmp_path / "broken.toml"
+    bad.write_text("name = 'x'\n[road\n")
+    with pytest.raises(ConfigError, match=r"broken.toml: not valid TOML"):
+        load_scenario(bad)
+    with pytest.raises(ConfigError, match=r"missing.toml: scenario file not found"):
+        load_scenario(tmp_path / "missing.toml")
+    with pytest.raises(ConfigError, match=r"unknown scenario 'nope'"):
+        load_scenario("nope")
+    nolandmarks = tmp_path / "nolandmarks.toml"
+    nolandmarks.write_text("name = 'x'\n")
+    with pytest.raises(ConfigError, match=r"nolandmarks.toml: landmarks"):
+        load_scenario(nolandmarks)
