@@ -234,3 +234,16 @@ def test_iso_scenarios_record(tmp_path):
     for name in ("iso-c", "iso-e"):
         summary = record(load_scenario(name, duration=1.0), tmp_path / f"{name}.mcap", progress=False)
         assert summary.messages[T.TRUTH_STATE.topic] == 1000
+
+
+def test_explicit_initial_state(tmp_path):
+    state = [0.0, 0.0, 0.0, 0.0, 0.02, 0.0, 0.01, 0.0]
+    sc = load_scenario("bump", ["initial.mode='state'", f"initial.state={state}"], duration=1.0)
+    record(sc, tmp_path / "s.mcap", progress=False)
+    first = read_all(tmp_path / "s.mcap")[0][T.TRUTH_STATE.topic][0][3]
+    assert (first.x_c, first.theta, first.x1) == (0.02, 0.01, 0.0)
+
+
+def test_run_in_starts_away_from_equilibrium(rough_log):
+    first = read_all(rough_log)[0][T.TRUTH_STATE.topic][0][3]
+    assert abs(first.x_c_dot) > 1e-3 and abs(first.theta_dot) > 1e-3
