@@ -18,6 +18,7 @@ from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
 from ridelog.errors import ConfigError
+from ridelog.validation import describe_validation_error
 from ridelog.paths import SCENARIO_DIR
 from vehicle.camera import CameraGeometry
 from vehicle.parameters import VehicleParameters
@@ -255,7 +256,7 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
     try:
         return Scenario(**data)
     except pydantic.ValidationError as exc:
-        raise ConfigError(f"{source}: {_describe(exc)}") from None
+        raise ConfigError(f"{source}: {describe_validation_error(exc)}") from None
     except TypeError as exc:  # a missing required top-level key, or a non-table value
         raise ConfigError(f"{source}: {exc}") from None
 
@@ -295,24 +296,6 @@ def flatten(data: dict, prefix: str = "") -> dict[str, Any]:
         else:
             out[name] = value
     return out
-
-
-def _describe(exc: pydantic.ValidationError) -> str:
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"] if not _is_union_tag(p))
-    kind, msg = err["type"], err["msg"]
-    if kind in ("extra_forbidden", "unexpected_keyword_argument"):
-        msg = "unknown key"
-    elif kind == "value_error":
-        msg = msg.removeprefix("Value error, ")
-    elif "input" in err and kind != "missing" and not isinstance(err["input"], dict):
-        msg = f"{msg} (got {err['input']!r})"
-    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-    return f"{loc + ': ' if loc else ''}{msg}{more}"
-
-
-def _is_union_tag(part: Any) -> bool:
-    return part in ("bump", "markov", "iso8608", "flat")
 
 
 def _deep_copy(data: Any) -> Any:

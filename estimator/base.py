@@ -1,0 +1,85 @@
+"""The estimator interface: what an estimator is given, and what it reports at each frame."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vehicle.camera import CameraGeometry
+from vehicle.halfcar import BODY_STATE
+
+STATE_NAMES = BODY_STATE  # ("x_c", "x_c_dot", "theta", "theta_dot", "v")
+
+
+@dataclass(frozen=True)
+class LandmarkMap:
+    """Known 3-D landmark positions (Table 2) by id."""
+
+    ids: tuple[int, ...]
+    positions: np.ndarray  # (n, 3): X (up), Y, Z (forward) [m]
+
+    def index(self) -> dict[int, int]:
+        return {i: k for k, i in enumerate(self.ids)}
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """What an estimator knows of the camera: geometry (25)-(28) and the CG height h of (26)."""
+
+    geometry: CameraGeometry
+    cg_height: float
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One camera frame: the landmarks seen, by id, and their image coordinates (X, Y)."""
+
+    t: float  # exposure time [s]
+    ids: np.ndarray  # (m,) int
+    xy: np.ndarray  # (m, 2)
+
+
+@dataclass
+class FrameReport:
+    """What an estimator reports after a camera frame (or after predicting to it)."""
+
+    t: float
+    x: np.ndarray  # (5,)
+    P: np.ndarray  # (5, 5)
+    innovation: np.ndarray = field(default_factory=lambda: np.empty(0))  # z - h(x̄), stacked (X, Y) per landmark
+    nis: float = float("nan")  # νᵀ S⁻¹ ν at the prior
+    dof: int = 0  # measurements used (2 per landmark)
+    iterations: int = 0
+    landmarks: int = 0  # landmarks used in the update
+    rejected: int = 0  # observations rejected (unknown id, NaN, gated)
+    diverged: bool = False  # covariance lost positive definiteness or NIS exploded
+    predicted_xy: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # h(x̂) for the used ids
+
+
+class Estimator(ABC):
+    """One estimator of the body state. Subclasses are one class each (kinetic, kinematic, ...).
+
+    The replay engine calls, in order: `start` once, then any number of `propagate` (wheel-motion
+    samples, in time order) and `update` (camera frames) calls, interleaved by time.
+    """
+
+    #: Name used on the command line and in result tables.
+    name: str = "estimator"
+    #: Whether the estimator uses camera frames (direct integration does not).
+    uses_camera: bool = True
+    #: Whether the estimator needs the wheel motion x_w.
+    uses_wheel_motion: bool = True
+
+    @abstractmethod
+    def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
+        """Set the map and camera, and the initial estimate at time t0."""
+
+    @abstractmethod
+    def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
+        """Advance through wheel-motion samples x_w (n, 4) at increasing times (n,)."""
+
+    @abstractmethod
+    def update(self, frame: Observation) -> FrameReport:
+        """Process one camera frame at frame.t (after the samples up to frame.t were propagated)."""

@@ -1,0 +1,82 @@
+"""Linear plants ẋ = A x + B u + w (eq 21, or eq 31 with B = 0), discretised exactly, propagated
+over many input samples in one batched step.
+
+Between two wheel-motion samples the input is taken as linear (first-order hold), for which
+x[j+1] = Φ x[j] + Γ0 u[j] + Γ1 u[j+1] is exact, and the process noise w (white, spectral density
+Q_c) adds Q_d = ∫ e^{Aσ} Q_c e^{Aᵀσ} dσ (Van Loan). Over n equal steps
+
+    x[n] = Φⁿ x[0] + Σ_j Φ^(n-j) (Γ0 u[j-1] + Γ1 u[j]),    P[n] = Φⁿ P[0] Φⁿᵀ + Σ_i Φⁱ Q_d Φⁱᵀ
+
+with the powers of Φ and the noise sums cached, so a whole frame interval of wheel samples costs
+one tensor contraction instead of a Python loop per sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from vehicle.discretize import foh_discretize
+
+
+def van_loan_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:
+    """Q_d of white noise with spectral density Qc over one step dt."""
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = Qc
+    M[n:, n:] = A.T
+    E = expm(M * dt)
+    Phi_T = E[n:, n:]
+    Qd = Phi_T.T @ E[:n, n:]
+    return 0.5 * (Qd + Qd.T)
+
+
+class LinearPlant:
+    """Exact, batched propagation of a linear plant with a sampled input."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, Qc: np.ndarray) -> None:
+        self.A, self.B, self.Qc = np.asarray(A, float), np.asarray(B, float), np.asarray(Qc, float)
+        self._steps: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._powers: dict[int, list[np.ndarray]] = {}  # Φ⁰, Φ¹, ... per step length
+        self._noise_sums: dict[int, list[np.ndarray]] = {}  # Σ_{i<n} Φⁱ Q_d Φⁱᵀ per step length
+
+    def step(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Φ, Γ0, Γ1, Q_d) for one step of dt seconds (cached by dt in nanoseconds)."""
+        key = round(dt * 1e9)
+        if key not in self._steps:
+            Phi, G0, G1 = foh_discretize(self.A, self.B, dt)
+            self._steps[key] = (Phi, G0, G1, van_loan_noise(self.A, self.Qc, dt))
+        return self._steps[key]
+
+    def _tables(self, dt: float, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        key = round(dt * 1e9)
+        Phi, _, _, Qd = self.step(dt)
+        powers = self._powers.setdefault(key, [np.eye(self.A.shape[0])])
+        sums = self._noise_sums.setdefault(key, [np.zeros_like(Qd)])
+        while len(powers) <= n:
+            sums.append(sums[-1] + powers[-1] @ Qd @ powers[-1].T)
+            powers.append(Phi @ powers[-1])
+        return powers, sums
+
+    def propagate(
+        self, x: np.ndarray, P: np.ndarray, u_prev: np.ndarray, u: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and covariance after len(u) equal steps of dt; u_prev is the input at the start."""
+        n = len(u)
+        if n == 0:
+            return x, P
+        _, G0, G1, _ = self.step(dt)
+        powers, sums = self._tables(dt, n)
+        before = np.vstack((u_prev[None, :], u[:-1]))
+        forcing = before @ G0.T + u @ G1.T  # (n, dim): input added at each step
+        stack = np.stack(powers[n - 1 :: -1])  # Φ^(n-1) ... Φ^0
+        x_n = powers[n] @ x + np.einsum("jab,jb->a", stack, forcing)
+        P_n = powers[n] @ P @ powers[n].T + sums[n]
+        return x_n, 0.5 * (P_n + P_n.T)
+
+    def propagate_held(self, x: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """One step of dt with the input held at u (for a time between two samples)."""
+        Phi, G0, G1, Qd = self.step(dt)
+        P_n = Phi @ P @ Phi.T + Qd
+        return Phi @ x + (G0 + G1) @ u, 0.5 * (P_n + P_n.T)

@@ -1,0 +1,277 @@
+"""The replay engine: one pass over a log, feeding several estimators in log-time order.
+
+Per message the engine only decodes and buffers. A camera frame is held until the stream has
+passed its timestamp (so messages with equal timestamps are all in, whatever their order in the
+file); then the wheel samples up to the frame are turned into wheel motion x_w once, shared by all
+estimators, each estimator propagates through them and updates with the frame, and one results
+row per estimator is kept, with the truth at the frame time where the log has it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from google.protobuf.message import DecodeError
+from tqdm import tqdm
+
+from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from estimator.config import EstimatorSettings
+from logformat import messages as pb
+from logformat import topics as T
+from replay.logfile import LogSummary, read_summary
+from replay.source import StreamStatus, iter_log_messages
+from replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
+from ridelog.errors import LogError
+from vehicle.camera import CameraGeometry
+from vehicle.halfcar import BODY_STATE
+
+
+@dataclass
+class ReplayOutcome:
+    """Everything a replay produced, besides the results table."""
+
+    rows: list[dict]
+    summary: LogSummary
+    status: StreamStatus
+    counts: dict[str, int] = field(default_factory=dict)
+    wheel_rejected: int = 0
+    map_rejected: int = 0
+
+    @property
+    def lost_seconds(self) -> float:
+        """Scenario duration not replayed (a truncated log), from the run metadata."""
+        run = self.summary.metadata.get(T.RUN_METADATA, {})
+        if "duration_s" not in run:
+            return 0.0
+        return max(0.0, float(run["duration_s"]) - (self.status.last_ns / 1e9 + 1e-3))
+
+
+def required_topics(estimators: list[Estimator], settings: EstimatorSettings) -> list[T.ChannelSpec]:
+    specs = [T.CAMERA_INFO, T.MAP_LANDMARKS, T.CAMERA_LANDMARKS]
+    if any(e.uses_wheel_motion for e in estimators):
+        if settings.wheel_motion.source == "accelerometer":
+            specs += [T.WHEEL_FRONT_ACCEL, T.WHEEL_REAR_ACCEL]
+        else:
+            specs += [T.WHEEL_STATE]
+    return specs
+
+
+def check_channels(summary: LogSummary, specs: list[T.ChannelSpec]) -> None:
+    """Every needed channel present, with the expected schema and encoding; else name it."""
+    for spec in specs:
+        ch = summary.channels.get(spec.topic)
+        if ch is None:
+            raise LogError(
+                f"{summary.path}: missing channel {spec.topic} ({spec.schema_name}); "
+                f"the log has {', '.join(summary.channels) or 'no channels'}"
+            )
+        if ch.schema != spec.schema_name or ch.encoding != "protobuf":
+            raise LogError(
+                f"{summary.path}: channel {spec.topic} has schema '{ch.schema}' ({ch.encoding}), "
+                f"expected {spec.schema_name} (protobuf)"
+            )
+
+
+class _Engine:
+    def __init__(self, path: Path, estimators: list[Estimator], settings: EstimatorSettings) -> None:
+        self.path = path
+        self.estimators = estimators
+        self.settings = settings
+        self.wheel_source = settings.wheel_motion.source
+        self.landmarks: LandmarkMap | None = None
+        self.camera: CameraModel | None = None
+        self.started = False
+        self.pending: list[Observation] = []
+        self.wheel_t: list[int] = []  # ns
+        self.front: list[float] = []
+        self.rear_t: list[int] = []
+        self.rear: list[float] = []
+        self.states: list[tuple] = []
+        self.truth: tuple[int, bytes] | None = None
+        self.rows: list[dict] = []
+        self.counts: dict[str, int] = {}
+        self.map_rejected = 0
+        self.motion = None
+        self.last_wheel_ns: int | None = None
+
+    # -- per message ---------------------------------------------------------------------------
+    def handle(self, topic: str, m) -> None:
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        accel = self.wheel_source == "accelerometer"
+        if topic == T.WHEEL_FRONT_ACCEL.topic and accel:
+            self.wheel_t.append(m.log_time)
+            self.front.append(self._decode(pb.WheelAcceleration, m, topic).acceleration)
+        elif topic == T.WHEEL_REAR_ACCEL.topic and accel:
+            self.rear_t.append(m.log_time)
+            self.rear.append(self._decode(pb.WheelAcceleration, m, topic).acceleration)
+        elif topic == T.TRUTH_STATE.topic:
+            self.truth = (m.log_time, m.data)
+        elif topic == T.CAMERA_LANDMARKS.topic:
+            frame = self._decode(pb.LandmarkFrame, m, topic)
+            obs = frame.observations
+            self.pending.append(
+                Observation(
+                    t=m.publish_time / 1e9,
+                    ids=np.array([o.id for o in obs], dtype=np.int64),
+                    xy=np.array([(o.x, o.y) for o in obs], dtype=float).reshape(-1, 2),
+                )
+            )
+        elif topic == T.WHEEL_STATE.topic and not accel:
+            s = self._decode(pb.WheelState, m, topic)
+            self.wheel_t.append(m.log_time)
+            self.states.append((s.x1, s.x1_dot, s.x2, s.x2_dot))
+        elif topic == T.CAMERA_INFO.topic:
+            self.camera = self._camera(self._decode(pb.CameraInfo, m, topic))
+        elif topic == T.MAP_LANDMARKS.topic:
+            self.landmarks = self._map(self._decode(pb.LandmarkMap, m, topic))
+
+    def _decode(self, cls, m, topic):
+        try:
+            return cls.FromString(m.data)
+        except DecodeError as exc:
+            raise LogError(f"{self.path}: undecodable {topic} message at t = {m.log_time / 1e9:.6f} s ({exc})") from None
+
+    def _camera(self, info) -> CameraModel:
+        try:
+            geometry = CameraGeometry(
+                focal_length=info.focal_length, d0=info.d0, l=info.l, image_width=info.image_width,
+                image_height=info.image_height, columns=info.columns, rows=info.rows,
+            )
+        except ValueError as exc:
+            raise LogError(f"{self.path}: bad {T.CAMERA_INFO.topic} message: {str(exc).splitlines()[0]}") from None
+        if not np.isfinite(info.cg_height):
+            raise LogError(f"{self.path}: bad {T.CAMERA_INFO.topic} message: cg_height is not finite")
+        return CameraModel(geometry=geometry, cg_height=info.cg_height)
+
+    def _map(self, msg) -> LandmarkMap:
+        rows = [(l.id, l.x, l.y, l.z) for l in msg.landmarks]
+        good = [r for r in rows if np.all(np.isfinite(r[1:]))]
+        self.map_rejected += len(rows) - len(good)
+        return LandmarkMap(
+            ids=tuple(r[0] for r in good), positions=np.array([r[1:] for r in good], dtype=float).reshape(-1, 3)
+        )
+
+    # -- per frame -----------------------------------------------------------------------------
+    def flush_frames_before(self, t_ns: int | None) -> None:
+        """Process every pending frame strictly before t_ns (all of them if None)."""
+        while self.pending and (t_ns is None or self.pending[0].t * 1e9 < t_ns - 0.5):
+            self._process(self.pending.pop(0))
+
+    def _start(self, t0: float) -> None:
+        if self.landmarks is None or self.camera is None:
+            missing = T.MAP_LANDMARKS.topic if self.landmarks is None else T.CAMERA_INFO.topic
+            raise LogError(f"{self.path}: no {missing} message before the first camera frame")
+        dt = self._wheel_dt()
+        if self.wheel_source == "accelerometer":
+            self.motion = AccelerometerWheelMotion(self.settings.wheel_motion.corner_hz, dt)
+        else:
+            self.motion = WheelStateMotion()
+        for e in self.estimators:
+            e.start(self.landmarks, self.camera, t0)
+        self.started = True
+
+    def _wheel_dt(self) -> float:
+        ch = self.summary.channels.get(
+            T.WHEEL_FRONT_ACCEL.topic if self.wheel_source == "accelerometer" else T.WHEEL_STATE.topic
+        )
+        rate = float(ch.metadata.get("rate_hz", "0") or 0) if ch else 0.0
+        return 1.0 / rate if rate > 0 else 1e-3
+
+    def _wheel_motion_until(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """x_w for the buffered wheel samples at or before t_ns (consumed from the buffers)."""
+        n = 0
+        while n < len(self.wheel_t) and self.wheel_t[n] <= t_ns:
+            n += 1
+        times = np.array(self.wheel_t[:n], dtype=np.int64)
+        if self.wheel_source == "accelerometer":
+            m = 0
+            while m < len(self.rear_t) and self.rear_t[m] <= t_ns:
+                m += 1
+            front = np.array(self.front[:n])
+            rear_t, rear = np.array(self.rear_t[:m], dtype=np.int64), np.array(self.rear[:m])
+            if m == n and np.array_equal(rear_t, times):
+                rear_on_grid = rear
+            elif m > 0:
+                rear_on_grid = np.interp(times, rear_t, rear)
+            else:
+                rear_on_grid = np.zeros(n)
+            x_w = self.motion.process(front, rear_on_grid) if n else np.empty((0, 4))
+            del self.rear_t[:m], self.rear[:m]
+            del self.front[:n]
+        else:
+            x_w = self.motion.process(np.array(self.states[:n])) if n else np.empty((0, 4))
+            del self.states[:n]
+        del self.wheel_t[:n]
+        return times / 1e9, x_w
+
+    def _process(self, frame: Observation) -> None:
+        t_ns = round(frame.t * 1e9)
+        if not self.started:
+            self._start(0.0)
+        times, x_w = self._wheel_motion_until(t_ns)
+        truth = self._truth_at(t_ns)
+        for e in self.estimators:
+            e.propagate(times, x_w)
+            self.rows.append(self._row(e, e.update(frame), frame, truth))
+
+    def _truth_at(self, t_ns: int):
+        if self.truth is None or self.truth[0] > t_ns:
+            return None
+        return pb.TruthState.FromString(self.truth[1])
+
+    def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth) -> dict:
+        sd = np.sqrt(np.clip(np.diag(r.P), 0.0, None))
+        row = {"t": r.t, "estimator": e.name}
+        for i, name in enumerate(BODY_STATE):
+            row[name] = float(r.x[i])
+        for i, name in enumerate(BODY_STATE):
+            row[f"sd_{name}"] = float(sd[i])
+        row.update(
+            nis=r.nis, dof=r.dof, iterations=r.iterations, landmarks=r.landmarks,
+            observed=len(frame.ids), rejected=r.rejected, diverged=r.diverged,
+            wheel_rejected=self.motion.rejected if self.motion else 0,
+        )
+        if truth is not None:
+            for i, name in enumerate(BODY_STATE):
+                row[f"true_{name}"] = float(getattr(truth, name))
+                row[f"err_{name}"] = row[name] - row[f"true_{name}"]
+        return row
+
+    # -- the pass ------------------------------------------------------------------------------
+    def run(self, summary: LogSummary, progress: bool | None) -> ReplayOutcome:
+        self.summary = summary
+        status = StreamStatus()
+        topics: dict[int, str] = {}
+        run = summary.metadata.get(T.RUN_METADATA, {})
+        total = float(run.get("duration_s", summary.duration_s or 0.0))
+        bar = tqdm(total=round(total, 3), unit="s", desc=f"replay {self.path.name}",
+                   disable=None if progress is None else not progress, leave=False)
+        shown = 0.0
+        with bar:
+            for m in iter_log_messages(self.path, status):
+                topic = topics.get(m.channel_id)
+                if topic is None:
+                    ch = status.channels.get(m.channel_id)
+                    topic = topics[m.channel_id] = ch.topic if ch else ""
+                if self.pending:
+                    self.flush_frames_before(m.log_time)
+                self.handle(topic, m)
+                if m.log_time / 1e9 - shown >= 0.5:
+                    bar.update(round(m.log_time / 1e9 - shown, 3))
+                    shown = m.log_time / 1e9
+            self.flush_frames_before(None)
+        return ReplayOutcome(
+            rows=self.rows, summary=summary, status=status, counts=self.counts,
+            wheel_rejected=self.motion.rejected if self.motion else 0, map_rejected=self.map_rejected,
+        )
+
+
+def replay_log(
+    path: str | Path, estimators: list[Estimator], settings: EstimatorSettings, progress: bool | None = None
+) -> ReplayOutcome:
+    """Replay one log through the estimators, in one pass."""
+    summary = read_summary(path)
+    check_channels(summary, required_topics(estimators, settings))
+    return _Engine(Path(path), estimators, settings).run(summary, progress)
