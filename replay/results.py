@@ -27,10 +27,10 @@ def digest(df: pd.DataFrame) -> str:
     h.update(",".join(df.columns).encode())
     for name in df.columns:
         col = df[name]
-        if col.dtype == object:
-            h.update("\x00".join(map(str, col.tolist())).encode())
-        else:
+        if pd.api.types.is_numeric_dtype(col) or pd.api.types.is_bool_dtype(col):
             h.update(np.ascontiguousarray(col.to_numpy()).tobytes())
+        else:  # text: hash the characters, never the object pointers
+            h.update("\x00".join(map(str, col.tolist())).encode())
     return h.hexdigest()[:16]
 
 

@@ -37,10 +37,56 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from estimator.config import load_settings, settings_path_for
+    from estimator.registry import DEFAULT_ESTIMATORS, make_estimator
+    from replay.engine import replay_log
+    from replay.logfile import read_summary
+    from replay.results import comparison_table, digest, format_comparison, results_frame, write_results
+
+    log = Path(args.log)
+    summary = read_summary(log)
+    scenario = summary.metadata.get("ridelog.run", {}).get("scenario")
+    settings_path = Path(args.config) if args.config else settings_path_for(scenario)
+    settings = load_settings(settings_path)
+    if args.wheel_input:
+        settings = dataclasses.replace(
+            settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=args.wheel_input)
+        )
+    names = args.estimator or list(DEFAULT_ESTIMATORS)
+    estimators = [make_estimator(n, settings) for n in dict.fromkeys(names)]
+    outcome = replay_log(log, estimators, settings, progress=False if args.no_progress else None)
+    if not outcome.status.complete:
+        print(
+            f"ridelog: warning: {log}: {outcome.status.problem}; replayed {outcome.status.last_ns / 1e9:.3f} s"
+            f" ({outcome.lost_seconds:.3f} s of the scenario lost)",
+            file=sys.stderr,
+        )
+        if args.strict:
+            raise RidelogError(f"{log}: incomplete log (--strict)")
+    df = results_frame(outcome.rows)
+    out = Path(args.output) if args.output else log.with_suffix(".results.parquet")
+    write_results(df, out)
+    print(f"replay {log} through {', '.join(e.name for e in estimators)} "
+          f"(settings {settings_path}, wheel motion from {settings.wheel_motion.source})")
+    print(format_comparison(comparison_table(df)))
+    flagged = sorted(df.loc[df["diverged"], "estimator"].unique()) if not df.empty else []
+    if flagged:
+        print(f"diverged: {', '.join(flagged)} (see the 'diverged' column)")
+    rejected = int(df["rejected"].sum()) if not df.empty else 0
+    if outcome.wheel_rejected or rejected or outcome.map_rejected:
+        print(f"rejected: {outcome.wheel_rejected} wheel samples, {rejected} landmark observations, "
+              f"{outcome.map_rejected} map landmarks (non-finite or unknown)")
+    print(f"wrote {out} ({len(df)} rows); results digest {digest(df)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ridelog",
-        description="Record half-car bounce/pitch scenarios as MCAP logs and inspect them.",
+        description="Record half-car bounce/pitch scenarios as MCAP logs, inspect them, replay them through estimators.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -52,6 +98,18 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario parameter, e.g. camera.rate_hz=20")
     rec.add_argument("--no-progress", action="store_true", help="no progress bar")
     rec.set_defaults(func=_cmd_record)
+
+    rep = sub.add_parser("replay", help="replay a log through estimators and compare them with the truth")
+    rep.add_argument("log", help="an .mcap log written by `ridelog record`")
+    rep.add_argument("--estimator", action="append", metavar="NAME",
+                     help="kinetic, kinematic or direct (repeatable; default: all three)")
+    rep.add_argument("--config", help="estimator settings TOML (default: data/estimators/<scenario>.toml)")
+    rep.add_argument("--wheel-input", choices=["accelerometer", "wheel-state"],
+                     help="where the wheel motion x_w comes from (default: the settings file's)")
+    rep.add_argument("-o", "--output", help="results file, .parquet or .csv (default: LOG.results.parquet)")
+    rep.add_argument("--strict", action="store_true", help="fail on a truncated log instead of replaying what is readable")
+    rep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rep.set_defaults(func=_cmd_replay)
 
     info = sub.add_parser("info", help="describe a log (topics, counts, rates, scenario, modes) or a scenario")
     info.add_argument("target", help="an .mcap log, or a scenario name / .toml")

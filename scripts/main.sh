@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The main job: set up, record the paper's two scenarios, and describe each log.
+# The main job: set up, record the paper's two scenarios, replay each through every estimator
+# and print the comparison tables.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -8,4 +9,9 @@ for scenario in bump rough-road; do
   .venv/bin/ridelog record "$scenario" -o "out/$scenario.mcap"
   .venv/bin/ridelog info "out/$scenario.mcap"
   echo
+  .venv/bin/ridelog replay "out/$scenario.mcap" -o "out/$scenario.results.parquet"
+  echo
 done
+# the rough road again, with the wheel motion integrated from the accelerometers
+.venv/bin/ridelog replay out/rough-road.mcap --config data/estimators/accelerometer.toml \
+  -o out/rough-road.accelerometer.results.parquet

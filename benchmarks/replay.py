@@ -1,0 +1,502 @@
+"""Benchmark: the ridelog replay engine and its estimators against the bare MCAP decode ("the floor").
+
+    .venv/bin/python benchmarks/replay.py [--quick] [--json PATH] [--profile]
+
+Two rough-road logs are recorded once into a temporary directory (deleted afterwards), 600 s each
+(`--quick`: 60 s):
+
+* `rough-road`: the scenario as it is. At 13.45 m/s its landmarks leave the camera's view after
+  about 3 s, so almost every frame is predict-only: a light IEKF load.
+* `slow`: the same scenario with `speed=0.5`, so the landmarks pass slowly and stay in view: an
+  IEKF update on (nearly) every frame, the fair IEKF load.
+
+On each log, side by side in one run, it times (best of 3 repetitions each):
+
+* the floor: `mcap.reader.make_reader(f, validate_crcs=True)` iterating every message in log-time
+  order and decoding each with its generated protobuf class, doing nothing else;
+  (an informational row times the same iteration without decoding);
+* `replay.engine.replay_log` with a no-op estimator (the engine's own cost: reading, decoding,
+  buffering, wheel motion, results rows);
+* replay with each estimator alone ("kinetic", "kinematic", "direct") and all three in one pass,
+  with `data/estimators/accelerometer.toml` (accelerometer wheel input) or, if that file does not
+  exist, `settings_path_for("rough-road")`; and the kinetic row again with
+  `settings_path_for("rough-road")` (wheel-state input). If those are the same file, the kinetic
+  row is instead repeated with `default.toml` (accelerometer input), so both wheel-motion paths
+  are always covered.
+
+Messages/s is the number of messages in the log over the wall time of the pass.
+
+It also times one IEKF frame update (`KineticIEKF.update`, all iterations, after propagation)
+against one filterpy `ExtendedKalmanFilter` predict + update on the same data (5 states, 4
+landmarks = 8 measurements, F/Q/B from the filter's own `plant.step(dt)`, h and H from
+`estimator.measurement.landmark_measurement`), set up as in
+tests/test_estimator_math.py::test_single_iteration_equals_filterpy_ekf. Each repetition runs
+many calls on fresh copies of the filter state; µs per call is the best repetition.
+
+Goals (reported as PASS/FAIL; the script always exits 0: benchmarks report, they do not gate):
+
+* no-op replay msgs/s ≥ 0.8 × floor msgs/s, on every log;
+* kinetic IEKF replay msgs/s ≥ 0.5 × floor msgs/s, on every log and settings file;
+* IEKF frame update (all iterations) µs ≤ 1.0 × filterpy EKF predict + update µs, at every
+  timed frame.
+
+`--profile` additionally runs each failing path once under cProfile and prints the top functions
+by cumulative time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import cProfile
+import io
+import json
+import os
+import pstats
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation  # noqa: E402
+from estimator.config import ESTIMATOR_DIR, EstimatorSettings, load_settings, settings_path_for  # noqa: E402
+
+SCENARIO = "rough-road"
+DEFAULT_SECONDS = 600.0
+QUICK_SECONDS = 60.0
+REPEATS = 3
+ACCEL_SETTINGS = ESTIMATOR_DIR / "accelerometer.toml"
+LOGS = {  # label -> scenario overrides
+    "rough-road": [],
+    "slow": ["speed=0.5"],
+}
+ESTIMATOR_NAMES = ("kinetic", "kinematic", "direct")
+MIN_NOOP_RATIO = 0.8
+MIN_KINETIC_RATIO = 0.5
+MAX_UPDATE_RATIO = 1.0
+UPDATE_CALLS = 2000
+QUICK_UPDATE_CALLS = 500
+TIMED_FRAMES = (1, 5)  # 1-based frame numbers of the IEKF update timing (cold start, warm)
+
+
+# -- the no-op estimator --------------------------------------------------------------------------
+class NoOpEstimator(Estimator):
+    """Takes the wheel motion and the frames and does nothing: the engine's own cost."""
+
+    name = "noop"
+
+    def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
+        pass
+
+    def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
+        pass
+
+    def update(self, frame: Observation) -> FrameReport:
+        return FrameReport(t=frame.t, x=np.zeros(5), P=np.eye(5))
+
+
+# -- the logs -------------------------------------------------------------------------------------
+@dataclass
+class LogInfo:
+    label: str
+    path: str
+    overrides: list[str]
+    duration_s: float
+    messages: int
+    file_mb: float
+    record_wall_s: float
+
+
+def record_log(label: str, overrides: list[str], seconds: float, tmp: Path) -> LogInfo:
+    from recorder.recorder import record
+    from recorder.scenario import load_scenario
+
+    path = tmp / f"{label}.mcap"
+    start = time.perf_counter()
+    summary = record(load_scenario(SCENARIO, overrides, duration=seconds), path, progress=False)
+    wall = time.perf_counter() - start
+    return LogInfo(label=label, path=str(path), overrides=list(overrides), duration_s=seconds,
+                   messages=count_messages(path), file_mb=path.stat().st_size / 1e6, record_wall_s=wall)
+
+
+def count_messages(path: Path) -> int:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        stats = make_reader(f).get_summary().statistics
+    return int(stats.message_count)
+
+
+# -- the measured passes --------------------------------------------------------------------------
+def decode_floor(path: str) -> int:
+    """Read every message in log-time order, CRCs checked, and decode it. Returns the count."""
+    from mcap.reader import make_reader
+
+    from logformat import messages as pb
+
+    classes: dict[int, Any] = {}
+    n = 0
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        for schema, _, message in reader.iter_messages(log_time_order=True):
+            cls = classes.get(schema.id)
+            if cls is None:
+                cls = classes[schema.id] = getattr(pb, schema.name.split(".")[-1])
+            cls.FromString(message.data)
+            n += 1
+    return n
+
+
+def replay_pass(path: str, names: tuple[str, ...], settings: EstimatorSettings) -> Any:
+    from estimator.registry import make_estimator
+    from replay.engine import replay_log
+
+    estimators = [NoOpEstimator() if n == "noop" else make_estimator(n, settings) for n in names]
+    return replay_log(path, estimators, settings, progress=False)
+
+
+def best_of(fn: Callable[[], Any], repeats: int = REPEATS) -> tuple[float, Any]:
+    """(best wall seconds, last result) over `repeats` calls."""
+    best, result = float("inf"), None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        best = min(best, time.perf_counter() - start)
+    return best, result
+
+
+@dataclass
+class ReplayRow:
+    log: str
+    label: str
+    settings: str  # settings file name ("" for the floor)
+    wheel_input: str
+    wall_s: float
+    messages: int
+    msgs_per_s: float
+    ratio: float = float("nan")  # to the floor on the same log
+    frames: int = 0  # frames per estimator
+    updates: int = 0  # kinetic frames with a camera update (landmarks used)
+    mean_iterations: float = float("nan")  # over those updates
+
+
+def read_only(path: str) -> int:
+    """The floor's reading alone (no decode): shows how much of the floor is the reader itself."""
+    from mcap.reader import make_reader
+
+    n = 0
+    with open(path, "rb") as f:
+        for _ in make_reader(f, validate_crcs=True).iter_messages(log_time_order=True):
+            n += 1
+    return n
+
+
+Config = tuple[str, tuple[str, ...], str, EstimatorSettings]  # label, estimator names, settings file, settings
+
+
+def measure_log(log: LogInfo, configs: list[Config]) -> list[ReplayRow]:
+    wall, n = best_of(lambda: decode_floor(log.path))
+    if n != log.messages:
+        raise RuntimeError(f"{log.path}: the floor decoded {n} messages, the summary counts {log.messages}")
+    floor = ReplayRow(log=log.label, label="floor (make_reader + decode)", settings="", wheel_input="",
+                      wall_s=wall, messages=n, msgs_per_s=n / wall, ratio=1.0)
+    wall, _ = best_of(lambda: read_only(log.path))
+    rows = [floor, ReplayRow(log=log.label, label="(info) make_reader, no decode", settings="", wheel_input="",
+                             wall_s=wall, messages=n, msgs_per_s=n / wall, ratio=(n / wall) / floor.msgs_per_s)]
+    for label, names, settings_name, settings in configs:
+        print(f"...   {log.label}: {label}", file=sys.stderr, flush=True)
+        wall, outcome = best_of(lambda: replay_pass(log.path, names, settings))
+        if outcome.status.messages != log.messages:
+            raise RuntimeError(f"{label}: replay read {outcome.status.messages} of {log.messages} messages")
+        mine = [r for r in outcome.rows if r["estimator"] == names[0]]
+        camera = next((e for e in ("kinetic", "kinematic") if e in names), None)
+        updates = [r for r in outcome.rows if r["estimator"] == camera and r["landmarks"] > 0]
+        rows.append(ReplayRow(
+            log=log.label, label=label, settings=settings_name, wheel_input=settings.wheel_motion.source,
+            wall_s=wall, messages=log.messages, msgs_per_s=log.messages / wall,
+            ratio=(log.messages / wall) / floor.msgs_per_s, frames=len(mine), updates=len(updates),
+            mean_iterations=float(np.mean([r["iterations"] for r in updates])) if updates else float("nan"),
+        ))
+    return rows
+
+
+def replay_configs() -> tuple[list[Config], str]:
+    """The replay rows, and a note on the settings used. Every settings file is read once, here,
+    so that all rows and logs of a run use the same settings."""
+    rough = settings_path_for(SCENARIO)
+    if ACCEL_SETTINGS.is_file():
+        main, note = ACCEL_SETTINGS, f"main settings: {ACCEL_SETTINGS.name}"
+    else:
+        main = rough
+        note = f"main settings: {rough.name} ({ACCEL_SETTINGS.name} does not exist yet: fallback)"
+    configs = [("noop", ("noop",), main)]
+    configs += [(n, (n,), main) for n in ESTIMATOR_NAMES]
+    configs.append(("all three", ESTIMATOR_NAMES, main))
+    if rough != main:
+        configs.append((f"kinetic [{rough.name}]", ("kinetic",), rough))
+    else:
+        default = ESTIMATOR_DIR / "default.toml"
+        configs.append((f"kinetic [{default.name}]", ("kinetic",), default))
+        note += (f"; the {rough.name} kinetic row is the kinetic row itself, so the extra kinetic row"
+                 f" uses {default.name}")
+    loaded: dict[Path, EstimatorSettings] = {}
+    out = []
+    for label, names, path in configs:
+        if path not in loaded:
+            loaded[path] = load_settings(path)
+        out.append((label, names, path.name, loaded[path]))
+    return out, note
+
+
+# -- one IEKF update against one filterpy EKF predict + update ------------------------------------
+@dataclass
+class UpdateRow:
+    frame: int  # 1-based
+    t: float
+    measurements: int
+    iterations: int
+    iekf_us: float
+    ekf_us: float
+    ratio: float
+    max_iterations: int
+
+
+def update_setup(settings: EstimatorSettings):
+    """The data of test_single_iteration_equals_filterpy_ekf, with the filter tuned by `settings`."""
+    from estimator.measurement import landmark_measurement
+    from ridelog.paths import DATA_DIR
+    from vehicle.camera import CameraGeometry
+
+    table2 = np.loadtxt(DATA_DIR / "paper" / "table2_landmarks.csv", delimiter=",", skiprows=1)
+    camera = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
+    landmarks = LandmarkMap(ids=(5, 6, 7, 8), positions=table2[4:, 1:].copy())
+    rng = np.random.default_rng(3)
+    frames = []
+    for i in range(1, max(TIMED_FRAMES) + 1):
+        t = 0.05 * i
+        x_true = np.array([0.005 * np.sin(3 * t), 0.0, 0.004 * np.cos(5 * t), 0.0, 13.45])
+        h, _ = landmark_measurement(x_true, t, landmarks.positions, camera)
+        xy = (h + 1e-3 * rng.normal(size=h.size)).reshape(-1, 2)
+        frames.append(Observation(t=t, ids=np.array(landmarks.ids), xy=xy))
+    wheel_t = np.arange(0.0, 0.05 * len(frames) + 1e-4, 0.001)
+    x_w = np.column_stack([0.01 * np.sin(50 * wheel_t), 0.5 * np.cos(50 * wheel_t),
+                           0.01 * np.sin(40 * wheel_t), 0.4 * np.cos(40 * wheel_t)])
+    return settings.kinetic, camera, landmarks, frames, wheel_t, x_w
+
+
+def iekf_copies(f: Any, n: int) -> list[Any]:
+    """n independent copies of a filter's state; the plant (its caches) is shared, as it is only read."""
+    out = []
+    for _ in range(n):
+        c = copy.copy(f)
+        c.x, c.P = f.x.copy(), f.P.copy()
+        out.append(c)
+    return out
+
+
+def measure_updates(settings: EstimatorSettings, calls: int) -> tuple[list[UpdateRow], dict[str, Any]]:
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from estimator.iekf import KineticIEKF
+    from estimator.measurement import landmark_measurement
+
+    cfg, camera, landmarks, frames, wheel_t, x_w = update_setup(settings)
+    ours = KineticIEKF(cfg)
+    ours.start(landmarks, camera, 0.0)
+    dt = 1e-3
+    Phi, G0, G1, Qd = ours.plant.step(dt)
+    B = np.hstack((G0, G1))
+    px, py = camera.geometry.pixel_pitch
+    R = np.diag(np.tile([(cfg.pixel_sigma * px) ** 2, (cfg.pixel_sigma * py) ** 2], len(landmarks.ids)))
+    rows, profile_inputs = [], {}
+    previous_t = -1.0
+    for k, frame in enumerate(frames, start=1):
+        sel = np.flatnonzero((wheel_t <= frame.t + 1e-12) & (wheel_t > previous_t + 1e-12))
+        previous_t = frame.t
+        ours.propagate(wheel_t[sel], x_w[sel])
+        if k in TIMED_FRAMES:
+            # filterpy from the same prior: one 1 ms predict with the last two wheel samples, one update
+            ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2 * len(landmarks.ids))
+            ekf.x, ekf.P = ours.x.copy(), ours.P.copy()
+            ekf.F, ekf.Q, ekf.B = Phi, Qd, B
+            j = sel[-1]
+            u = np.concatenate((x_w[j - 1], x_w[j]))
+            z = frame.xy.reshape(-1)
+            positions = landmarks.positions
+            t = frame.t
+
+            def ekf_step(e, u=u, z=z, t=t):
+                e.predict(u=u)
+                e.update(z, HJacobian=lambda x: landmark_measurement(x, t, positions, camera)[1],
+                         Hx=lambda x: landmark_measurement(x, t, positions, camera)[0], R=R)
+
+            iekf_us = ekf_us = float("inf")
+            for _ in range(REPEATS):  # fresh copies per repetition, copying outside the clock
+                batch = iekf_copies(ours, calls)
+                start = time.perf_counter()
+                for c in batch:
+                    c.update(frame)
+                iekf_us = min(iekf_us, (time.perf_counter() - start) / calls * 1e6)
+                batch = [copy.deepcopy(ekf) for _ in range(calls)]
+                start = time.perf_counter()
+                for e in batch:
+                    ekf_step(e)
+                ekf_us = min(ekf_us, (time.perf_counter() - start) / calls * 1e6)
+            report = iekf_copies(ours, 1)[0].update(frame)
+            rows.append(UpdateRow(frame=k, t=frame.t, measurements=z.size, iterations=report.iterations,
+                                  iekf_us=iekf_us, ekf_us=ekf_us, ratio=iekf_us / ekf_us,
+                                  max_iterations=cfg.max_iterations))
+            profile_inputs[k] = (iekf_copies(ours, 1)[0], frame)
+        ours.update(frame)
+    return rows, profile_inputs
+
+
+# -- report ---------------------------------------------------------------------------------------
+def format_table(headers: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)), "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    return "\n".join(lines)
+
+
+def logs_table(logs: list[LogInfo]) -> str:
+    return format_table(["log", "overrides", "sim s", "messages", "file MB", "record s"], [
+        [l.label, " ".join(l.overrides) or "-", f"{l.duration_s:g}", f"{l.messages:,}", f"{l.file_mb:.1f}",
+         f"{l.record_wall_s:.1f}"]
+        for l in logs
+    ])
+
+
+def replay_table(rows: list[ReplayRow]) -> str:
+    headers = ["log", "row", "settings", "wheel input", "wall s", "msgs/s", "x floor", "frames", "cam updates",
+               "mean iter"]
+    return format_table(headers, [
+        [r.log, r.label, r.settings or "-", r.wheel_input or "-", f"{r.wall_s:.2f}", f"{r.msgs_per_s:,.0f}",
+         f"{r.ratio:.2f}", f"{r.frames:,}" if r.settings else "-", f"{r.updates:,}" if r.updates else "-",
+         f"{r.mean_iterations:.2f}" if r.updates else "-"]
+        for r in rows
+    ])
+
+
+def update_table(rows: list[UpdateRow]) -> str:
+    headers = ["frame", "t s", "z", "iterations", "IEKF update µs", "filterpy predict+update µs", "ratio"]
+    return format_table(headers, [
+        [str(r.frame), f"{r.t:.2f}", str(r.measurements), f"{r.iterations} (max {r.max_iterations})",
+         f"{r.iekf_us:.1f}", f"{r.ekf_us:.1f}", f"{r.ratio:.2f}"]
+        for r in rows
+    ])
+
+
+def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dict[str, Any]]:
+    goals: dict[str, dict[str, Any]] = {}
+    for r in replay:
+        if r.label == "noop":
+            goals[f"no-op replay / floor, log {r.log}"] = {
+                "value": r.ratio, "limit": f">= {MIN_NOOP_RATIO}", "pass": r.ratio >= MIN_NOOP_RATIO,
+                "path": ("replay", r.log, "noop", r.settings)}
+        elif r.label.startswith("kinetic"):
+            goals[f"kinetic replay / floor, log {r.log}, {r.settings} ({r.wheel_input})"] = {
+                "value": r.ratio, "limit": f">= {MIN_KINETIC_RATIO}", "pass": r.ratio >= MIN_KINETIC_RATIO,
+                "path": ("replay", r.log, r.label, r.settings)}
+    for u in updates:
+        goals[f"IEKF update ({u.iterations} it.) / filterpy EKF predict+update, frame {u.frame}"] = {
+            "value": u.ratio, "limit": f"<= {MAX_UPDATE_RATIO}", "pass": u.ratio <= MAX_UPDATE_RATIO,
+            "path": ("update", u.frame)}
+    return goals
+
+
+def profile_text(fn: Callable[[], Any], top: int = 18) -> str:
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(top)
+    lines = out.getvalue().splitlines()
+    start = next((i for i, l in enumerate(lines) if l.lstrip().startswith("ncalls")), 0)
+    head = next((l.strip() for l in lines if "function calls" in l), "")
+    return "\n".join([head, *lines[start:]]).rstrip()
+
+
+def profile_failures(goals: dict[str, dict[str, Any]], logs: dict[str, LogInfo], configs: list[Config],
+                     profile_inputs) -> str:
+    parts, seen = [], set()
+    for name, g in goals.items():
+        if g["pass"] or g["path"] in seen:
+            continue
+        seen.add(g["path"])
+        if g["path"][0] == "replay":
+            _, log, label, _ = g["path"]
+            _, names, _, settings = next(c for c in configs if c[0] == label)
+            text = profile_text(lambda: replay_pass(logs[log].path, names, settings))
+        else:
+            f, frame = profile_inputs[g["path"][1]]
+
+            def many(f=f, frame=frame):
+                for c in iekf_copies(f, 500):
+                    c.update(frame)
+
+            text = profile_text(many)
+        parts.append(f"cProfile, {name} (top functions by cumulative time):\n{text}")
+    return "\n\n".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=f"smoke run: {QUICK_SECONDS:g} s logs")
+    parser.add_argument("--seconds", type=float, help=f"log duration (default {DEFAULT_SECONDS:g} s)")
+    parser.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
+    parser.add_argument("--profile", action="store_true", help="cProfile each failing path once")
+    args = parser.parse_args(argv)
+    os.chdir(ROOT)
+
+    seconds = args.seconds or (QUICK_SECONDS if args.quick else DEFAULT_SECONDS)
+    calls = QUICK_UPDATE_CALLS if args.quick else UPDATE_CALLS
+    configs, settings_note = replay_configs()
+    main_settings = configs[0][3]
+    with tempfile.TemporaryDirectory(prefix="ridelog-bench-") as tmp:
+        logs: dict[str, LogInfo] = {}
+        for label, overrides in LOGS.items():
+            print(f"... recording {label} ({seconds:g} s)", file=sys.stderr, flush=True)
+            logs[label] = record_log(label, overrides, seconds, Path(tmp))
+        replay_rows: list[ReplayRow] = []
+        for log in logs.values():
+            print(f"... replaying {log.label}", file=sys.stderr, flush=True)
+            replay_rows += measure_log(log, configs)
+        print("... IEKF update vs filterpy", file=sys.stderr, flush=True)
+        update_rows, profile_inputs = measure_updates(main_settings, calls)
+        goals = evaluate(replay_rows, update_rows)
+
+        lines = [f"Replay benchmark, scenario {SCENARIO}; best of {REPEATS} per timing; {settings_note}",
+                 logs_table(list(logs.values())), "",
+                 "Replay throughput (messages in the log / wall s; x floor = ratio to the floor on the same log)",
+                 replay_table(replay_rows), "",
+                 f"One IEKF frame update (all iterations, after propagation) vs one filterpy EKF predict+update "
+                 f"({calls} calls per repetition; {configs[0][2]} [kinetic] tuning)",
+                 update_table(update_rows), ""]
+        for name, g in goals.items():
+            lines.append(f"{'PASS' if g['pass'] else 'FAIL'}  {name}: {g['value']:.2f} (goal {g['limit']})")
+        print("\n".join(lines), flush=True)
+        if args.profile and not all(g["pass"] for g in goals.values()):
+            print("\n" + profile_failures(goals, logs, configs, profile_inputs), flush=True)
+
+    if args.json:
+        args.json.write_text(json.dumps({
+            "scenario": SCENARIO, "python": sys.version.split()[0], "cpus": os.cpu_count(),
+            "settings_note": settings_note, "logs": [asdict(l) for l in logs.values()],
+            "replay": [asdict(r) for r in replay_rows], "updates": [asdict(u) for u in update_rows],
+            "goals": {k: {kk: vv for kk, vv in g.items() if kk != "path"} for k, g in goals.items()},
+        }, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""Test helpers: read a log's records and write them back changed (reordered, corrupted, ...)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Iterable
+
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+
+def read_records(path: Path):
+    """(schemas by id, channels by id, messages in file order, metadata, attachments)."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        messages = [m for _, _, m in reader.iter_messages(log_time_order=False)]
+        metadata = list(reader.iter_metadata())
+        attachments = list(reader.iter_attachments())
+    return summary.schemas, summary.channels, messages, metadata, attachments
+
+
+def rewrite(
+    src: Path, dst: Path, messages: Callable[[list], Iterable] | None = None,
+    schema_name: Callable[[str], str] | None = None, drop_topics: tuple[str, ...] = (),
+    chunk_size: int = 1 << 20, flush_every: int | None = None,
+) -> Path:
+    """Copy a log, letting the caller reorder/replace messages and rename schemas.
+
+    `messages` maps the list of mcap Message records (file order) to the records to write, in the
+    order to write them; `flush_every` closes a chunk after that many messages.
+    """
+    schemas, channels, msgs, metadata, attachments = read_records(src)
+    with open(dst, "wb") as f:
+        w = Writer(f, chunk_size=chunk_size)
+        w.start()
+        schema_ids = {}
+        for sid, s in schemas.items():
+            name = schema_name(s.name) if schema_name else s.name
+            schema_ids[sid] = w.register_schema(name, s.encoding, s.data)
+        channel_ids = {}
+        for cid, c in channels.items():
+            if c.topic in drop_topics:
+                continue
+            channel_ids[cid] = w.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id], dict(c.metadata))
+        for m in metadata:
+            w.add_metadata(m.name, dict(m.metadata))
+        for a in attachments:
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        out = messages(msgs) if messages else msgs
+        for i, m in enumerate(out):
+            if m.channel_id not in channel_ids:
+                continue
+            w.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+            if flush_every and (i + 1) % flush_every == 0:
+                w.flush()
+        w.finish()
+    return dst

@@ -1,0 +1,144 @@
+"""Estimator building blocks against independent references: finite-difference Jacobians, the
+per-step recursion, closed forms, and filterpy's EKF on the same data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter
+
+from estimator.base import CameraModel, LandmarkMap, Observation
+from estimator.config import FilterConfig
+from estimator.iekf import KineticIEKF, iterated_update, kinematic_matrix
+from estimator.measurement import landmark_measurement
+from estimator.plant import LinearPlant, van_loan_noise
+from vehicle import CameraGeometry, HalfCarModel, VehicleParameters
+from vehicle.camera import project_landmarks
+
+TABLE2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
+CAMERA = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
+
+
+@pytest.mark.parametrize("x,t", [
+    (np.array([0.01, 0.1, 0.01, 0.1, 13.45]), 0.7),
+    (np.array([-0.03, -0.2, -0.02, 0.3, 10.0]), 2.1),
+    (np.array([0.0, 0.0, 0.0, 0.0, 1.345]), 0.0),
+])
+def test_measurement_jacobian_matches_finite_differences(x, t):
+    landmarks = TABLE2[4:, 1:]
+    h, H = landmark_measurement(x, t, landmarks, CAMERA)
+    eps = 1e-6
+    H_fd = np.column_stack([
+        (landmark_measurement(x + eps * e, t, landmarks, CAMERA)[0] - landmark_measurement(x - eps * e, t, landmarks, CAMERA)[0]) / (2 * eps)
+        for e in np.eye(5)
+    ])
+    np.testing.assert_allclose(H, H_fd, rtol=1e-6, atol=1e-9)
+    # and h itself is the camera model of eq (28)
+    X, Y, _ = project_landmarks(landmarks, x[0], x[2], x[4] * t, CAMERA.geometry, 2.0)
+    np.testing.assert_allclose(h[0::2], X[0], rtol=1e-13)
+    np.testing.assert_allclose(h[1::2], Y[0], rtol=1e-13)
+
+
+def test_batched_propagation_equals_step_by_step():
+    A, B = HalfCarModel(VehicleParameters()).body_matrices
+    plant = LinearPlant(A, B, np.diag([0, 0.01, 0, 0.05, 1e-6]))
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(50, 4)) * [0.01, 0.3, 0.01, 0.3]
+    u_prev = rng.normal(size=4) * 0.01
+    x0, P0 = rng.normal(size=5), np.diag([1e-4, 1e-2, 1e-4, 1e-2, 1.0])
+    x_b, P_b = plant.propagate(x0, P0, u_prev, u, 1e-3)
+    Phi, G0, G1, Qd = plant.step(1e-3)
+    x, P, prev = x0, P0, u_prev
+    for uj in u:
+        x = Phi @ x + G0 @ prev + G1 @ uj
+        P = Phi @ P @ Phi.T + Qd
+        prev = uj
+    np.testing.assert_allclose(x_b, x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(P_b, P, rtol=1e-12, atol=1e-18)
+
+
+def test_kinematic_plant_is_constant_velocity_in_closed_form():
+    q = np.array([0.0, 0.2, 0.0, 1.0, 0.0])
+    plant = LinearPlant(kinematic_matrix(), np.zeros((5, 4)), np.diag(q))
+    dt = 0.05
+    Phi, _, _, Qd = plant.step(dt)
+    expected_Phi = np.eye(5)
+    expected_Phi[0, 1] = expected_Phi[2, 3] = dt
+    np.testing.assert_allclose(Phi, expected_Phi, atol=1e-15)
+    # white-acceleration noise: [[dt³/3, dt²/2], [dt²/2, dt]] q
+    for i, qi in ((0, q[1]), (2, q[3])):
+        block = Qd[i : i + 2, i : i + 2]
+        np.testing.assert_allclose(block, qi * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), rtol=1e-12)
+
+
+def test_van_loan_noise_is_integral():
+    A, _ = HalfCarModel(VehicleParameters()).body_matrices
+    Qc = np.diag([0, 0.01, 0, 0.05, 1e-6])
+    from scipy.integrate import quad_vec
+    from scipy.linalg import expm
+
+    ref, _ = quad_vec(lambda s: expm(A * s) @ Qc @ expm(A * s).T, 0, 0.05, epsabs=1e-14)
+    np.testing.assert_allclose(van_loan_noise(A, Qc, 0.05), ref, rtol=1e-8, atol=1e-14)
+
+
+def _setup():
+    cfg = FilterConfig(initial_state=(0.01, 0.1, 0.01, 0.1, 10.0), initial_sigma=(0.02, 0.2, 0.02, 0.2, 5.0),
+                       process_noise=(0.0, 0.01, 0.0, 0.05, 1e-6), max_iterations=1)
+    landmarks = LandmarkMap(ids=(5, 6, 7, 8), positions=TABLE2[4:, 1:].copy())
+    rng = np.random.default_rng(3)
+    frames = []
+    for i in range(1, 6):
+        t = 0.05 * i
+        x_true = np.array([0.005 * np.sin(3 * t), 0.0, 0.004 * np.cos(5 * t), 0.0, 13.45])
+        h, _ = landmark_measurement(x_true, t, landmarks.positions, CAMERA)
+        frames.append(Observation(t=t, ids=np.array(landmarks.ids), xy=(h + 1e-3 * rng.normal(size=h.size)).reshape(-1, 2)))
+    wheel_t = np.arange(0.0, 0.2501, 0.001)
+    x_w = np.column_stack([0.01 * np.sin(50 * wheel_t), 0.5 * np.cos(50 * wheel_t), 0.01 * np.sin(40 * wheel_t), 0.4 * np.cos(40 * wheel_t)])
+    return cfg, landmarks, frames, wheel_t, x_w
+
+
+def test_single_iteration_equals_filterpy_ekf():
+    cfg, landmarks, frames, wheel_t, x_w = _setup()
+    ours = KineticIEKF(cfg)
+    ours.start(landmarks, CAMERA, 0.0)
+
+    ekf = ExtendedKalmanFilter(dim_x=5, dim_z=8)
+    ekf.x = np.array(cfg.initial_state, dtype=float)
+    ekf.P = np.diag(np.square(cfg.initial_sigma))
+    Phi, G0, G1, Qd = ours.plant.step(1e-3)
+    ekf.F, ekf.Q, ekf.B = Phi, Qd, np.hstack((G0, G1))
+    px = CAMERA.geometry.pixel_pitch[0]
+    R = np.eye(8) * (cfg.pixel_sigma * px) ** 2
+
+    k = 0
+    for frame in frames:
+        sel = (wheel_t <= frame.t + 1e-12) & (wheel_t > (frame.t - 0.05) + 1e-12 if k else wheel_t <= frame.t + 1e-12)
+        idx = np.flatnonzero(sel)
+        ours.propagate(wheel_t[idx], x_w[idx])
+        for j in idx:
+            if j == 0:
+                continue
+            ekf.predict(u=np.concatenate((x_w[j - 1], x_w[j])))
+        report = ours.update(frame)
+        z = frame.xy.reshape(-1)
+        ekf.update(z, HJacobian=lambda x: landmark_measurement(x, frame.t, landmarks.positions, CAMERA)[1],
+                   Hx=lambda x: landmark_measurement(x, frame.t, landmarks.positions, CAMERA)[0], R=R)
+        np.testing.assert_allclose(report.x, ekf.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(report.P, ekf.P, rtol=0, atol=1e-9)
+        assert report.iterations == 1
+        k += 1
+
+
+def test_iterations_converge_to_the_map_estimate():
+    """The iterated update minimises the MAP cost: its gradient vanishes at the result."""
+    cfg, landmarks, frames, _, _ = _setup()
+    frame = frames[-1]
+    x_prior = np.array([0.02, 0.0, -0.01, 0.0, 11.0])
+    P_prior = np.diag([0.02, 0.2, 0.02, 0.2, 3.0]) ** 2
+    R = np.eye(8) * (0.58e-3) ** 2
+    h_fn = lambda x: landmark_measurement(x, frame.t, landmarks.positions, CAMERA)  # noqa: E731
+    x, _, iterations, _, _ = iterated_update(x_prior, P_prior, frame.xy.reshape(-1), R, h_fn, 50, 1e-10)
+    h, H = h_fn(x)
+    gradient = np.linalg.solve(P_prior, x - x_prior) - H.T @ np.linalg.solve(R, frame.xy.reshape(-1) - h)
+    assert 1 < iterations < 50
+    assert np.linalg.norm(gradient) < 1e-6 * np.linalg.norm(np.linalg.solve(P_prior, x - x_prior))

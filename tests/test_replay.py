@@ -1,0 +1,254 @@
+"""The replay engine end to end: convergence, comparisons, determinism, ordering, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from mcap.records import Message
+
+from estimator.config import load_settings, settings_path_for
+from estimator.registry import DEFAULT_ESTIMATORS, make_estimator
+from logformat import messages as pb
+from logformat import topics as T
+from recorder.recorder import record
+from recorder.scenario import load_scenario
+from replay.engine import replay_log
+from replay.results import comparison_table, digest, results_frame
+from ridelog.errors import LogError
+from tests.logtools import read_records, rewrite
+
+ROOT = Path(__file__).resolve().parents[1]
+BODY = ("x_c", "x_c_dot", "theta", "theta_dot")
+
+
+def run(log: Path, names=DEFAULT_ESTIMATORS, settings=None, scenario=None):
+    settings = settings or load_settings(settings_path_for(scenario or _scenario(log)))
+    estimators = [make_estimator(n, settings) for n in names]
+    outcome = replay_log(log, estimators, settings, progress=False)
+    return results_frame(outcome.rows), outcome
+
+
+def _scenario(log: Path) -> str:
+    from replay.logfile import read_summary
+
+    return read_summary(log).metadata[T.RUN_METADATA]["scenario"]
+
+
+def steady_rmse(df: pd.DataFrame, name: str) -> dict[str, float]:
+    part = df[(df["estimator"] == name) & (df["t"] >= df["t"].max() / 2)]
+    return {s: float(np.sqrt(np.mean(part[f"err_{s}"] ** 2))) for s in (*BODY, "v")}
+
+
+@pytest.fixture(scope="module")
+def eval_logs(tmp_path_factory):
+    """Evaluation logs: seeds other than the tuning seeds (1001-1006)."""
+    d = tmp_path_factory.mktemp("eval")
+    logs = {}
+    for name in ("bump", "rough-road"):
+        logs[name] = [record(load_scenario(name, seed=s), d / f"{name}-{s}.mcap", progress=False).path for s in (11, 12, 13)]
+    return logs
+
+
+@pytest.mark.parametrize("scenario", ["bump", "rough-road"])
+def test_kinetic_filter_converges_within_its_own_two_sigma(scenario, eval_logs):
+    for log in eval_logs[scenario]:
+        df, _ = run(log, ("kinetic",))
+        late = df[df["t"] >= 0.5]
+        for s in (*BODY, "v"):
+            inside = np.mean(np.abs(late[f"err_{s}"]) <= 2 * late[f"sd_{s}"])
+            assert inside >= 0.8, f"{log.name} {s}: only {inside:.0%} of frames inside 2σ"
+        assert not df["diverged"].any()
+        assert (df["iterations"] >= 1).all() and (df["landmarks"] == 4).all()
+
+
+def test_rough_road_kinetic_beats_kinematic_and_direct(eval_logs):
+    for log in eval_logs["rough-road"]:
+        df, _ = run(log)
+        kinetic, kinematic, direct = (steady_rmse(df, n) for n in DEFAULT_ESTIMATORS)
+        for s in ("x_c_dot", "theta_dot"):
+            assert kinetic[s] < kinematic[s], (log.name, s, kinetic[s], kinematic[s])
+        for s in (*BODY, "v"):
+            assert kinetic[s] < direct[s], (log.name, s, kinetic[s], direct[s])
+
+
+def test_rough_road_with_accelerometer_wheel_motion(eval_logs):
+    """x_w integrated from the accelerometers (drift-free integrator) still beats the kinematic model."""
+    settings = load_settings(ROOT / "data/estimators/accelerometer.toml")
+    assert settings.wheel_motion.source == "accelerometer"
+    for log in eval_logs["rough-road"]:
+        df, outcome = run(log, ("kinetic", "kinematic"), settings)
+        kinetic, kinematic = steady_rmse(df, "kinetic"), steady_rmse(df, "kinematic")
+        for s in ("x_c_dot", "theta_dot"):
+            assert kinetic[s] < kinematic[s], (log.name, s, kinetic[s], kinematic[s])
+        assert outcome.counts[T.WHEEL_FRONT_ACCEL.topic] == 2500
+
+
+def test_results_table_columns_and_truth(rough_log):
+    df, _ = run(rough_log)
+    assert set(df["estimator"]) == set(DEFAULT_ESTIMATORS)
+    assert len(df) == 3 * 50
+    for col in ("t", "x_c", "sd_v", "nis", "iterations", "true_theta", "err_theta_dot", "diverged", "rejected"):
+        assert col in df
+    np.testing.assert_allclose(df["err_x_c"], df["x_c"] - df["true_x_c"])
+    assert df.loc[df["estimator"] == "direct", "nis"].isna().all()
+    table = comparison_table(df)
+    assert ("kinetic", "steady") in table.index and ("rmse", "theta_dot") in table.columns
+
+
+def test_replay_is_deterministic(rough_log):
+    a, _ = run(rough_log)
+    b, _ = run(rough_log)
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert digest(a) == digest(b)
+
+
+def test_order_of_channels_and_chunks_does_not_matter(rough_log, tmp_path):
+    """Equal timestamps in any channel order, messages shuffled within overlapping chunks: the
+    engine still sees log-time order and gives bit-identical results."""
+    rng = random.Random(4)
+
+    def shuffle(msgs):
+        msgs = list(msgs)
+        # reverse channel order at equal timestamps (camera before wheel samples, truth last)
+        msgs.sort(key=lambda m: (m.log_time, -m.channel_id))
+        # then shuffle within windows of 300 messages: chunks of 250 overlap in time
+        out = []
+        for i in range(0, len(msgs), 300):
+            window = msgs[i : i + 300]
+            rng.shuffle(window)
+            out.extend(window)
+        return out
+
+    shuffled = rewrite(rough_log, tmp_path / "shuffled.mcap", messages=shuffle, flush_every=250)
+    a, _ = run(rough_log)
+    b, _ = run(shuffled, scenario="rough-road")
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_truncated_log_replays_what_is_readable(rough_log, tmp_path):
+    data = rough_log.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    df, outcome = run(cut, scenario="rough-road")
+    assert not outcome.status.complete and "cut short" in outcome.status.problem
+    assert 0 < df["t"].max() < 2.45
+    assert outcome.lost_seconds > 0.4
+    res = _cli("replay", str(cut), "-o", str(tmp_path / "r.csv"), "--no-progress")
+    assert res.returncode == 0 and "warning" in res.stderr and "lost" in res.stderr
+    res = _cli("replay", str(cut), "-o", str(tmp_path / "r2.csv"), "--strict")
+    assert res.returncode == 2 and "incomplete" in res.stderr
+
+
+def test_corrupt_chunk_names_file_and_offset(rough_log, tmp_path):
+    data = bytearray(rough_log.read_bytes())
+    from mcap.reader import make_reader
+
+    with open(rough_log, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[1]
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF  # inside the compressed records
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(LogError, match=r"bad.mcap: corrupt (chunk|data) at byte \d+"):
+        run(bad, scenario="rough-road")
+    res = _cli("replay", str(bad))
+    assert res.returncode == 2 and "Traceback" not in res.stderr and "corrupt" in res.stderr
+
+
+def test_missing_channel_is_named(tmp_path):
+    log = record(load_scenario("rough-road", ["wheel_state.enabled=false"], duration=0.5), tmp_path / "nows.mcap", progress=False).path
+    settings = load_settings(settings_path_for("rough-road"))
+    assert settings.wheel_motion.source == "wheel-state"
+    with pytest.raises(LogError, match=r"missing channel /wheel/state"):
+        run(log, settings=settings)
+    no_cam = rewrite(log, tmp_path / "nocam.mcap", drop_topics=(T.CAMERA_LANDMARKS.topic,))
+    with pytest.raises(LogError, match=r"missing channel /camera/landmarks"):
+        run(no_cam, settings=dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source="accelerometer")))
+
+
+def test_unknown_schema_is_named(rough_log, tmp_path):
+    renamed = rewrite(rough_log, tmp_path / "renamed.mcap", schema_name=lambda n: "acme.Frame" if n == "ridelog.LandmarkFrame" else n)
+    with pytest.raises(LogError, match=r"/camera/landmarks has schema 'acme.Frame'"):
+        run(renamed, scenario="rough-road")
+
+
+def test_nan_measurements_are_rejected_and_counted(rough_log, tmp_path):
+    schemas, channels, _, _, _ = read_records(rough_log)
+    topic_of = {cid: c.topic for cid, c in channels.items()}
+    nan = struct.pack("<d", float("nan"))
+
+    def poison(msgs):
+        out = []
+        for m in msgs:
+            topic = topic_of[m.channel_id]
+            data = m.data
+            if topic == T.WHEEL_STATE.topic and m.sequence % 100 == 7:
+                data = pb.WheelState(x1=float("nan"), x1_dot=0.1, x2=0.0, x2_dot=float("inf")).SerializeToString()
+            elif topic == T.CAMERA_LANDMARKS.topic and m.sequence in (10, 20):
+                frame = pb.LandmarkFrame.FromString(data)
+                frame.observations[0].x = float("nan")
+                data = frame.SerializeToString()
+            elif topic == T.WHEEL_FRONT_ACCEL.topic and m.sequence == 5:
+                data = b"\x09" + nan
+            out.append(Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time, publish_time=m.publish_time, data=data))
+        return out
+
+    poisoned = rewrite(rough_log, tmp_path / "nan.mcap", messages=poison)
+    df, outcome = run(poisoned, scenario="rough-road")
+    assert outcome.wheel_rejected == 25  # 2500 wheel-state samples, every 100th
+    kinetic = df[df["estimator"] == "kinetic"]
+    assert kinetic["rejected"].sum() == 2 and kinetic["landmarks"].min() == 3
+    assert np.isfinite(kinetic[["x_c", "theta", "v"]].to_numpy()).all() and not kinetic["diverged"].any()
+    settings = load_settings(ROOT / "data/estimators/accelerometer.toml")
+    _, outcome = run(poisoned, ("kinetic",), settings)
+    assert outcome.wheel_rejected == 1
+
+
+def test_diverging_filter_is_flagged_not_a_crash(rough_log, tmp_path):
+    """Frames shifted by 50 pixels from frame 20 on: NIS explodes, the filter is flagged."""
+    schemas, channels, _, _, _ = read_records(rough_log)
+    topic_of = {cid: c.topic for cid, c in channels.items()}
+
+    def shift(msgs):
+        out = []
+        for m in msgs:
+            data = m.data
+            if topic_of[m.channel_id] == T.CAMERA_LANDMARKS.topic and m.sequence >= 20:
+                frame = pb.LandmarkFrame.FromString(data)
+                for o in frame.observations:
+                    o.x += 0.05
+                data = frame.SerializeToString()
+            out.append(Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time, publish_time=m.publish_time, data=data))
+        return out
+
+    shifted = rewrite(rough_log, tmp_path / "shifted.mcap", messages=shift)
+    df, _ = run(shifted, ("kinetic",), scenario="rough-road")
+    assert not df.loc[df["t"] < 0.95, "diverged"].any()
+    assert df.loc[df["t"] > 1.2, "diverged"].all()
+    res = _cli("replay", str(shifted), "--estimator", "kinetic", "-o", str(tmp_path / "s.csv"))
+    assert res.returncode == 0 and "diverged: kinetic" in res.stdout
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "ridelog.cli", *args], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_cli_replay_prints_table_and_writes_results(rough_log, tmp_path):
+    out = tmp_path / "res.parquet"
+    res = _cli("replay", str(rough_log), "-o", str(out), "--no-progress")
+    assert res.returncode == 0, res.stderr
+    for text in ("kinetic", "kinematic", "direct", "steady", "rmse x_c_dot", "results digest"):
+        assert text in res.stdout
+    df = pd.read_parquet(out)
+    assert len(df) == 150
+    first = res.stdout.split("results digest ")[1].strip()
+    again = _cli("replay", str(rough_log), "-o", str(tmp_path / "res2.csv"), "--no-progress")
+    assert again.stdout.split("results digest ")[1].strip() == first
+    assert _cli("replay", str(rough_log), "--estimator", "nope").returncode == 2
