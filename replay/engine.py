@@ -9,8 +9,10 @@ row per estimator is kept, with the truth at the frame time where the log has it
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from google.protobuf.message import DecodeError
@@ -26,6 +28,41 @@ from replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
 from ridelog.errors import LogError
 from vehicle.camera import CameraGeometry
 from vehicle.halfcar import BODY_STATE
+
+
+class _SampleBuffer:
+    """Time-stamped samples waiting for the next frame."""
+
+    def __init__(self) -> None:
+        self.times: list[int] = []
+        self.values: list = []
+
+    def add(self, t_ns: int, value) -> None:
+        self.times.append(t_ns)
+        self.values.append(value)
+
+    def take_until(self, t_ns: int) -> tuple[np.ndarray, list]:
+        """Remove and return the samples at or before t_ns (times in ns)."""
+        n = bisect_right(self.times, t_ns)
+        times, values = np.array(self.times[:n], dtype=np.int64), self.values[:n]
+        del self.times[:n], self.values[:n]
+        return times, values
+
+
+class ReplaySink(Protocol):
+    """Something that watches a replay as it happens (the Rerun recording, for one)."""
+
+    #: Keep every n-th truth and road sample for the sink (0: none).
+    truth_decimation: int
+
+    def begin(self, summary: LogSummary, landmarks: LandmarkMap, camera: CameraModel, estimators: list[Estimator]) -> None: ...
+
+    def samples(self, accel_t: np.ndarray, accel: np.ndarray, wheel_t: np.ndarray, x_w: np.ndarray,
+                truth_t: np.ndarray, truth: np.ndarray, road_t: np.ndarray, road: np.ndarray) -> None:
+        """Samples up to the next frame (times in s): measured accelerations (n, 2), the wheel motion
+        x_w (m, 4), decimated truth (TruthState fields, × 14) and road (RoadInput fields, × 3)."""
+
+    def frame(self, frame: Observation, truth: np.ndarray | None, reports: list[tuple[str, FrameReport]]) -> None: ...
 
 
 @dataclass
@@ -75,39 +112,44 @@ def check_channels(summary: LogSummary, specs: list[T.ChannelSpec]) -> None:
 
 
 class _Engine:
-    def __init__(self, path: Path, estimators: list[Estimator], settings: EstimatorSettings) -> None:
+    def __init__(
+        self, path: Path, estimators: list[Estimator], settings: EstimatorSettings, sinks: tuple[ReplaySink, ...] = ()
+    ) -> None:
         self.path = path
         self.estimators = estimators
         self.settings = settings
+        self.sinks = sinks
         self.wheel_source = settings.wheel_motion.source
+        self.want_accel = self.wheel_source == "accelerometer" or bool(sinks)
+        self.truth_every = max((s.truth_decimation for s in sinks), default=0)
         self.landmarks: LandmarkMap | None = None
         self.camera: CameraModel | None = None
         self.started = False
         self.pending: list[Observation] = []
-        self.wheel_t: list[int] = []  # ns
-        self.front: list[float] = []
-        self.rear_t: list[int] = []
-        self.rear: list[float] = []
-        self.states: list[tuple] = []
+        self.front, self.rear, self.states = _SampleBuffer(), _SampleBuffer(), _SampleBuffer()
+        self.truth_samples, self.road_samples = _SampleBuffer(), _SampleBuffer()
         self.truth: tuple[int, bytes] | None = None
         self.rows: list[dict] = []
         self.counts: dict[str, int] = {}
         self.map_rejected = 0
         self.motion = None
-        self.last_wheel_ns: int | None = None
 
     # -- per message ---------------------------------------------------------------------------
     def handle(self, topic: str, m) -> None:
-        self.counts[topic] = self.counts.get(topic, 0) + 1
-        accel = self.wheel_source == "accelerometer"
-        if topic == T.WHEEL_FRONT_ACCEL.topic and accel:
-            self.wheel_t.append(m.log_time)
-            self.front.append(self._decode(pb.WheelAcceleration, m, topic).acceleration)
-        elif topic == T.WHEEL_REAR_ACCEL.topic and accel:
-            self.rear_t.append(m.log_time)
-            self.rear.append(self._decode(pb.WheelAcceleration, m, topic).acceleration)
+        n = self.counts[topic] = self.counts.get(topic, 0) + 1
+        if topic == T.WHEEL_FRONT_ACCEL.topic:
+            if self.want_accel:
+                self.front.add(m.log_time, self._decode(pb.WheelAcceleration, m, topic).acceleration)
+        elif topic == T.WHEEL_REAR_ACCEL.topic:
+            if self.want_accel:
+                self.rear.add(m.log_time, self._decode(pb.WheelAcceleration, m, topic).acceleration)
         elif topic == T.TRUTH_STATE.topic:
             self.truth = (m.log_time, m.data)
+            if self.truth_every and (n - 1) % self.truth_every == 0:
+                self.truth_samples.add(m.log_time, _fields(self._decode(pb.TruthState, m, topic)))
+        elif topic == T.TRUTH_ROAD.topic:
+            if self.truth_every and (n - 1) % self.truth_every == 0:
+                self.road_samples.add(m.log_time, _fields(self._decode(pb.RoadInput, m, topic)))
         elif topic == T.CAMERA_LANDMARKS.topic:
             frame = self._decode(pb.LandmarkFrame, m, topic)
             obs = frame.observations
@@ -118,10 +160,10 @@ class _Engine:
                     xy=np.array([(o.x, o.y) for o in obs], dtype=float).reshape(-1, 2),
                 )
             )
-        elif topic == T.WHEEL_STATE.topic and not accel:
-            s = self._decode(pb.WheelState, m, topic)
-            self.wheel_t.append(m.log_time)
-            self.states.append((s.x1, s.x1_dot, s.x2, s.x2_dot))
+        elif topic == T.WHEEL_STATE.topic:
+            if self.wheel_source == "wheel-state":
+                s = self._decode(pb.WheelState, m, topic)
+                self.states.add(m.log_time, (s.x1, s.x1_dot, s.x2, s.x2_dot))
         elif topic == T.CAMERA_INFO.topic:
             self.camera = self._camera(self._decode(pb.CameraInfo, m, topic))
         elif topic == T.MAP_LANDMARKS.topic:
@@ -170,6 +212,8 @@ class _Engine:
             self.motion = WheelStateMotion()
         for e in self.estimators:
             e.start(self.landmarks, self.camera, t0)
+        for sink in self.sinks:
+            sink.begin(self.summary, self.landmarks, self.camera, self.estimators)
         self.started = True
 
     def _wheel_dt(self) -> float:
@@ -179,42 +223,43 @@ class _Engine:
         rate = float(ch.metadata.get("rate_hz", "0") or 0) if ch else 0.0
         return 1.0 / rate if rate > 0 else 1e-3
 
-    def _wheel_motion_until(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        """x_w for the buffered wheel samples at or before t_ns (consumed from the buffers)."""
-        n = 0
-        while n < len(self.wheel_t) and self.wheel_t[n] <= t_ns:
-            n += 1
-        times = np.array(self.wheel_t[:n], dtype=np.int64)
+    def _wheel_motion_until(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(times [s], x_w (n, 4), accelerometer times [s], accelerations (k, 2)) up to t_ns."""
+        front_t, front = self.front.take_until(t_ns)
+        rear_t, rear = self.rear.take_until(t_ns)
+        front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
+        if rear_t.size and not np.array_equal(rear_t, front_t):
+            rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
+        elif not rear_t.size:
+            rear = np.zeros(front_t.size)
+        accel = np.column_stack((front, rear))
         if self.wheel_source == "accelerometer":
-            m = 0
-            while m < len(self.rear_t) and self.rear_t[m] <= t_ns:
-                m += 1
-            front = np.array(self.front[:n])
-            rear_t, rear = np.array(self.rear_t[:m], dtype=np.int64), np.array(self.rear[:m])
-            if m == n and np.array_equal(rear_t, times):
-                rear_on_grid = rear
-            elif m > 0:
-                rear_on_grid = np.interp(times, rear_t, rear)
-            else:
-                rear_on_grid = np.zeros(n)
-            x_w = self.motion.process(front, rear_on_grid) if n else np.empty((0, 4))
-            del self.rear_t[:m], self.rear[:m]
-            del self.front[:n]
+            times = front_t
+            x_w = self.motion.process(front, rear) if times.size else np.empty((0, 4))
         else:
-            x_w = self.motion.process(np.array(self.states[:n])) if n else np.empty((0, 4))
-            del self.states[:n]
-        del self.wheel_t[:n]
-        return times / 1e9, x_w
+            times, states = self.states.take_until(t_ns)
+            x_w = self.motion.process(np.array(states)) if times.size else np.empty((0, 4))
+        return times / 1e9, x_w, front_t / 1e9, accel
 
     def _process(self, frame: Observation) -> None:
         t_ns = round(frame.t * 1e9)
         if not self.started:
             self._start(0.0)
-        times, x_w = self._wheel_motion_until(t_ns)
+        times, x_w, accel_t, accel = self._wheel_motion_until(t_ns)
         truth = self._truth_at(t_ns)
+        reports = []
         for e in self.estimators:
             e.propagate(times, x_w)
-            self.rows.append(self._row(e, e.update(frame), frame, truth))
+            report = e.update(frame)
+            reports.append((e.name, report))
+            self.rows.append(self._row(e, report, frame, truth))
+        if self.sinks:
+            truth_t, truth_rows = self.truth_samples.take_until(t_ns)
+            road_t, road_rows = self.road_samples.take_until(t_ns)
+            for sink in self.sinks:
+                sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, np.array(truth_rows).reshape(-1, 14),
+                             road_t / 1e9, np.array(road_rows).reshape(-1, 3))
+                sink.frame(frame, None if truth is None else np.array(_fields(truth)), reports)
 
     def _truth_at(self, t_ns: int):
         if self.truth is None or self.truth[0] > t_ns:
@@ -268,10 +313,16 @@ class _Engine:
         )
 
 
+def _fields(msg) -> tuple[float, ...]:
+    """A flat message's fields in field-number order."""
+    return tuple(getattr(msg, f.name) for f in msg.DESCRIPTOR.fields)
+
+
 def replay_log(
-    path: str | Path, estimators: list[Estimator], settings: EstimatorSettings, progress: bool | None = None
+    path: str | Path, estimators: list[Estimator], settings: EstimatorSettings, progress: bool | None = None,
+    sinks: tuple[ReplaySink, ...] = (),
 ) -> ReplayOutcome:
-    """Replay one log through the estimators, in one pass."""
+    """Replay one log through the estimators, in one pass; sinks watch it happen."""
     summary = read_summary(path)
     check_channels(summary, required_topics(estimators, settings))
-    return _Engine(Path(path), estimators, settings).run(summary, progress)
+    return _Engine(Path(path), estimators, settings, tuple(sinks)).run(summary, progress)
