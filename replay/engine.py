@@ -261,6 +261,18 @@ class _Engine:
                              road_t / 1e9, np.array(road_rows).reshape(-1, 3))
                 sink.frame(frame, None if truth is None else np.array(_fields(truth)), reports)
 
+    def _drain_sinks(self) -> None:
+        """Give the sinks the samples after the last frame (the estimators have no use for them)."""
+        if not (self.sinks and self.started):
+            return
+        end = 2**63 - 1
+        times, x_w, accel_t, accel = self._wheel_motion_until(end)
+        truth_t, truth_rows = self.truth_samples.take_until(end)
+        road_t, road_rows = self.road_samples.take_until(end)
+        for sink in self.sinks:
+            sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, np.array(truth_rows).reshape(-1, 14),
+                         road_t / 1e9, np.array(road_rows).reshape(-1, 3))
+
     def _truth_at(self, t_ns: int):
         if self.truth is None or self.truth[0] > t_ns:
             return None
@@ -307,6 +319,7 @@ class _Engine:
                     bar.update(round(m.log_time / 1e9 - shown, 3))
                     shown = m.log_time / 1e9
             self.flush_frames_before(None)
+            self._drain_sinks()
         return ReplayOutcome(
             rows=self.rows, summary=summary, status=status, counts=self.counts,
             wheel_rejected=self.motion.rejected if self.motion else 0, map_rejected=self.map_rejected,

@@ -57,7 +57,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         )
     names = args.estimator or list(DEFAULT_ESTIMATORS)
     estimators = [make_estimator(n, settings) for n in dict.fromkeys(names)]
-    outcome = replay_log(log, estimators, settings, progress=False if args.no_progress else None)
+    viewer = _open_viewer(args, log, settings_path)
+    sinks = (viewer[1],) if viewer else ()
+    outcome = replay_log(log, estimators, settings, progress=False if args.no_progress else None, sinks=sinks)
     if not outcome.status.complete:
         print(
             f"ridelog: warning: {log}: {outcome.status.problem}; replayed {outcome.status.last_ns / 1e9:.3f} s"
@@ -80,7 +82,59 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         print(f"rejected: {outcome.wheel_rejected} wheel samples, {rejected} landmark observations, "
               f"{outcome.map_rejected} map landmarks (non-finite or unknown)")
     print(f"wrote {out} ({len(df)} rows); results digest {digest(df)}")
+    if viewer:
+        _close_viewer(args, viewer, comparison_table(df))
     return 0
+
+
+def _open_viewer(args: argparse.Namespace, log: Path, settings_path: Path):
+    """(stream, sink, partial .rrd path) when a Rerun output is asked for, else None."""
+    if not (args.rrd or args.spawn or args.connect):
+        return None
+    from viewer.recording import RerunRecording, open_stream
+
+    partial = None
+    if args.rrd:
+        rrd = Path(args.rrd)
+        if rrd.suffix != ".rrd":
+            raise RidelogError(f"{rrd}: a Rerun recording must end in .rrd")
+        partial = rrd.with_name(rrd.name + ".part")
+        try:
+            rrd.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RidelogError(f"{rrd}: cannot write: {exc.strerror or exc}") from None
+    stream = open_stream(f"ridelog-{log.stem}", rrd=partial, spawn=args.spawn, connect=args.connect)
+    try:
+        settings_text = settings_path.read_text(encoding="utf-8")
+    except OSError:
+        settings_text = ""
+    return stream, RerunRecording(stream, settings_text=settings_text), partial
+
+
+def _close_viewer(args: argparse.Namespace, viewer, table) -> None:
+    from viewer.recording import comparison_markdown
+
+    stream, sink, partial = viewer
+    sink.finish(comparison_markdown(table))
+    stream.flush()
+    stream.disconnect()
+    if partial is not None:
+        partial.replace(args.rrd)
+        print(f"wrote {args.rrd} (open it with: ridelog view {args.rrd})")
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    import subprocess
+
+    path = Path(args.rrd)
+    if not path.is_file():
+        raise RidelogError(f"{path}: no such file")
+    if path.suffix not in (".rrd", ".mcap"):
+        raise RidelogError(f"{path}: expected a Rerun .rrd recording (or an .mcap log)")
+    try:
+        return subprocess.call([sys.executable, "-m", "rerun", str(path)])
+    except OSError as exc:
+        raise RidelogError(f"cannot start the Rerun viewer: {exc}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,7 +163,14 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("-o", "--output", help="results file, .parquet or .csv (default: LOG.results.parquet)")
     rep.add_argument("--strict", action="store_true", help="fail on a truncated log instead of replaying what is readable")
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rep.add_argument("--rrd", metavar="OUT.rrd", help="save a Rerun recording of the replay")
+    rep.add_argument("--spawn", action="store_true", help="open a Rerun viewer and stream to it live")
+    rep.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     rep.set_defaults(func=_cmd_replay)
+
+    view = sub.add_parser("view", help="open a saved Rerun recording (.rrd) in the viewer")
+    view.add_argument("rrd", help="a .rrd file written by `ridelog replay --rrd`")
+    view.set_defaults(func=_cmd_view)
 
     info = sub.add_parser("info", help="describe a log (topics, counts, rates, scenario, modes) or a scenario")
     info.add_argument("target", help="an .mcap log, or a scenario name / .toml")

@@ -1,0 +1,56 @@
+"""The default layout: a user opens the recording and sees truth against estimates at once."""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+from vehicle.halfcar import BODY_STATE
+from viewer.style import STATE_LABELS
+
+
+def build_blueprint(estimators: list[str], camera_estimators: list[str], image_size: tuple[int, int]) -> rrb.Blueprint:
+    """Left: the five states, truth and estimates with ±2σ bands. Middle: errors against their own
+    ±2σ, NIS against its 95 % χ² band, iterations. Right: the 3-D scene, the camera's image plane,
+    wheel inputs, and the scenario and comparison documents."""
+    legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop)
+    state_views = [
+        rrb.TimeSeriesView(
+            name=STATE_LABELS[s],
+            contents=[f"/truth/{s}"] + [f"/estimate/{e}/{s}/**" for e in estimators],
+            plot_legend=legend,
+        )
+        for s in BODY_STATE
+    ]
+    error_views = [
+        rrb.TimeSeriesView(name=f"error {s}", contents=[f"/error/{e}/{s}/**" for e in estimators], plot_legend=legend)
+        for s in BODY_STATE
+    ]
+    nis = rrb.TimeSeriesView(name="NIS vs 95 % χ² band", contents=[f"/nis/{e}/**" for e in camera_estimators], plot_legend=legend)
+    iterations = rrb.TimeSeriesView(name="IEKF iterations", contents=[f"/iterations/{e}" for e in camera_estimators], plot_legend=legend)
+    wheels = rrb.TimeSeriesView(name="wheel accelerations [m/s²]", contents=["/wheel/**"], plot_legend=legend)
+    road = rrb.TimeSeriesView(name="road inputs [m]", contents=["/road/**"], plot_legend=legend)
+    columns, rows = image_size
+    image = rrb.Spatial2DView(
+        name="camera image plane", origin="/camera/image",
+        visual_bounds=rrb.VisualBounds2D(x_range=[0, columns], y_range=[0, rows]),
+    )
+    # paper axes: X up, Y right, Z forward; look from behind, left and above at the road ahead
+    scene = rrb.Spatial3DView(
+        name="vehicle, road, landmarks", origin="/world",
+        eye_controls=rrb.EyeControls3D(position=[6.0, -16.0, -9.0], look_target=[-4.0, 0.0, 12.0], eye_up=[1.0, 0.0, 0.0]),
+    )
+    docs = rrb.Tabs(
+        rrb.TextDocumentView(name="comparison", origin="/comparison"),
+        rrb.TextDocumentView(name="scenario", origin="/scenario"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(*state_views, name="states"),
+            rrb.Vertical(rrb.Tabs(*error_views, name="errors"), nis, iterations, name="errors and consistency"),
+            rrb.Vertical(scene, rrb.Horizontal(image, docs), rrb.Tabs(wheels, road), name="scene"),
+            column_shares=[2, 2, 3],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )
