@@ -59,6 +59,11 @@ class LinearPlant:
             powers.append(Phi @ powers[-1])
         return powers, sums
 
+    def transition(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(Φⁿ, Σ_{i<n} Φⁱ Q_d Φⁱᵀ): the state transition and process noise over n steps of dt."""
+        powers, sums = self._tables(dt, n)
+        return powers[n], sums[n]
+
     def propagate(
         self, x: np.ndarray, P: np.ndarray, u_prev: np.ndarray, u: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray]:

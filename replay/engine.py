@@ -291,9 +291,14 @@ class _Engine:
             wheel_rejected=self.motion.rejected if self.motion else 0,
         )
         if truth is not None:
+            err = np.empty(len(BODY_STATE))
             for i, name in enumerate(BODY_STATE):
                 row[f"true_{name}"] = float(getattr(truth, name))
-                row[f"err_{name}"] = row[name] - row[f"true_{name}"]
+                err[i] = row[f"err_{name}"] = row[name] - row[f"true_{name}"]
+            try:
+                row["nees"] = float(err @ np.linalg.solve(r.P, err))  # normalised estimation error squared
+            except np.linalg.LinAlgError:
+                row["nees"] = float("nan")
         return row
 
     # -- the pass ------------------------------------------------------------------------------

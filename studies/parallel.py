@@ -1,0 +1,59 @@
+"""Run many independent runs: inline, on a local process pool, or on a Dask cluster.
+
+Dask's Client serves as a concurrent.futures executor, so one code path serves every backend;
+results are put back in submission order, so the tables do not depend on the backend or on the
+number of jobs.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+from contextlib import contextmanager
+from typing import Callable, Iterator, Sequence, TypeVar
+
+from tqdm import tqdm
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+class InlineExecutor(cf.Executor):
+    """Runs each task when it is submitted (one job, no processes)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        future: cf.Future = cf.Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller through the future
+            future.set_exception(exc)
+        return future
+
+
+@contextmanager
+def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executor]:
+    """An executor for `jobs` local processes, or for the Dask scheduler at `scheduler`."""
+    if scheduler:
+        from dask.distributed import Client
+
+        with Client(scheduler) as client:
+            yield client.get_executor()
+    elif jobs <= 1:
+        yield InlineExecutor()
+    else:
+        import multiprocessing
+
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            yield pool
+
+
+def map_ordered(
+    fn: Callable[[T], R], items: Sequence[T], pool: cf.Executor, desc: str = "runs", progress: bool | None = None
+) -> list[R]:
+    """fn over items on the pool, with a progress bar; results in the order of items."""
+    futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+    results: list = [None] * len(items)
+    with tqdm(total=len(items), desc=desc, unit="run", disable=None if progress is None else not progress, leave=False) as bar:
+        for future in cf.as_completed(futures):
+            results[futures[future]] = future.result()
+            bar.update(1)
+    return results
