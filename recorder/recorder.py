@@ -54,7 +54,7 @@ class RecordSummary:
 
 
 @dataclass(frozen=True)
-class _Streams:
+class RandomStreams:
     """Independent random streams, one per source, spawned from the scenario's seed, so that
     changing one sensor's settings does not change the random numbers of the others."""
 
@@ -65,7 +65,7 @@ class _Streams:
     survey: np.random.Generator
 
     @classmethod
-    def from_seed(cls, seed: int) -> "_Streams":
+    def from_seed(cls, seed: int) -> "RandomStreams":
         children = np.random.SeedSequence(seed).spawn(5)
         return cls(*(np.random.Generator(np.random.PCG64(c)) for c in children))
 
@@ -99,7 +99,7 @@ class Recorder:
         self.scenario = scenario
         self.out = Path(out)
         self.progress = progress
-        self.streams = _Streams.from_seed(scenario.seed)
+        self.streams = RandomStreams.from_seed(scenario.seed)
         self.summary = RecordSummary(path=self.out)
         self._channel_ids: dict[str, int] = {}
 

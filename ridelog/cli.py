@@ -172,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("rrd", help="a .rrd file written by `ridelog replay --rrd`")
     view.set_defaults(func=_cmd_view)
 
+    from studies.cli import add_parsers as add_study_parsers
+
+    add_study_parsers(sub)
+
     info = sub.add_parser("info", help="describe a log (topics, counts, rates, scenario, modes) or a scenario")
     info.add_argument("target", help="an .mcap log, or a scenario name / .toml")
     info.set_defaults(func=_cmd_info)

@@ -132,8 +132,9 @@ class HalfCarModel:
         side. v is constant (row 5 zero).
         """
         Kd, Ls, _, _ = self.eq17_matrices
-        A = np.zeros((5, 5))
-        B = np.zeros((5, 4))
+        dtype = np.result_type(Kd, Ls)  # complex when differentiated by complex step (studies/sensitivity.py)
+        A = np.zeros((5, 5), dtype=dtype)
+        B = np.zeros((5, 4), dtype=dtype)
         A[0, 1] = 1.0
         A[2, 3] = 1.0
         for row, i in ((1, 2), (3, 3)):  # ẍ_c is coordinate 2, θ̈ is coordinate 3

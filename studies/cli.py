@@ -1,0 +1,141 @@
+"""`ridelog study ...`: the command-line side of the studies."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from ridelog.errors import ConfigError
+
+DEFAULT_CACHE = os.environ.get("RIDELOG_CACHE", str(Path.home() / ".cache" / "ridelog" / "runs"))
+
+
+def add_parsers(sub) -> None:
+    study = sub.add_parser("study", help="Monte Carlo, parameter mismatch and sensitivity studies")
+    kinds = study.add_subparsers(dest="study", required=True)
+
+    def common(p, runs: int) -> None:
+        p.add_argument("scenario", help="built-in scenario name or .toml path")
+        p.add_argument("--runs", type=int, default=runs, help=f"number of runs (default {runs})")
+        p.add_argument("--seed", type=int, default=0, help="root seed the run seeds are spawned from")
+        p.add_argument("--config", help="estimator settings TOML (default: data/estimators/<scenario>.toml)")
+        p.add_argument("--jobs", type=int, default=1, help="local worker processes")
+        p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://host:8786")
+        p.add_argument("--cache", default=DEFAULT_CACHE, help=f"cache of finished runs (default {DEFAULT_CACHE})")
+        p.add_argument("--no-cache", action="store_true", help="do not read or write the run cache")
+        p.add_argument("--report", metavar="DIR", help="write a Markdown report with tables (CSV, Markdown) and figures (PNG)")
+        p.add_argument("--no-progress", action="store_true")
+
+    mc = kinds.add_parser("montecarlo", help="bias and RMSE over time, NEES/NIS, PCRLB over N runs")
+    common(mc, 20)
+    mc.add_argument("--estimator", action="append", metavar="NAME", help="(repeatable; default: all three)")
+    mc.add_argument("--keep-logs", metavar="DIR", help="keep every run's MCAP log in DIR")
+    mc.add_argument("--matched", action="store_true", help="truth drawn from the kinetic filter's own model (efficiency check)")
+    mc.add_argument("--rrd", metavar="OUT.rrd", help="write the curves to a Rerun recording")
+    mc.set_defaults(func=_montecarlo)
+
+    mm = kinds.add_parser("mismatch", help="the paper's Tables 3-5: one filter parameter mismatched at a time")
+    common(mm, 20)
+    mm.add_argument("--param", action="append", metavar="NAME", help="parameter to mismatch (repeatable; default: the paper's set)")
+    mm.add_argument("--scale", type=float, nargs="+", metavar="S", help="scale factors for --param, e.g. 0.5 1.5")
+    mm.set_defaults(func=_mismatch)
+
+    se = kinds.add_parser("sensitivity", help="the sensitivity function S(t) of eqs (37)-(40)")
+    se.add_argument("scenario")
+    se.add_argument("--seed", type=int, help="the scenario's seed (default: the file's)")
+    se.add_argument("--report", metavar="DIR")
+    se.set_defaults(func=_sensitivity)
+
+
+def _settings(args) -> str:
+    from studies.runs import default_settings_path
+
+    if args.config:
+        if not Path(args.config).is_file():
+            raise ConfigError(f"{args.config}: estimator settings file not found")
+        return args.config
+    return default_settings_path(args.scenario)
+
+
+def _check_runs(args) -> None:
+    if args.runs < 1:
+        raise ConfigError(f"--runs must be at least 1 (got {args.runs})")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1 (got {args.jobs})")
+
+
+def _montecarlo(args: argparse.Namespace) -> int:
+    from estimator.registry import DEFAULT_ESTIMATORS, ESTIMATORS
+    from studies.montecarlo import format_summary, run_montecarlo, write_report
+
+    _check_runs(args)
+    names = tuple(dict.fromkeys(args.estimator or DEFAULT_ESTIMATORS))
+    for n in names:
+        if n not in ESTIMATORS:
+            raise ConfigError(f"unknown estimator '{n}' (known: {', '.join(ESTIMATORS)})")
+    result = run_montecarlo(
+        args.scenario, args.runs, names, _settings(args), root_seed=args.seed, jobs=args.jobs,
+        scheduler=args.scheduler, keep_logs=args.keep_logs, cache_dir=None if args.no_cache else args.cache,
+        matched=args.matched, progress=False if args.no_progress else None,
+    )
+    print(format_summary(result))
+    if args.report:
+        print(f"wrote {write_report(result, Path(args.report))}")
+    if args.rrd:
+        from studies.rerun_curves import write_curves
+
+        print(f"wrote {write_curves(result, Path(args.rrd))}")
+    return 0
+
+
+def _mismatch(args: argparse.Namespace) -> int:
+    from studies.mismatch import PAPER_VARIANTS, format_mismatch, run_mismatch, write_mismatch_report
+    from studies.sensitivity import PARAMETERS
+
+    _check_runs(args)
+    variants = PAPER_VARIANTS
+    if args.param:
+        for p in args.param:
+            if p not in PARAMETERS:
+                raise ConfigError(f"--param {p}: not one of {', '.join(PARAMETERS)}")
+        if not args.scale:
+            raise ConfigError("--param needs --scale, e.g. --scale 0.5 1.5")
+        variants = tuple((p, tuple(round((s - 1.0) * 100.0, 10) for s in args.scale)) for p in args.param)
+    table = run_mismatch(
+        args.scenario, args.runs, _settings(args), variants, root_seed=args.seed, jobs=args.jobs,
+        scheduler=args.scheduler, cache_dir=None if args.no_cache else args.cache,
+        progress=False if args.no_progress else None,
+    )
+    print(f"Average steady-window RMSE of the kinetic filter, {args.runs} runs, truth nominal (ours | paper):")
+    print(format_mismatch(table))
+    if args.report:
+        print(f"wrote {write_mismatch_report(table, Path(args.report), args.runs, args.scenario)}")
+    return 0
+
+
+def _sensitivity(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from studies.report import markdown_table, write_tables
+    from studies.sensitivity import finite_difference, plot_sensitivity, rankings, sensitivity, wheel_motion_of
+
+    x_w, x0, dt, params = wheel_motion_of(args.scenario, seed=args.seed)
+    _, S = sensitivity(params, x0, x_w, dt)
+    S_fd = finite_difference(params, x0, x_w, dt)
+    worst = float(np.max(np.abs(S[:, :4] - S_fd[:, :4])) / np.max(np.abs(S_fd[:, :4])))
+    ranks = rankings(params, S)
+    wide = ranks.pivot(index="parameter", columns="state", values=["rank raw", "rank normalised"])
+    print(f"Sensitivity S(t) = ∂x/∂λ of eqs (37)-(40) on {args.scenario}; "
+          f"largest difference from finite differences of the simulation: {worst:.2e} (relative)")
+    print("Rank of each parameter per state (1 = most sensitive), raw S and normalised λ·S:")
+    print(wide.to_string())
+    if args.report:
+        d = Path(args.report)
+        write_tables({"sensitivity": ranks.set_index(["state", "parameter"])}, d)
+        fig = plot_sensitivity(np.arange(len(x_w)) * dt, S, params, d / "sensitivity.png")
+        (d / "report.md").write_text(
+            f"# Sensitivity: {args.scenario}\n\nLargest relative difference from finite differences: {worst:.2e}.\n\n"
+            + markdown_table(ranks, index=False) + f"\n\n![sensitivity]({fig.name})\n", encoding="utf-8")
+        print(f"wrote {d / 'report.md'}")
+    return 0

@@ -1,0 +1,98 @@
+"""`ridelog study mismatch`: the paper's Tables 3-5, filter parameters mismatched, truth nominal.
+
+Every run records one log (nominal vehicle) and replays it once through the nominal kinetic filter
+and every mismatched variant in the same pass, so all variants see the same random numbers: the
+differences between rows are the mismatch, not Monte Carlo noise.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ridelog.paths import DATA_DIR
+from studies.consistency import error_curves, steady_rmse, steady_window
+from studies.montecarlo import spawn_seeds
+from studies.parallel import executor, map_ordered
+from studies.report import markdown_table, write_tables
+from studies.runs import RunSpec, Variant, cached_run
+from vehicle.halfcar import BODY_STATE
+from vehicle.parameters import VehicleParameters
+
+#: The paper's variants: suspension ±50 % (Table 3), inertia and W_A −50, −25, +25, +50 % (Tables 4-5).
+PAPER_VARIANTS: tuple[tuple[str, tuple[float, ...]], ...] = (
+    ("K_f", (-50, 50)), ("K_r", (-50, 50)), ("C_f", (-50, 50)), ("C_r", (-50, 50)),
+    ("M_B", (-50, -25, 25, 50)), ("I_yy", (-50, -25, 25, 50)), ("W_A", (-50, -25, 25, 50)),
+)
+
+
+def variant(param: str, change_pct: float) -> Variant:
+    return Variant(label=f"{param} {change_pct:+g}%", scales=((param, 1.0 + change_pct / 100.0),))
+
+
+def paper_table() -> pd.DataFrame:
+    return pd.read_csv(DATA_DIR / "paper" / "tables_3_5.csv")
+
+
+def run_mismatch(
+    scenario: str, runs: int, settings_path: str, variants: tuple[tuple[str, tuple[float, ...]], ...] = PAPER_VARIANTS,
+    root_seed: int = 0, jobs: int = 1, scheduler: str | None = None, cache_dir: str | None = None,
+    progress: bool | None = None,
+) -> pd.DataFrame:
+    """Average steady-window RMSE per variant (rows) and state (columns), the nominal first."""
+    all_variants = tuple(variant(p, c) for p, changes in variants for c in changes)
+    specs = [
+        RunSpec(scenario=scenario, seed=seed, estimators=("kinetic",), settings_path=settings_path, variants=all_variants)
+        for seed in spawn_seeds(root_seed, runs)
+    ]
+    with executor(jobs, scheduler) as pool:
+        frames = map_ordered(functools.partial(cached_run, cache_dir=cache_dir), specs, pool, desc=f"mismatch {scenario}", progress=progress)
+    df = pd.concat(frames, ignore_index=True)
+    curves = error_curves(df)
+    steady = steady_rmse(curves, steady_window(df["t"].to_numpy()))
+    nominal = VehicleParameters()
+    rows = [{"parameter": "nominal", "change_pct": 0.0, "value": np.nan, **steady.loc["kinetic"].to_dict()}]
+    for param, changes in variants:
+        for change in changes:
+            name = f"kinetic {variant(param, change).label}"
+            value = getattr(nominal.scaled(**{param: 1.0 + change / 100.0}), param)
+            rows.append({"parameter": param, "change_pct": float(change), "value": value, **steady.loc[name].to_dict()})
+    return pd.DataFrame(rows)
+
+
+def side_by_side(ours: pd.DataFrame) -> pd.DataFrame:
+    """Our RMSE beside the paper's printed value, for the rows the paper has."""
+    paper = paper_table().set_index(["parameter", "change_pct"])
+    out = ours.copy()
+    for s in BODY_STATE:
+        out[f"paper {s}"] = [
+            paper.loc[(p, c), s] if (p, c) in paper.index else np.nan for p, c in zip(ours["parameter"], ours["change_pct"])
+        ]
+    cols = ["parameter", "change_pct", "value"] + [c for s in BODY_STATE for c in (s, f"paper {s}")]
+    return out[cols]
+
+
+def format_mismatch(table: pd.DataFrame) -> str:
+    t = side_by_side(table).copy()
+    t["change"] = [("" if p == "nominal" else f"({c:+g}%)") for p, c in zip(t["parameter"], t["change_pct"])]
+    t = t.drop(columns=["change_pct"])
+    return t.set_index(["parameter", "change"]).to_string(float_format=lambda v: f"{v:.4g}", na_rep="")
+
+
+def write_mismatch_report(table: pd.DataFrame, directory: Path, runs: int, scenario: str) -> Path:
+    directory = Path(directory)
+    write_tables({"mismatch": side_by_side(table).set_index(["parameter", "change_pct"])}, directory)
+    text = [
+        f"# Parameter mismatch: {scenario}, {runs} runs",
+        "",
+        "Average RMSE over the steady window (last half of the frames) of the kinetic filter with one",
+        "model parameter mismatched (the truth nominal), beside the paper's Tables 3-5.",
+        "",
+        markdown_table(side_by_side(table), index=False),
+    ]
+    path = directory / "report.md"
+    path.write_text("\n".join(text) + "\n", encoding="utf-8")
+    return path
