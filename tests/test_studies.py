@@ -1,0 +1,124 @@
+"""Studies: end to end through the CLI, consistency on a matched model, the PCRLB against the Kalman
+filter in a linear case, S(t) against finite differences, mismatch, backends and the cache."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from estimator.iekf import iterated_update
+from estimator.plant import LinearPlant
+from studies.mismatch import run_mismatch
+from studies.montecarlo import run_montecarlo, spawn_seeds
+from studies.pcrlb import pcrlb
+from studies.runs import RunSpec, cached_run, default_settings_path
+from studies.sensitivity import PARAMETERS, finite_difference, sensitivity, wheel_motion_of
+from vehicle import HalfCarModel, VehicleParameters
+
+ROOT = Path(__file__).resolve().parents[1]
+ALL = ("kinetic", "kinematic", "direct")
+
+
+def test_small_study_through_the_cli(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "ridelog.cli", "study", "montecarlo", "rough-road", "--runs", "3", "--no-cache",
+         "--report", str(tmp_path / "report"), "--rrd", str(tmp_path / "curves.rrd"), "--no-progress"],
+        capture_output=True, text=True, cwd=ROOT,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "Average RMSE over the steady window" in res.stdout and "kinetic" in res.stdout
+    for name in ("report.md", "steady_rmse.csv", "steady_rmse.md", "consistency.md", "rmse.png", "bias.png", "nees.png", "pcrlb_ratio.png"):
+        assert (tmp_path / "report" / name).stat().st_size > 0, name
+    assert (tmp_path / "curves.rrd").stat().st_size > 0
+    steady = pd.read_csv(tmp_path / "report" / "steady_rmse.csv", index_col=0)
+    assert steady.loc["kinetic", "x_c_dot"] < steady.loc["kinematic", "x_c_dot"]
+    bad = subprocess.run([sys.executable, "-m", "ridelog.cli", "study", "montecarlo", "rough-road", "--runs", "0"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "--runs must be at least 1" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_matched_model_nees_inside_its_chi2_band():
+    result = run_montecarlo("rough-road", 40, ("kinetic",), default_settings_path("rough-road"), root_seed=5, matched=True)
+    c = result.consistency.loc["kinetic (matched)"]
+    assert c["NEES inside"] >= 0.85, result.consistency
+    assert 4.0 < c["mean NEES"] < 6.0  # 5 states
+    assert c["NIS inside"] >= 0.85
+    ratio = result.bounds[result.bounds["t"] >= result.t_steady][[f"ratio_{s}" for s in ("x_c", "theta")]].mean()
+    assert (ratio > 0.7).all() and (ratio < 2.0).all(), ratio  # near-efficient, and the bound is a bound
+
+
+def test_pcrlb_of_a_linear_case_equals_the_kalman_covariance():
+    A, B = HalfCarModel(VehicleParameters()).body_matrices
+    plant = LinearPlant(A, B, np.diag([0.0, 0.01, 0.0, 0.05, 1e-4]))
+    H = np.array([[1.0, 0, 0.5, 0, 0], [0, 0, 1.0, 0, 0.02], [0.3, 0.1, 0, 0, 1.0]])
+    R = np.diag([1e-4, 4e-4, 1e-2])
+    P0 = np.diag([1e-4, 1e-2, 1e-4, 1e-2, 4.0])
+    times = np.arange(1, 31) * 0.05
+    bound = pcrlb(times, P0, plant, 1e-3, lambda k: H.T @ np.linalg.solve(R, H))
+    P, t_prev = P0, 0.0
+    rng = np.random.default_rng(0)
+    for k, t in enumerate(times):
+        F, Q = plant.transition(1e-3, round((t - t_prev) / 1e-3))
+        P = F @ P @ F.T + Q
+        x = rng.normal(size=5)
+        _, P, _, _, _ = iterated_update(x, P, H @ x, R, lambda y: (H @ y, H), 1, 1e-9)
+        np.testing.assert_allclose(bound[k], P, rtol=1e-8, atol=1e-14)
+        t_prev = t
+
+
+def test_sensitivity_function_matches_finite_differences():
+    x_w, x0, dt, params = wheel_motion_of("rough-road", seed=3)
+    x, S = sensitivity(params, x0, x_w, dt)
+    S_fd = finite_difference(params, x0, x_w, dt)
+    for i, name in enumerate(PARAMETERS):
+        scale = np.abs(S_fd[:, :4, i]).max()
+        assert np.abs(S[:, :4, i] - S_fd[:, :4, i]).max() < 1e-6 * scale, name
+    assert np.abs(S[0]).max() == 0.0  # S(t0) = 0, eq (38)
+
+
+def test_mismatch_with_zero_change_equals_nominal_exactly():
+    table = run_mismatch("rough-road", 2, default_settings_path("rough-road"), variants=(("K_f", (0.0,)), ("W_A", (-50.0,))))
+    nominal = table[table["parameter"] == "nominal"].iloc[0]
+    zero = table[(table["parameter"] == "K_f") & (table["change_pct"] == 0.0)].iloc[0]
+    for s in ("x_c", "x_c_dot", "theta", "theta_dot", "v"):
+        assert zero[s] == nominal[s]
+    wa = table[table["parameter"] == "W_A"].iloc[0]
+    assert wa["value"] == pytest.approx(0.6765) and wa["theta_dot"] > nominal["theta_dot"]
+
+
+def test_seeds_are_reproducible_and_distinct():
+    assert spawn_seeds(7, 5) == spawn_seeds(7, 5)
+    assert len(set(spawn_seeds(7, 50))) == 50
+    assert spawn_seeds(7, 3) != spawn_seeds(8, 3)
+
+
+def test_same_tables_with_one_job_two_jobs_and_dask():
+    from dask.distributed import LocalCluster
+
+    args = ("rough-road", 4, ALL, default_settings_path("rough-road"))
+    one = run_montecarlo(*args, root_seed=3, jobs=1)
+    two = run_montecarlo(*args, root_seed=3, jobs=2)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dask = run_montecarlo(*args, root_seed=3, scheduler=cluster.scheduler_address)
+    for other in (two, dask):
+        pd.testing.assert_frame_equal(one.runs, other.runs, check_exact=True)
+        pd.testing.assert_frame_equal(one.steady, other.steady, check_exact=True)
+        pd.testing.assert_frame_equal(one.curves, other.curves, check_exact=True)
+
+
+def test_cache_reuses_finished_runs(tmp_path):
+    spec = RunSpec(scenario="rough-road", seed=42, estimators=("kinetic",), settings_path=default_settings_path("rough-road"))
+    first = cached_run(spec, str(tmp_path))
+    files = list(tmp_path.glob("*.parquet"))
+    assert len(files) == 1
+    mtime = files[0].stat().st_mtime_ns
+    again = cached_run(spec, str(tmp_path))
+    assert files[0].stat().st_mtime_ns == mtime  # read, not recomputed
+    pd.testing.assert_frame_equal(first, again, check_exact=True)
+    other = RunSpec(scenario="rough-road", seed=42, estimators=("kinematic",), settings_path=spec.settings_path)
+    assert other.key() != spec.key()
