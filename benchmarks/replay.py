@@ -387,10 +387,11 @@ def replay_table(rows: list[ReplayRow]) -> str:
 
 
 def update_table(rows: list[UpdateRow]) -> str:
-    headers = ["frame", "t s", "z", "iterations", "IEKF update µs", "filterpy predict+update µs", "ratio"]
+    headers = ["frame", "t s", "z", "iterations", "IEKF update µs", "µs/iteration", "filterpy predict+update µs",
+               "ratio"]
     return format_table(headers, [
         [str(r.frame), f"{r.t:.2f}", str(r.measurements), f"{r.iterations} (max {r.max_iterations})",
-         f"{r.iekf_us:.1f}", f"{r.ekf_us:.1f}", f"{r.ratio:.2f}"]
+         f"{r.iekf_us:.1f}", f"{r.iekf_us / r.iterations:.1f}", f"{r.ekf_us:.1f}", f"{r.ratio:.2f}"]
         for r in rows
     ])
 
@@ -409,7 +410,7 @@ def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dic
     for u in updates:
         goals[f"IEKF update ({u.iterations} it.) / filterpy EKF predict+update, frame {u.frame}"] = {
             "value": u.ratio, "limit": f"<= {MAX_UPDATE_RATIO}", "pass": u.ratio <= MAX_UPDATE_RATIO,
-            "path": ("update", u.frame)}
+            "path": ("update", u.frame), "profile_key": ("update",)}
     return goals
 
 
@@ -430,9 +431,10 @@ def profile_failures(goals: dict[str, dict[str, Any]], logs: dict[str, LogInfo],
                      profile_inputs) -> str:
     parts, seen = [], set()
     for name, g in goals.items():
-        if g["pass"] or g["path"] in seen:
+        key = g.get("profile_key", g["path"])
+        if g["pass"] or key in seen:
             continue
-        seen.add(g["path"])
+        seen.add(key)
         if g["path"][0] == "replay":
             _, log, label, _ = g["path"]
             _, names, _, settings = next(c for c in configs if c[0] == label)
@@ -493,7 +495,8 @@ def main(argv: list[str] | None = None) -> int:
             "scenario": SCENARIO, "python": sys.version.split()[0], "cpus": os.cpu_count(),
             "settings_note": settings_note, "logs": [asdict(l) for l in logs.values()],
             "replay": [asdict(r) for r in replay_rows], "updates": [asdict(u) for u in update_rows],
-            "goals": {k: {kk: vv for kk, vv in g.items() if kk != "path"} for k, g in goals.items()},
+            "goals": {k: {kk: vv for kk, vv in g.items() if kk in ("value", "limit", "pass")}
+                      for k, g in goals.items()},
         }, indent=2) + "\n")
     return 0
 
