@@ -43,7 +43,7 @@ class FilterConfig:
     process_noise: Vector5 = (0.0, 0.01, 0.0, 0.05, 1e-6)
     pixel_sigma: float = Field(0.58, gt=0.0, description="camera noise per coordinate [pixels]")
     max_iterations: int = Field(10, ge=1)
-    tolerance: float = Field(1e-6, gt=0.0, description="stop when every |Δx_i| < tolerance · σ_i")
+    tolerance: float = Field(1e-3, gt=0.0, description="stop when every |Δx_i| < tolerance · σ_i")
     vehicle: VehicleParameters = VehicleParameters()
 
     @model_validator(mode="after")

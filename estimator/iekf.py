@@ -3,13 +3,15 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from numpy.linalg import LinAlgError
 from scipy.stats import chi2
 
 from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from estimator.config import FilterConfig
-from estimator.measurement import landmark_measurement
+from estimator.measurement import measurement_function
 from estimator.plant import LinearPlant
 from vehicle.halfcar import HalfCarModel
 
@@ -18,34 +20,53 @@ DIVERGENCE_QUANTILE = 1.0 - 1e-9
 DIVERGENCE_FRAMES = 3
 
 
-def iterated_update(x_prior, P_prior, z, R, h_fn, max_iterations: int, tolerance: float):
+def iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations: int, tolerance: float):
     """Iterated EKF measurement update (Gauss-Newton on the MAP cost; Bell & Cathey 1993).
 
     x_{i+1} = x̄ + K_i (z - h(x_i) - H_i (x̄ - x_i)),  K_i = P̄ H_iᵀ (H_i P̄ H_iᵀ + R)⁻¹,
     until every |x_{i+1} - x_i| < tolerance · σ̄ (σ̄ the prior standard deviations). The covariance
     uses the last linearisation, in Joseph form. With max_iterations = 1 this is the EKF.
 
-    Returns (x, P, iterations, innovation at the prior, its covariance S).
+    R is diagonal (r_diag), so the gain is computed in information form, which is the same gain:
+    K_i = M_i⁻¹ H_iᵀ R⁻¹ with M_i = P̄⁻¹ + H_iᵀ R⁻¹ H_i (5 × 5, whatever the number of landmarks),
+    and NIS = νᵀ S⁻¹ ν by the Woodbury identity, νᵀR⁻¹ν − bᵀ M₀⁻¹ b with b = H₀ᵀ R⁻¹ ν.
+
+    Returns (x, P, iterations, innovation ν = z − h(x̄), NIS, h at the result).
     """
-    sigma = np.sqrt(np.diag(P_prior))
-    h0, H0 = h_fn(x_prior)
-    innovation = z - h0
-    S0 = H0 @ P_prior @ H0.T + R
-    x_i, h, H, S = x_prior, h0, H0, S0
+    w = 1.0 / np.sqrt(r_diag)  # whitening: R becomes the identity
+    w_col = w[:, None]
+    limit = tolerance * np.sqrt(np.diag(P_prior))
+    P_inv = np.linalg.inv(P_prior)
+    h, H = h_fn(x_prior)
+    innovation = z - h
+    zs = z * w
+    hs, Hs = h * w, H * w_col
+    delta = np.zeros_like(x_prior)  # x_i - x̄
     iterations = 0
     while True:
         iterations += 1
-        K = cho_solve(cho_factor(S), H @ P_prior).T
-        x_next = x_prior + K @ (z - h - H @ (x_prior - x_i))
-        converged = np.all(np.abs(x_next - x_i) < tolerance * sigma)
-        x_i = x_next
+        information = Hs.T @ Hs  # Hᵀ R⁻¹ H at this linearisation
+        M_inv = np.linalg.inv(P_inv + information)  # the posterior covariance of this linearisation
+        if iterations == 1:
+            b = Hs.T @ (innovation * w)
+            nis = float(innovation @ (innovation / r_diag) - b @ M_inv @ b)
+        delta_next = M_inv @ (Hs.T @ (zs - hs + Hs @ delta))
+        converged = bool((np.abs(delta_next - delta) < limit).all())
+        delta = delta_next
+        h_new, H_new = h_fn(x_prior + delta)
         if converged or iterations >= max_iterations:
             break
-        h, H = h_fn(x_i)
-        S = H @ P_prior @ H.T + R
-    I_KH = np.eye(len(x_prior)) - K @ H
-    P = I_KH @ P_prior @ I_KH.T + K @ R @ K.T
-    return x_i, 0.5 * (P + P.T), iterations, innovation, S0
+        hs, Hs = h_new * w, H_new * w_col
+    K = M_inv @ (Hs.T * w)  # the gain of the last linearisation, K = M⁻¹ Hᵀ R⁻¹
+    I_KH = np.eye(len(x_prior)) - M_inv @ information  # I - K H
+    P = I_KH @ P_prior @ I_KH.T + (K * r_diag) @ K.T
+    return x_prior + delta, 0.5 * (P + P.T), iterations, innovation, nis, h_new
+
+
+@lru_cache(maxsize=256)
+def divergence_threshold(dof: int) -> float:
+    """NIS above which a frame counts towards divergence (a χ²(dof) quantile)."""
+    return float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
 
 
 class CameraFilter(Estimator):
@@ -69,6 +90,7 @@ class CameraFilter(Estimator):
         px, py = camera.geometry.pixel_pitch
         self._r_xy = np.array([(self.config.pixel_sigma * px) ** 2, (self.config.pixel_sigma * py) ** 2])
         self._over_threshold = 0
+        self._r_cache: dict[int, np.ndarray] = {}
         self.diverged = False
 
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
@@ -100,40 +122,44 @@ class CameraFilter(Estimator):
 
     def update(self, frame: Observation) -> FrameReport:
         self._predict_to(frame.t)
-        keep = [
-            k for k, (i, xy) in enumerate(zip(frame.ids.tolist(), frame.xy))
-            if i in self._index and np.all(np.isfinite(xy))
-        ]
-        rejected = len(frame.ids) - len(keep)
+        known = np.fromiter((i in self._index for i in frame.ids.tolist()), dtype=bool, count=len(frame.ids))
+        keep = known & np.isfinite(frame.xy).all(axis=1)
+        rejected = int(len(frame.ids) - keep.sum())
         ids = frame.ids[keep]
-        report = FrameReport(t=frame.t, x=self.x.copy(), P=self.P.copy(), rejected=rejected, diverged=self.diverged)
+        # the filter never changes its arrays in place, so reports can share them
+        report = FrameReport(t=frame.t, x=self.x, P=self.P, rejected=rejected, diverged=self.diverged)
         if not self.uses_camera or len(ids) == 0:
             return report
         positions = self.landmarks.positions[[self._index[i] for i in ids.tolist()]]
         z = frame.xy[keep].reshape(-1)
-        R = np.diag(np.tile(self._r_xy, len(ids)))
-        h_fn = lambda x: landmark_measurement(x, frame.t, positions, self.camera)  # noqa: E731
+        r_diag = self._r_diag(len(ids))
+        h_fn = measurement_function(positions, self.camera, frame.t)
         try:
-            x, P, iterations, innovation, S = iterated_update(
-                self.x, self.P, z, R, h_fn, self.config.max_iterations, self.config.tolerance
+            x, P, iterations, innovation, nis, h_post = iterated_update(
+                self.x, self.P, z, r_diag, h_fn, self.config.max_iterations, self.config.tolerance
             )
-            nis = float(innovation @ cho_solve(cho_factor(S), innovation))
         except (LinAlgError, ValueError):
             self.diverged = True
             report.diverged = True
             return report
         self.x, self.P = x, self._checked(P)
         dof = z.size
-        self._over_threshold = self._over_threshold + 1 if nis > chi2.ppf(DIVERGENCE_QUANTILE, dof) else 0
+        self._over_threshold = self._over_threshold + 1 if nis > divergence_threshold(dof) else 0
         if self._over_threshold >= DIVERGENCE_FRAMES:
             self.diverged = True
-        report.x, report.P = self.x.copy(), self.P.copy()
+        report.x, report.P = self.x, self.P
         report.innovation, report.nis, report.dof = innovation, nis, dof
         report.iterations, report.landmarks, report.diverged = iterations, len(ids), self.diverged
-        report.predicted_xy = h_fn(self.x)[0].reshape(-1, 2)
+        report.predicted_xy = h_post.reshape(-1, 2)
         return report
 
     # -- helpers -------------------------------------------------------------------------------
+    def _r_diag(self, landmarks: int) -> np.ndarray:
+        """Diagonal of R for a frame with this many landmarks (X, Y per landmark)."""
+        if landmarks not in self._r_cache:
+            self._r_cache[landmarks] = np.tile(self._r_xy, landmarks)
+        return self._r_cache[landmarks]
+
     def _predict_to(self, t: float) -> None:
         if t > self.t + 1e-12:
             u = self.u_prev if self.u_prev is not None else np.zeros(4)
@@ -145,7 +171,7 @@ class CameraFilter(Estimator):
         try:
             if not np.all(np.isfinite(P)):
                 raise LinAlgError("non-finite covariance")
-            cho_factor(P)
+            np.linalg.cholesky(P)
             return P
         except LinAlgError:
             self.diverged = True

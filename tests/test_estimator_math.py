@@ -137,7 +137,7 @@ def test_iterations_converge_to_the_map_estimate():
     P_prior = np.diag([0.02, 0.2, 0.02, 0.2, 3.0]) ** 2
     R = np.eye(8) * (0.58e-3) ** 2
     h_fn = lambda x: landmark_measurement(x, frame.t, landmarks.positions, CAMERA)  # noqa: E731
-    x, _, iterations, _, _ = iterated_update(x_prior, P_prior, frame.xy.reshape(-1), R, h_fn, 50, 1e-10)
+    x, _, iterations, _, _, _ = iterated_update(x_prior, P_prior, frame.xy.reshape(-1), np.diag(R), h_fn, 50, 1e-10)
     h, H = h_fn(x)
     gradient = np.linalg.solve(P_prior, x - x_prior) - H.T @ np.linalg.solve(R, frame.xy.reshape(-1) - h)
     assert 1 < iterations < 50

@@ -66,7 +66,7 @@ def test_pcrlb_of_a_linear_case_equals_the_kalman_covariance():
         F, Q = plant.transition(1e-3, round((t - t_prev) / 1e-3))
         P = F @ P @ F.T + Q
         x = rng.normal(size=5)
-        _, P, _, _, _ = iterated_update(x, P, H @ x, R, lambda y: (H @ y, H), 1, 1e-9)
+        _, P, _, _, _, _ = iterated_update(x, P, H @ x, np.diag(R), lambda y: (H @ y, H), 1, 1e-9)
         np.testing.assert_allclose(bound[k], P, rtol=1e-8, atol=1e-14)
         t_prev = t
 
