@@ -1,6 +1,10 @@
-"""Estimators by name, as used on the command line and in the settings files."""
+"""Estimators by name: the built-in ones, plug-ins found through the `ridelog.estimators` entry
+point group, or any class named as `module:Class` (docs/plugins.md)."""
 
 from __future__ import annotations
+
+import importlib
+from importlib.metadata import entry_points
 
 from estimator.base import Estimator
 from estimator.config import EstimatorSettings
@@ -13,10 +17,48 @@ ESTIMATORS: dict[str, type] = {
     "direct": DirectIntegration,
 }
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
+ENTRY_POINT_GROUP = "ridelog.estimators"
+
+
+def plugin_names() -> list[str]:
+    """Names of the estimators installed as plug-ins (entry points)."""
+    return sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+
+
+def resolve(name: str) -> type:
+    """The estimator class for a name: built-in, entry point, or 'module:Class'."""
+    if name in ESTIMATORS:
+        return ESTIMATORS[name]
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == name:
+            try:
+                return ep.load()
+            except Exception as exc:  # noqa: BLE001 - a broken plug-in is the user's error to see
+                raise ConfigError(f"estimator plug-in '{name}' ({ep.value}) failed to load: {exc}") from None
+    if ":" in name:
+        module_name, _, class_name = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ConfigError(f"estimator '{name}': cannot import {module_name}: {exc}") from None
+        cls = getattr(module, class_name, None)
+        if cls is None:
+            raise ConfigError(f"estimator '{name}': {module_name} has no {class_name}")
+        return cls
+    known = ", ".join([*ESTIMATORS, *plugin_names()])
+    raise ConfigError(f"unknown estimator '{name}' (known: {known}; or module:Class)")
 
 
 def make_estimator(name: str, settings: EstimatorSettings) -> Estimator:
-    """An estimator configured from its table in the settings."""
-    if name not in ESTIMATORS:
-        raise ConfigError(f"unknown estimator '{name}' (known: {', '.join(ESTIMATORS)})")
-    return ESTIMATORS[name](getattr(settings, name))
+    """An estimator configured from the settings.
+
+    Built-in estimators take their own table of the settings. A plug-in class is built with
+    `Class.from_settings(settings)` if it has that classmethod, else with `Class()`.
+    """
+    cls = resolve(name)
+    if name in ESTIMATORS:
+        return cls(getattr(settings, name))
+    estimator = cls.from_settings(settings) if hasattr(cls, "from_settings") else cls()
+    if not isinstance(estimator, Estimator):
+        raise ConfigError(f"estimator '{name}' is not a ridelog Estimator (subclass estimator.base.Estimator)")
+    return estimator

@@ -66,14 +66,13 @@ def _check_runs(args) -> None:
 
 
 def _montecarlo(args: argparse.Namespace) -> int:
-    from estimator.registry import DEFAULT_ESTIMATORS, ESTIMATORS
+    from estimator.registry import DEFAULT_ESTIMATORS, resolve
     from studies.montecarlo import format_summary, run_montecarlo, write_report
 
     _check_runs(args)
     names = tuple(dict.fromkeys(args.estimator or DEFAULT_ESTIMATORS))
     for n in names:
-        if n not in ESTIMATORS:
-            raise ConfigError(f"unknown estimator '{n}' (known: {', '.join(ESTIMATORS)})")
+        resolve(n)  # a clear error now rather than in every worker
     result = run_montecarlo(
         args.scenario, args.runs, names, _settings(args), root_seed=args.seed, jobs=args.jobs,
         scheduler=args.scheduler, keep_logs=args.keep_logs, cache_dir=None if args.no_cache else args.cache,
