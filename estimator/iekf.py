@@ -135,9 +135,7 @@ class CameraFilter(Estimator):
         r_diag = self._r_diag(len(ids))
         h_fn = measurement_function(positions, self.camera, frame.t)
         try:
-            x, P, iterations, innovation, nis, h_post = iterated_update(
-                self.x, self.P, z, r_diag, h_fn, self.config.max_iterations, self.config.tolerance
-            )
+            x, P, iterations, innovation, nis, h_post = self._measurement_update(z, r_diag, h_fn)
         except (LinAlgError, ValueError):
             self.diverged = True
             report.diverged = True
@@ -154,6 +152,10 @@ class CameraFilter(Estimator):
         return report
 
     # -- helpers -------------------------------------------------------------------------------
+    def _measurement_update(self, z: np.ndarray, r_diag: np.ndarray, h_fn):
+        """(x, P, iterations, innovation, NIS, h(x)) after the frame: the iterated EKF update."""
+        return iterated_update(self.x, self.P, z, r_diag, h_fn, self.config.max_iterations, self.config.tolerance)
+
     def _r_diag(self, landmarks: int) -> np.ndarray:
         """Diagonal of R for a frame with this many landmarks (X, Y per landmark)."""
         if landmarks not in self._r_cache:

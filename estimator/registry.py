@@ -9,13 +9,17 @@ from importlib.metadata import entry_points
 from estimator.base import Estimator
 from estimator.config import EstimatorSettings
 from estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
+from estimator.ukf import KineticUKF
 from ridelog.errors import ConfigError
 
 ESTIMATORS: dict[str, type] = {
     "kinetic": KineticIEKF,
     "kinematic": KinematicIEKF,
     "direct": DirectIntegration,
+    "kinetic-ukf": KineticUKF,
 }
+#: Which table of the settings file configures each built-in estimator.
+SETTINGS_TABLE = {"kinetic": "kinetic", "kinematic": "kinematic", "direct": "direct", "kinetic-ukf": "kinetic"}
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"
 
@@ -52,12 +56,12 @@ def resolve(name: str) -> type:
 def make_estimator(name: str, settings: EstimatorSettings) -> Estimator:
     """An estimator configured from the settings.
 
-    Built-in estimators take their own table of the settings. A plug-in class is built with
+    Built-in estimators take their table of the settings (`kinetic-ukf` shares `kinetic`'s). A plug-in class is built with
     `Class.from_settings(settings)` if it has that classmethod, else with `Class()`.
     """
     cls = resolve(name)
     if name in ESTIMATORS:
-        return cls(getattr(settings, name))
+        return cls(getattr(settings, SETTINGS_TABLE[name]))
     estimator = cls.from_settings(settings) if hasattr(cls, "from_settings") else cls()
     if not isinstance(estimator, Estimator):
         raise ConfigError(f"estimator '{name}' is not a ridelog Estimator (subclass estimator.base.Estimator)")

@@ -33,7 +33,7 @@ def scenario_geometry(scenario) -> tuple[LandmarkMap, CameraModel]:
 
 
 def matched_run(spec: RunSpec) -> pd.DataFrame:
-    """One matched-model run of the kinetic filter (the spec's seed, scenario and settings)."""
+    """One matched-model run of the spec's first estimator (a filter on the kinetic plant)."""
     scenario = load_scenario(spec.scenario, list(spec.overrides), seed=spec.seed)
     settings = settings_for(spec)
     cfg = settings.kinetic
@@ -43,7 +43,8 @@ def matched_run(spec: RunSpec) -> pd.DataFrame:
     x_w = np.vstack([b.state[:, :4] for b in simulate(scenario, rng, 1000) if b.k[-1] >= 0])[-scenario.steps :]
     dt = scenario.dt
     times = np.arange(scenario.steps) * dt
-    estimator = make_estimator("kinetic", settings)
+    name = spec.estimators[0] if spec.estimators else "kinetic"
+    estimator = make_estimator(name, settings)
     plant = estimator.plant
     Phi, G0, G1, Qd = plant.step(dt)
     Q_half = _sqrt_psd(Qd)
@@ -68,7 +69,7 @@ def matched_run(spec: RunSpec) -> pd.DataFrame:
         last = k + 1
         report = estimator.update(Observation(t=t, ids=np.array(landmarks.ids)[visible], xy=z[visible]))
         err = report.x - x
-        row = {"seed": spec.seed, "t": t, "estimator": "kinetic (matched)"}
+        row = {"seed": spec.seed, "t": t, "estimator": f"{estimator.name} (matched)"}
         for i, s in enumerate(BODY_STATE):
             row[s] = report.x[i]
             row[f"sd_{s}"] = float(np.sqrt(report.P[i, i]))

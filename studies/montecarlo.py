@@ -71,7 +71,7 @@ def summarize(scenario: str, df: pd.DataFrame, spec: RunSpec, matched: bool) -> 
 
 def kinetic_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched: bool) -> pd.DataFrame:
     """√PCRLB per state at each frame for the kinetic filter's model, and RMSE / √PCRLB."""
-    name = "kinetic (matched)" if matched else "kinetic"
+    name = f"{spec.estimators[0]} (matched)" if matched else "kinetic"
     rows = df[df["estimator"] == name]
     if rows.empty:
         return pd.DataFrame()
