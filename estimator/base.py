@@ -71,6 +71,9 @@ class Estimator(ABC):
     uses_camera: bool = True
     #: Whether the estimator needs the wheel motion x_w.
     uses_wheel_motion: bool = True
+    #: An offline estimator (a smoother) revises its estimates at the end: the engine then calls
+    #: `finish()`, which returns one FrameReport per frame, replacing those of `update`.
+    offline: bool = False
 
     @abstractmethod
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
@@ -83,3 +86,7 @@ class Estimator(ABC):
     @abstractmethod
     def update(self, frame: Observation) -> FrameReport:
         """Process one camera frame at frame.t (after the samples up to frame.t were propagated)."""
+
+    def finish(self) -> list[FrameReport]:
+        """Offline estimators only: the revised report of every frame, in order."""
+        return []

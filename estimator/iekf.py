@@ -101,6 +101,7 @@ class CameraFilter(Estimator):
         if self.u_prev is None:  # first sample: hold it back to the start time
             if times[0] > self.t:
                 self.x, self.P = self.plant.propagate_held(self.x, self.P, x_w[0], times[0] - self.t)
+                self._moved(times[0] - self.t, 1)
                 self.t = times[0]
             self.u_prev = x_w[0]
         later = times > self.t + 1e-12
@@ -116,6 +117,7 @@ class CameraFilter(Estimator):
             while end < times.size and abs(steps[end] - dt) < 1e-12:
                 end += 1
             self.x, self.P = self.plant.propagate(self.x, self.P, self.u_prev, x_w[start:end], dt)
+            self._moved(dt, end - start)
             self.u_prev = x_w[end - 1]
             self.t = times[end - 1]
             start = end
@@ -152,6 +154,9 @@ class CameraFilter(Estimator):
         return report
 
     # -- helpers -------------------------------------------------------------------------------
+    def _moved(self, dt: float, steps: int) -> None:
+        """Hook after the state moved by `steps` steps of dt (the smoother records the transition)."""
+
     def _measurement_update(self, z: np.ndarray, r_diag: np.ndarray, h_fn):
         """(x, P, iterations, innovation, NIS, h(x)) after the frame: the iterated EKF update."""
         return iterated_update(self.x, self.P, z, r_diag, h_fn, self.config.max_iterations, self.config.tolerance)
@@ -166,6 +171,7 @@ class CameraFilter(Estimator):
         if t > self.t + 1e-12:
             u = self.u_prev if self.u_prev is not None else np.zeros(4)
             self.x, self.P = self.plant.propagate_held(self.x, self.P, u, t - self.t)
+            self._moved(t - self.t, 1)
             self.t = t
 
     def _checked(self, P: np.ndarray) -> np.ndarray:

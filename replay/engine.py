@@ -133,6 +133,8 @@ class _Engine:
         self.counts: dict[str, int] = {}
         self.map_rejected = 0
         self.motion = None
+        self.offline = [e for e in estimators if getattr(e, "offline", False)]
+        self.frames_seen: list[tuple[Observation, object]] = []  # kept only for offline estimators
 
     # -- per message ---------------------------------------------------------------------------
     def handle(self, topic: str, m) -> None:
@@ -251,8 +253,11 @@ class _Engine:
         for e in self.estimators:
             e.propagate(times, x_w)
             report = e.update(frame)
-            reports.append((e.name, report))
+            if not getattr(e, "offline", False):
+                reports.append((e.name, report))
             self.rows.append(self._row(e, report, frame, truth))
+        if self.offline:
+            self.frames_seen.append((frame, truth))
         if self.sinks:
             truth_t, truth_rows = self.truth_samples.take_until(t_ns)
             road_t, road_rows = self.road_samples.take_until(t_ns)
@@ -260,6 +265,16 @@ class _Engine:
                 sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, np.array(truth_rows).reshape(-1, 14),
                              road_t / 1e9, np.array(road_rows).reshape(-1, 3))
                 sink.frame(frame, None if truth is None else np.array(_fields(truth)), reports)
+
+    def _finish_offline(self) -> None:
+        """Offline estimators (smoothers) revise every frame at the end: replace their rows."""
+        for e in self.offline:
+            reports = e.finish()
+            rows = iter(self._row(e, r, f, truth) for r, (f, truth) in zip(reports, self.frames_seen))
+            self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
+            for sink in self.sinks:
+                for report, (frame, truth) in zip(reports, self.frames_seen):
+                    sink.frame(frame, None if truth is None else np.array(_fields(truth)), [(e.name, report)])
 
     def _drain_sinks(self) -> None:
         """Give the sinks the samples after the last frame (the estimators have no use for them)."""
@@ -324,6 +339,7 @@ class _Engine:
                     bar.update(round(m.log_time / 1e9 - shown, 3))
                     shown = m.log_time / 1e9
             self.flush_frames_before(None)
+            self._finish_offline()
             self._drain_sinks()
         return ReplayOutcome(
             rows=self.rows, summary=summary, status=status, counts=self.counts,
