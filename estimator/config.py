@@ -35,6 +35,14 @@ class WheelMotionConfig:
 
 
 @dataclass(frozen=True, config=_STRICT)
+class ReplayConfig:
+    """How the replay engine presents frames: at their exposure time (publish_time, the default) or,
+    to see what ignoring camera latency costs, at their arrival time (log_time)."""
+
+    frame_time: Literal["exposure", "arrival"] = "exposure"
+
+
+@dataclass(frozen=True, config=_STRICT)
 class FilterConfig:
     """One estimator's tuning. Vectors are ordered as the state (x_c, ẋ_c, θ, θ̇, v)."""
 
@@ -58,6 +66,7 @@ class FilterConfig:
 @dataclass(frozen=True, config=_STRICT)
 class EstimatorSettings:
     wheel_motion: WheelMotionConfig = WheelMotionConfig()
+    replay: ReplayConfig = ReplayConfig()
     kinetic: FilterConfig = FilterConfig()
     kinematic: FilterConfig = FilterConfig()
     direct: FilterConfig = FilterConfig()

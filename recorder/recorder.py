@@ -63,10 +63,11 @@ class RandomStreams:
     wheel_state: np.random.Generator
     camera: np.random.Generator
     survey: np.random.Generator
+    latency: np.random.Generator
 
     @classmethod
     def from_seed(cls, seed: int) -> "RandomStreams":
-        children = np.random.SeedSequence(seed).spawn(5)
+        children = np.random.SeedSequence(seed).spawn(6)
         return cls(*(np.random.Generator(np.random.PCG64(c)) for c in children))
 
 
@@ -200,7 +201,7 @@ class Recorder:
     def _write_block(self, writer: Writer, block: TruthBlock, bias: np.ndarray) -> None:
         sc = self.scenario
         k, step_ns = block.k, sc.step_ns
-        parts: list[tuple[T.ChannelSpec, np.ndarray, list[bytes]]] = []  # (channel, steps, data)
+        parts: list[tuple] = []  # (channel, steps, data[, arrival delay in ns])
 
         v = np.full(k.size, sc.speed)
         truth = np.column_stack((block.state, v, sc.speed * block.t, block.accel))
@@ -224,19 +225,20 @@ class Recorder:
         parts.append(self._camera_frames(block))
 
         channel_order = {spec.topic: i for i, (spec, _) in enumerate(channel_plan(sc))}
-        steps = np.concatenate([p[1] for p in parts])
+        publish = np.concatenate([p[1] for p in parts]) * step_ns  # when measured (exposure)
+        delay = np.concatenate([p[3] if len(p) > 3 else np.zeros(p[1].size, dtype=np.int64) for p in parts])
+        arrival = publish + delay  # when it reached the recorder: MCAP log_time
         order_key = np.concatenate([np.full(p[1].size, channel_order[p[0].topic]) for p in parts])
         data = [d for p in parts for d in p[2]]
         ids = np.concatenate([np.full(p[1].size, self._channel_ids[p[0].topic]) for p in parts])
         sequence = np.concatenate([p[1] // max(1, self._decimation(p[0])) for p in parts])
         counts = {p[0].topic: p[1].size for p in parts}
-        for i in np.lexsort((order_key, steps)).tolist():
-            t_ns = int(steps[i]) * step_ns
-            writer.add_message(int(ids[i]), t_ns, data[i], t_ns, int(sequence[i]))
+        for i in np.lexsort((order_key, arrival)).tolist():
+            writer.add_message(int(ids[i]), int(arrival[i]), data[i], int(publish[i]), int(sequence[i]))
         for topic, n in counts.items():
             self.summary.messages[topic] += n
 
-    def _camera_frames(self, block: TruthBlock) -> tuple[T.ChannelSpec, np.ndarray, list[bytes]]:
+    def _camera_frames(self, block: TruthBlock) -> tuple:
         sc = self.scenario
         cam = sc.camera
         decimation = sc.internal_rate_hz // cam.rate_hz
@@ -255,7 +257,8 @@ class Recorder:
             for i in np.flatnonzero(visible).tolist():
                 frame.observations.add(id=ids[i], x=float(X[i]), y=float(Y[i]))
             data.append(frame.SerializeToString())
-        return T.CAMERA_LANDMARKS, steps, data
+        latency = cam.latency + cam.latency_jitter * self.streams.latency.uniform(0.0, 1.0, steps.size)
+        return T.CAMERA_LANDMARKS, steps, data, np.round(latency * 1e9).astype(np.int64)
 
     def _decimation(self, spec: T.ChannelSpec) -> int:
         sc = self.scenario

@@ -120,6 +120,17 @@ class CameraConfig:
     rows: int = Field(2000, gt=0)
     tracking_sigma_px: float = Field(0.5, ge=0.0, description="Gaussian tracking noise [pixels]")
     quantize: bool = True
+    latency: float = Field(0.0, ge=0.0, description="delay from exposure to arrival [s]")
+    latency_jitter: float = Field(0.0, ge=0.0, description="extra delay, uniform on [0, jitter) [s]")
+
+    @model_validator(mode="after")
+    def _frames_arrive_in_order(self) -> "CameraConfig":
+        if self.latency_jitter >= 1.0 / self.rate_hz:
+            raise ValueError(
+                f"camera.latency_jitter = {self.latency_jitter} s must be below one frame interval "
+                f"({1.0 / self.rate_hz:g} s) so frames arrive in order"
+            )
+        return self
 
     @property
     def geometry(self) -> CameraGeometry:

@@ -10,6 +10,7 @@ row per estimator is kept, with the truth at the frame time where the log has it
 from __future__ import annotations
 
 from bisect import bisect_right
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -128,7 +129,8 @@ class _Engine:
         self.pending: list[Observation] = []
         self.front, self.rear, self.states = _SampleBuffer(), _SampleBuffer(), _SampleBuffer()
         self.truth_samples, self.road_samples = _SampleBuffer(), _SampleBuffer()
-        self.truth: tuple[int, bytes] | None = None
+        self.truth_recent: deque[tuple[int, bytes]] = deque()  # truth since the last frame processed
+        self.frame_at_arrival = settings.replay.frame_time == "arrival"
         self.rows: list[dict] = []
         self.counts: dict[str, int] = {}
         self.map_rejected = 0
@@ -146,7 +148,7 @@ class _Engine:
             if self.want_accel:
                 self.rear.add(m.log_time, self._decode(pb.WheelAcceleration, m, topic).acceleration)
         elif topic == T.TRUTH_STATE.topic:
-            self.truth = (m.log_time, m.data)
+            self.truth_recent.append((m.log_time, m.data))
             if self.truth_every and (n - 1) % self.truth_every == 0:
                 self.truth_samples.add(m.log_time, _fields(self._decode(pb.TruthState, m, topic)))
         elif topic == T.TRUTH_ROAD.topic:
@@ -157,7 +159,7 @@ class _Engine:
             obs = frame.observations
             self.pending.append(
                 Observation(
-                    t=m.publish_time / 1e9,
+                    t=(m.log_time if self.frame_at_arrival else m.publish_time) / 1e9,
                     ids=np.array([o.id for o in obs], dtype=np.int64),
                     xy=np.array([(o.x, o.y) for o in obs], dtype=float).reshape(-1, 2),
                 )
@@ -289,9 +291,13 @@ class _Engine:
                          road_t / 1e9, np.array(road_rows).reshape(-1, 3))
 
     def _truth_at(self, t_ns: int):
-        if self.truth is None or self.truth[0] > t_ns:
+        """The last truth at or before t_ns (frames arrive late when the camera has latency)."""
+        recent = self.truth_recent
+        while len(recent) > 1 and recent[1][0] <= t_ns:
+            recent.popleft()
+        if not recent or recent[0][0] > t_ns:
             return None
-        return pb.TruthState.FromString(self.truth[1])
+        return pb.TruthState.FromString(recent[0][1])
 
     def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth) -> dict:
         sd = np.sqrt(np.clip(np.diag(r.P), 0.0, None))

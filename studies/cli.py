@@ -41,6 +41,13 @@ def add_parsers(sub) -> None:
     mm.add_argument("--scale", type=float, nargs="+", metavar="S", help="scale factors for --param, e.g. 0.5 1.5")
     mm.set_defaults(func=_mismatch)
 
+    la = kinds.add_parser("latency", help="camera latency: frames at their exposure time vs at their arrival time")
+    common(la, 10)
+    la.add_argument("--latencies", type=float, nargs="+", default=[0.0, 0.02, 0.05, 0.1], metavar="S",
+                    help="camera latencies to sweep [s] (default 0 0.02 0.05 0.1)")
+    la.add_argument("--estimator", default="kinetic")
+    la.set_defaults(func=_latency)
+
     se = kinds.add_parser("sensitivity", help="the sensitivity function S(t) of eqs (37)-(40)")
     se.add_argument("scenario")
     se.add_argument("--seed", type=int, help="the scenario's seed (default: the file's)")
@@ -110,6 +117,30 @@ def _mismatch(args: argparse.Namespace) -> int:
     print(format_mismatch(table))
     if args.report:
         print(f"wrote {write_mismatch_report(table, Path(args.report), args.runs, args.scenario)}")
+    return 0
+
+
+def _latency(args: argparse.Namespace) -> int:
+    from estimator.registry import resolve
+    from studies.latency import run_latency
+    from studies.report import markdown_table, write_tables
+
+    _check_runs(args)
+    resolve(args.estimator)
+    if any(lat < 0 for lat in args.latencies):
+        raise ConfigError("--latencies must be >= 0")
+    table = run_latency(
+        args.scenario, args.runs, _settings(args), tuple(args.latencies), estimator=args.estimator,
+        root_seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
+        cache_dir=None if args.no_cache else args.cache, progress=False if args.no_progress else None,
+    )
+    print(f"Steady-window RMSE of {args.estimator}, {args.runs} runs: camera latency handled (exposure time) or ignored (arrival time)")
+    print(table.to_string(float_format=lambda v: f"{v:.4g}"))
+    if args.report:
+        d = Path(args.report)
+        write_tables({"latency": table}, d)
+        (d / "report.md").write_text(f"# Camera latency: {args.scenario}, {args.runs} runs\n\n" + markdown_table(table) + "\n", encoding="utf-8")
+        print(f"wrote {d / 'report.md'}")
     return 0
 
 

@@ -46,6 +46,7 @@ class RunSpec:
     overrides: tuple[str, ...] = ()
     wheel_input: str | None = None
     variants: tuple[Variant, ...] = ()
+    frame_time: str = "exposure"  # or "arrival": ignore camera latency
     keep_dir: str | None = None  # keep the recorded log here
 
     def key(self) -> str:
@@ -76,6 +77,8 @@ def settings_for(spec: RunSpec) -> EstimatorSettings:
         settings = dataclasses.replace(
             settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=spec.wheel_input)
         )
+    if spec.frame_time != settings.replay.frame_time:
+        settings = dataclasses.replace(settings, replay=dataclasses.replace(settings.replay, frame_time=spec.frame_time))
     return settings
 
 
@@ -96,7 +99,8 @@ def run_one(spec: RunSpec) -> pd.DataFrame:
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(spec.keep_dir) if spec.keep_dir else Path(tmp)
         directory.mkdir(parents=True, exist_ok=True)
-        log = directory / f"{scenario.name}-seed{spec.seed}.mcap"
+        tag = hashlib.sha256(repr(spec.overrides).encode()).hexdigest()[:8] if spec.overrides else "nominal"
+        log = directory / f"{scenario.name}-seed{spec.seed}-{tag}.mcap"
         if not log.exists():
             record(scenario, log, progress=False)
         outcome = replay_log(log, make_estimators(spec, settings), settings, progress=False)
