@@ -56,6 +56,7 @@ class FrameReport:
     rejected: int = 0  # observations rejected (unknown id, NaN, gated)
     diverged: bool = False  # covariance lost positive definiteness or NIS exploded
     predicted_xy: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # h(x̂) for the used ids
+    parameters: dict[str, tuple[float, float]] = field(default_factory=dict)  # estimated (value, σ), if any
 
 
 class Estimator(ABC):

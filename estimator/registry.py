@@ -9,6 +9,7 @@ from importlib.metadata import entry_points
 from estimator.base import Estimator
 from estimator.config import EstimatorSettings
 from estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
+from estimator.adaptive import KineticAdaptive
 from estimator.smoother import KineticSmoother
 from estimator.ukf import KineticUKF
 from ridelog.errors import ConfigError
@@ -19,10 +20,11 @@ ESTIMATORS: dict[str, type] = {
     "direct": DirectIntegration,
     "kinetic-ukf": KineticUKF,
     "kinetic-smoother": KineticSmoother,
+    "kinetic-adaptive": KineticAdaptive,
 }
 #: Which table of the settings file configures each built-in estimator.
 SETTINGS_TABLE = {"kinetic": "kinetic", "kinematic": "kinematic", "direct": "direct", "kinetic-ukf": "kinetic",
-                  "kinetic-smoother": "kinetic"}
+                  "kinetic-smoother": "kinetic", "kinetic-adaptive": "kinetic"}
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"
 

@@ -311,6 +311,8 @@ class _Engine:
             observed=len(frame.ids), rejected=r.rejected, diverged=r.diverged,
             wheel_rejected=self.motion.rejected if self.motion else 0,
         )
+        for name, (value, sigma) in r.parameters.items():  # self-calibrating estimators
+            row[f"param_{name}"], row[f"sd_param_{name}"] = value, sigma
         if truth is not None:
             err = np.empty(len(BODY_STATE))
             for i, name in enumerate(BODY_STATE):

@@ -13,9 +13,7 @@ parameter) ranks them by relative change instead. Both are reported.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -24,28 +22,9 @@ from recorder.recorder import RandomStreams
 from recorder.scenario import load_scenario
 from recorder.simulation import simulate
 from vehicle.discretize import foh_discretize
+from vehicle.derivatives import PARAMETERS, matrix_derivatives
 from vehicle.halfcar import BODY_STATE, HalfCarModel
 from vehicle.parameters import VehicleParameters
-
-PARAMETERS = ("K_f", "K_r", "C_f", "C_r", "W_A", "M_B", "I_yy")  # eq (34)
-_STEP = 1e-30
-
-
-def matrix_derivatives(params: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
-    """(∂A/∂λ (7, 5, 5), ∂B/∂λ (7, 5, 4)) by complex step on the model's own construction."""
-    dA, dB = [], []
-    base = dataclasses.asdict(params)
-    for name in PARAMETERS:
-        values = {k: complex(v) for k, v in base.items()}
-        step = _STEP * abs(base[name])
-        values[name] += 1j * step
-        if name == "W_A":
-            values["W_B"] -= 1j * step
-        A, B = HalfCarModel(SimpleNamespace(**values)).body_matrices
-        dA.append(A.imag / step)
-        dB.append(B.imag / step)
-    return np.array(dA), np.array(dB)
-
 
 def sensitivity(params: VehicleParameters, x0: np.ndarray, x_w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Nominal trajectory x (n, 5) and S (n, 5, 7) for wheel motion x_w (n, 4) sampled every dt."""

@@ -25,6 +25,7 @@ def build_blueprint(estimators: list[str], camera_estimators: list[str], image_s
         rrb.TimeSeriesView(name=f"error {s}", contents=[f"/error/{e}/{s}/**" for e in estimators], plot_legend=legend)
         for s in BODY_STATE
     ]
+    parameters = rrb.TimeSeriesView(name="estimated parameters ±2σ", contents=["/parameters/**"], plot_legend=legend)
     nis = rrb.TimeSeriesView(name="NIS vs 95 % χ² band", contents=[f"/nis/{e}/**" for e in camera_estimators], plot_legend=legend)
     iterations = rrb.TimeSeriesView(name="IEKF iterations", contents=[f"/iterations/{e}" for e in camera_estimators], plot_legend=legend)
     wheels = rrb.TimeSeriesView(name="wheel accelerations [m/s²]", contents=["/wheel/**"], plot_legend=legend)
@@ -46,7 +47,7 @@ def build_blueprint(estimators: list[str], camera_estimators: list[str], image_s
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(*state_views, name="states"),
-            rrb.Vertical(rrb.Tabs(*error_views, name="errors"), nis, iterations, name="errors and consistency"),
+            rrb.Vertical(rrb.Tabs(*error_views, parameters, name="errors"), nis, iterations, name="errors and consistency"),
             rrb.Vertical(scene, rrb.Horizontal(image, docs), rrb.Tabs(wheels, road), name="scene"),
             column_shares=[2, 2, 3],
         ),

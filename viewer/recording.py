@@ -114,6 +114,11 @@ class RerunRecording:
                     self._add(f"/nis/{name}/chi2_lower", t, chi2.ppf(0.025, r.dof))
                     self._add(f"/nis/{name}/chi2_upper", t, chi2.ppf(0.975, r.dof))
                 self._add_points(f"/camera/image/predicted/{name}", t, self._pixels(r.predicted_xy), None)
+            for param, (value, sigma) in r.parameters.items():  # self-calibrating estimators
+                base = f"/parameters/{name}/{param}"
+                self._add(base, t, value)
+                self._add(f"{base}/upper", t, value + 2 * sigma)
+                self._add(f"{base}/lower", t, value - 2 * sigma)
             if name == "kinetic":
                 self._pose("/world/kinetic/body", np.array([t]), r.x[[0]], r.x[[2]], np.array([r.x[4] * t]))
         self._frames += 1

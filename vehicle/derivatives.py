@@ -1,0 +1,35 @@
+"""Derivatives of the body matrices A, B of eqs (23)-(24) with respect to the parameters of eq (34).
+
+Complex-step differentiation of the model's own construction (HalfCarModel works on complex
+numbers): exact to rounding, with no formula typed twice. W_A moves with W_B = L − W_A (the wheelbase
+is fixed, Section 5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+
+from vehicle.halfcar import HalfCarModel
+from vehicle.parameters import VehicleParameters
+
+PARAMETERS = ("K_f", "K_r", "C_f", "C_r", "W_A", "M_B", "I_yy")  # eq (34)
+_STEP = 1e-30
+
+
+def matrix_derivatives(params: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
+    """(∂A/∂λ (7, 5, 5), ∂B/∂λ (7, 5, 4)) by complex step on the model's own construction."""
+    dA, dB = [], []
+    base = dataclasses.asdict(params)
+    for name in PARAMETERS:
+        values = {k: complex(v) for k, v in base.items()}
+        step = _STEP * abs(base[name])
+        values[name] += 1j * step
+        if name == "W_A":
+            values["W_B"] -= 1j * step
+        A, B = HalfCarModel(SimpleNamespace(**values)).body_matrices
+        dA.append(A.imag / step)
+        dB.append(B.imag / step)
+    return np.array(dA), np.array(dB)
