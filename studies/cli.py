@@ -39,6 +39,8 @@ def add_parsers(sub) -> None:
     common(mm, 20)
     mm.add_argument("--param", action="append", metavar="NAME", help="parameter to mismatch (repeatable; default: the paper's set)")
     mm.add_argument("--scale", type=float, nargs="+", metavar="S", help="scale factors for --param, e.g. 0.5 1.5")
+    mm.add_argument("--estimator", action="append", metavar="NAME",
+                    help="estimator(s) whose model is mismatched (default kinetic), e.g. kinetic-adaptive")
     mm.set_defaults(func=_mismatch)
 
     la = kinds.add_parser("latency", help="camera latency: frames at their exposure time vs at their arrival time")
@@ -108,12 +110,17 @@ def _mismatch(args: argparse.Namespace) -> int:
         if not args.scale:
             raise ConfigError("--param needs --scale, e.g. --scale 0.5 1.5")
         variants = tuple((p, tuple(round((s - 1.0) * 100.0, 10) for s in args.scale)) for p in args.param)
+    from estimator.registry import resolve
+
+    names = tuple(dict.fromkeys(args.estimator or ["kinetic"]))
+    for n in names:
+        resolve(n)
     table = run_mismatch(
         args.scenario, args.runs, _settings(args), variants, root_seed=args.seed, jobs=args.jobs,
         scheduler=args.scheduler, cache_dir=None if args.no_cache else args.cache,
-        progress=False if args.no_progress else None,
+        progress=False if args.no_progress else None, estimators=names,
     )
-    print(f"Average steady-window RMSE of the kinetic filter, {args.runs} runs, truth nominal (ours | paper):")
+    print(f"Average steady-window RMSE, {args.runs} runs, model mismatched, truth nominal (ours | paper's kinetic):")
     print(format_mismatch(table))
     if args.report:
         print(f"wrote {write_mismatch_report(table, Path(args.report), args.runs, args.scenario)}")

@@ -29,8 +29,8 @@ PAPER_VARIANTS: tuple[tuple[str, tuple[float, ...]], ...] = (
 )
 
 
-def variant(param: str, change_pct: float) -> Variant:
-    return Variant(label=f"{param} {change_pct:+g}%", scales=((param, 1.0 + change_pct / 100.0),))
+def variant(param: str, change_pct: float, estimator: str = "kinetic") -> Variant:
+    return Variant(label=f"{param} {change_pct:+g}%", scales=((param, 1.0 + change_pct / 100.0),), estimator=estimator)
 
 
 def paper_table() -> pd.DataFrame:
@@ -40,12 +40,13 @@ def paper_table() -> pd.DataFrame:
 def run_mismatch(
     scenario: str, runs: int, settings_path: str, variants: tuple[tuple[str, tuple[float, ...]], ...] = PAPER_VARIANTS,
     root_seed: int = 0, jobs: int = 1, scheduler: str | None = None, cache_dir: str | None = None,
-    progress: bool | None = None,
+    progress: bool | None = None, estimators: tuple[str, ...] = ("kinetic",),
 ) -> pd.DataFrame:
-    """Average steady-window RMSE per variant (rows) and state (columns), the nominal first."""
-    all_variants = tuple(variant(p, c) for p, changes in variants for c in changes)
+    """Average steady-window RMSE per (estimator, variant) (rows) and state (columns), each
+    estimator's nominal first; every estimator's model is mismatched the same way."""
+    all_variants = tuple(variant(p, c, e) for e in estimators for p, changes in variants for c in changes)
     specs = [
-        RunSpec(scenario=scenario, seed=seed, estimators=("kinetic",), settings_path=settings_path, variants=all_variants)
+        RunSpec(scenario=scenario, seed=seed, estimators=estimators, settings_path=settings_path, variants=all_variants)
         for seed in spawn_seeds(root_seed, runs)
     ]
     with executor(jobs, scheduler) as pool:
@@ -54,12 +55,15 @@ def run_mismatch(
     curves = error_curves(df)
     steady = steady_rmse(curves, steady_window(df["t"].to_numpy()))
     nominal = VehicleParameters()
-    rows = [{"parameter": "nominal", "change_pct": 0.0, "value": np.nan, **steady.loc["kinetic"].to_dict()}]
-    for param, changes in variants:
-        for change in changes:
-            name = f"kinetic {variant(param, change).label}"
-            value = getattr(nominal.scaled(**{param: 1.0 + change / 100.0}), param)
-            rows.append({"parameter": param, "change_pct": float(change), "value": value, **steady.loc[name].to_dict()})
+    rows = []
+    for e in estimators:
+        rows.append({"estimator": e, "parameter": "nominal", "change_pct": 0.0, "value": np.nan, **steady.loc[e].to_dict()})
+        for param, changes in variants:
+            for change in changes:
+                name = f"{e} {variant(param, change).label}"
+                value = getattr(nominal.scaled(**{param: 1.0 + change / 100.0}), param)
+                rows.append({"estimator": e, "parameter": param, "change_pct": float(change), "value": value,
+                             **steady.loc[name].to_dict()})
     return pd.DataFrame(rows)
 
 
@@ -71,7 +75,7 @@ def side_by_side(ours: pd.DataFrame) -> pd.DataFrame:
         out[f"paper {s}"] = [
             paper.loc[(p, c), s] if (p, c) in paper.index else np.nan for p, c in zip(ours["parameter"], ours["change_pct"])
         ]
-    cols = ["parameter", "change_pct", "value"] + [c for s in BODY_STATE for c in (s, f"paper {s}")]
+    cols = ["estimator", "parameter", "change_pct", "value"] + [c for s in BODY_STATE for c in (s, f"paper {s}")]
     return out[cols]
 
 
@@ -79,12 +83,12 @@ def format_mismatch(table: pd.DataFrame) -> str:
     t = side_by_side(table).copy()
     t["change"] = [("" if p == "nominal" else f"({c:+g}%)") for p, c in zip(t["parameter"], t["change_pct"])]
     t = t.drop(columns=["change_pct"])
-    return t.set_index(["parameter", "change"]).to_string(float_format=lambda v: f"{v:.4g}", na_rep="")
+    return t.set_index(["estimator", "parameter", "change"]).to_string(float_format=lambda v: f"{v:.4g}", na_rep="")
 
 
 def write_mismatch_report(table: pd.DataFrame, directory: Path, runs: int, scenario: str) -> Path:
     directory = Path(directory)
-    write_tables({"mismatch": side_by_side(table).set_index(["parameter", "change_pct"])}, directory)
+    write_tables({"mismatch": side_by_side(table).set_index(["estimator", "parameter", "change_pct"])}, directory)
     text = [
         f"# Parameter mismatch: {scenario}, {runs} runs",
         "",

@@ -31,10 +31,12 @@ SOURCE_PACKAGES = ("vehicle", "recorder", "replay", "estimator", "logformat", "s
 
 @dataclass(frozen=True)
 class Variant:
-    """The kinetic filter with its vehicle parameters scaled: `scales` = ((name, factor), ...)."""
+    """An estimator (default the kinetic filter) with its vehicle parameters scaled:
+    `scales` = ((name, factor), ...)."""
 
     label: str
     scales: tuple[tuple[str, float], ...]
+    estimator: str = "kinetic"
 
 
 @dataclass(frozen=True)
@@ -86,8 +88,9 @@ def make_estimators(spec: RunSpec, settings: EstimatorSettings) -> list:
     estimators = [make_estimator(name, settings) for name in spec.estimators]
     for variant in spec.variants:
         vehicle = settings.kinetic.vehicle.scaled(**dict(variant.scales))
-        estimator = make_estimator("kinetic", dataclasses.replace(settings, kinetic=dataclasses.replace(settings.kinetic, vehicle=vehicle)))
-        estimator.name = f"kinetic {variant.label}"
+        scaled = dataclasses.replace(settings, kinetic=dataclasses.replace(settings.kinetic, vehicle=vehicle))
+        estimator = make_estimator(variant.estimator, scaled)
+        estimator.name = f"{variant.estimator} {variant.label}"
         estimators.append(estimator)
     return estimators
 
