@@ -13,6 +13,8 @@ one tensor contraction instead of a Python loop per sample.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -32,6 +34,17 @@ def van_loan_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:
     return 0.5 * (Qd + Qd.T)
 
 
+@lru_cache(maxsize=64)
+def _discretized(A: bytes, B: bytes, Qc: bytes, a_shape, b_shape, dt_ns: int):
+    """Discretisation shared by every plant with the same matrices (a study replays many logs
+    through the same models: the matrix exponentials are computed once per process)."""
+    A_, B_ = np.frombuffer(A).reshape(a_shape), np.frombuffer(B).reshape(b_shape)
+    Qc_ = np.frombuffer(Qc).reshape(a_shape)
+    dt = dt_ns / 1e9
+    Phi, G0, G1 = foh_discretize(A_, B_, dt)
+    return Phi, G0, G1, van_loan_noise(A_, Qc_, dt)
+
+
 class LinearPlant:
     """Exact, batched propagation of a linear plant with a sampled input."""
 
@@ -45,8 +58,7 @@ class LinearPlant:
         """(Φ, Γ0, Γ1, Q_d) for one step of dt seconds (cached by dt in nanoseconds)."""
         key = round(dt * 1e9)
         if key not in self._steps:
-            Phi, G0, G1 = foh_discretize(self.A, self.B, dt)
-            self._steps[key] = (Phi, G0, G1, van_loan_noise(self.A, self.Qc, dt))
+            self._steps[key] = _discretized(self.A.tobytes(), self.B.tobytes(), self.Qc.tobytes(), self.A.shape, self.B.shape, key)
         return self._steps[key]
 
     def _tables(self, dt: float, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:

@@ -325,6 +325,17 @@ class _Engine:
         return row
 
     # -- the pass ------------------------------------------------------------------------------
+    def topics(self) -> set[str]:
+        """The topics this replay reads; the others are skipped without being decoded."""
+        wanted = {T.CAMERA_INFO.topic, T.MAP_LANDMARKS.topic, T.CAMERA_LANDMARKS.topic, T.TRUTH_STATE.topic}
+        if self.want_accel:
+            wanted |= {T.WHEEL_FRONT_ACCEL.topic, T.WHEEL_REAR_ACCEL.topic}
+        if self.wheel_source == "wheel-state":
+            wanted.add(T.WHEEL_STATE.topic)
+        if self.sinks:
+            wanted.add(T.TRUTH_ROAD.topic)
+        return wanted
+
     def run(self, summary: LogSummary, progress: bool | None) -> ReplayOutcome:
         self.summary = summary
         status = StreamStatus()
@@ -335,7 +346,7 @@ class _Engine:
                    disable=None if progress is None else not progress, leave=False)
         shown = 0.0
         with bar:
-            for m in iter_log_messages(self.path, status):
+            for m in iter_log_messages(self.path, status, self.topics()):
                 topic = topics.get(m.channel_id)
                 if topic is None:
                     ch = status.channels.get(m.channel_id)
