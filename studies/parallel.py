@@ -42,7 +42,10 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executo
     else:
         import multiprocessing
 
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        # fork where there is one: workers start at once with ridelog already imported (spawn would
+        # re-import numpy, scipy, pandas and rerun in every worker, seconds per study)
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context(method)) as pool:
             yield pool
 
 
