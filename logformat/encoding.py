@@ -10,6 +10,8 @@ the same values (tests/test_logformat.py checks it against the runtime).
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from google.protobuf.descriptor import FieldDescriptor
 
@@ -40,3 +42,24 @@ class DoubleMessageEncoder:
         flat = buf.tobytes()
         size = 9 * k
         return [flat[i : i + size] for i in range(0, n * size, size)]
+
+
+class DoubleMessageDecoder:
+    """The reverse fast path: the field values of an all-double message as a tuple, read directly
+    when the bytes have the fixed layout DoubleMessageEncoder writes (every field, in order), through
+    the protobuf runtime otherwise (another writer may omit zeros or reorder fields)."""
+
+    def __init__(self, message_class: type) -> None:
+        self.encoder = DoubleMessageEncoder(message_class)
+        self.message_class = message_class
+        n = len(self.encoder.field_names)
+        self._size = 9 * n
+        self._tags = bytes(self.encoder._tags)
+        self._values = struct.Struct("<" + "xd" * n)
+        self._tag_bytes = struct.Struct("<" + "B8x" * n)
+
+    def decode(self, data: bytes) -> tuple[float, ...]:
+        if len(data) == self._size and bytes(self._tag_bytes.unpack(data)) == self._tags:
+            return self._values.unpack(data)
+        msg = self.message_class.FromString(data)
+        return tuple(getattr(msg, f) for f in self.encoder.field_names)

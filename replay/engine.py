@@ -23,12 +23,19 @@ from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Obs
 from estimator.config import EstimatorSettings
 from logformat import messages as pb
 from logformat import topics as T
+from logformat.encoding import DoubleMessageDecoder
 from replay.logfile import LogSummary, read_summary
 from replay.source import StreamStatus, iter_log_messages
 from replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
 from ridelog.errors import LogError
 from vehicle.camera import CameraGeometry
 from vehicle.halfcar import BODY_STATE
+
+
+_ACCEL = DoubleMessageDecoder(pb.WheelAcceleration)
+_TRUTH = DoubleMessageDecoder(pb.TruthState)
+_ROAD = DoubleMessageDecoder(pb.RoadInput)
+_WHEEL = DoubleMessageDecoder(pb.WheelState)
 
 
 class _SampleBuffer:
@@ -143,17 +150,17 @@ class _Engine:
         n = self.counts[topic] = self.counts.get(topic, 0) + 1
         if topic == T.WHEEL_FRONT_ACCEL.topic:
             if self.want_accel:
-                self.front.add(m.log_time, self._decode(pb.WheelAcceleration, m, topic).acceleration)
+                self.front.add(m.log_time, self._fast(_ACCEL, m, topic)[0])
         elif topic == T.WHEEL_REAR_ACCEL.topic:
             if self.want_accel:
-                self.rear.add(m.log_time, self._decode(pb.WheelAcceleration, m, topic).acceleration)
+                self.rear.add(m.log_time, self._fast(_ACCEL, m, topic)[0])
         elif topic == T.TRUTH_STATE.topic:
             self.truth_recent.append((m.log_time, m.data))
             if self.truth_every and (n - 1) % self.truth_every == 0:
-                self.truth_samples.add(m.log_time, _fields(self._decode(pb.TruthState, m, topic)))
+                self.truth_samples.add(m.log_time, self._fast(_TRUTH, m, topic))
         elif topic == T.TRUTH_ROAD.topic:
             if self.truth_every and (n - 1) % self.truth_every == 0:
-                self.road_samples.add(m.log_time, _fields(self._decode(pb.RoadInput, m, topic)))
+                self.road_samples.add(m.log_time, self._fast(_ROAD, m, topic))
         elif topic == T.CAMERA_LANDMARKS.topic:
             frame = self._decode(pb.LandmarkFrame, m, topic)
             obs = frame.observations
@@ -166,12 +173,17 @@ class _Engine:
             )
         elif topic == T.WHEEL_STATE.topic:
             if self.wheel_source == "wheel-state":
-                s = self._decode(pb.WheelState, m, topic)
-                self.states.add(m.log_time, (s.x1, s.x1_dot, s.x2, s.x2_dot))
+                self.states.add(m.log_time, self._fast(_WHEEL, m, topic))
         elif topic == T.CAMERA_INFO.topic:
             self.camera = self._camera(self._decode(pb.CameraInfo, m, topic))
         elif topic == T.MAP_LANDMARKS.topic:
             self.landmarks = self._map(self._decode(pb.LandmarkMap, m, topic))
+
+    def _fast(self, decoder: DoubleMessageDecoder, m, topic):
+        try:
+            return decoder.decode(m.data)
+        except DecodeError as exc:
+            raise LogError(f"{self.path}: undecodable {topic} message at t = {m.log_time / 1e9:.6f} s ({exc})") from None
 
     def _decode(self, cls, m, topic):
         try:

@@ -39,3 +39,18 @@ def test_encoder_round_trips_through_protobuf_runtime(cls):
 def test_encoder_rejects_other_messages():
     with pytest.raises(TypeError):
         DoubleMessageEncoder(pb.LandmarkFrame)
+
+
+@pytest.mark.parametrize("cls", [pb.TruthState, pb.RoadInput, pb.WheelAcceleration, pb.WheelState])
+def test_fast_decoder_reads_both_layouts(cls):
+    from logformat.encoding import DoubleMessageDecoder
+
+    dec = DoubleMessageDecoder(cls)
+    values = np.arange(1.0, len(dec.encoder.field_names) + 1)
+    values[0] = 0.0
+    fixed = dec.encoder.encode(values[None, :])[0]
+    runtime = cls(**dict(zip(dec.encoder.field_names, values.tolist()))).SerializeToString()  # omits the zero
+    assert runtime != fixed
+    assert dec.decode(fixed) == tuple(values) == dec.decode(runtime)
+    nan = dec.encoder.encode(np.full((1, len(values)), np.nan))[0]
+    assert all(np.isnan(dec.decode(nan)))

@@ -12,6 +12,7 @@ one call per sample. Entity paths (docs/viewer.md):
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ class RerunRecording:
 
     truth_decimation = 10  # 1 kHz truth → 100 Hz plots
 
-    def __init__(self, stream: rr.RecordingStream, settings_text: str = "", flush_frames: int = 100) -> None:
+    def __init__(self, stream: rr.RecordingStream, settings_text: str = "", flush_frames: int = 400) -> None:
         self.rec = stream
         self.settings_text = settings_text
         self.flush_frames = flush_frames
@@ -111,8 +112,9 @@ class RerunRecording:
                 self._add(f"/iterations/{name}", t, float(r.iterations))
                 if r.dof:
                     self._add(f"/nis/{name}", t, r.nis)
-                    self._add(f"/nis/{name}/chi2_lower", t, chi2.ppf(0.025, r.dof))
-                    self._add(f"/nis/{name}/chi2_upper", t, chi2.ppf(0.975, r.dof))
+                    lower, upper = nis_band(r.dof)
+                    self._add(f"/nis/{name}/chi2_lower", t, lower)
+                    self._add(f"/nis/{name}/chi2_upper", t, upper)
                 self._add_points(f"/camera/image/predicted/{name}", t, self._pixels(r.predicted_xy), None)
             for param, (value, sigma) in r.parameters.items():  # self-calibrating estimators
                 base = f"/parameters/{name}/{param}"
@@ -139,7 +141,7 @@ class RerunRecording:
     def flush(self) -> None:
         for path, (times, values) in self._series.items():
             if times:
-                rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                rr.send_columns(path, indexes=[_time_column(times)],
                                 columns=rr.Scalars.columns(scalars=values), recording=self.rec)
                 times.clear()
                 values.clear()
@@ -151,14 +153,14 @@ class RerunRecording:
                 if all(l is not None for l in labels):
                     kwargs["labels"] = [x for l in labels for x in l]
                 column = (rr.Points3D if flat.shape[1] == 3 else rr.Points2D).columns(**kwargs).partition(lengths)
-                rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=times)], columns=column, recording=self.rec)
+                rr.send_columns(path, indexes=[_time_column(times)], columns=column, recording=self.rec)
                 times.clear()
                 positions.clear()
                 labels.clear()
         for path, (times, translations, quaternions) in self._poses.items():
             if times:
                 rr.send_columns(
-                    path, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                    path, indexes=[_time_column(times)],
                     columns=rr.Transform3D.columns(translation=np.vstack(translations), quaternion=np.vstack(quaternions)),
                     recording=self.rec,
                 )
@@ -261,6 +263,19 @@ class RerunRecording:
         if self.settings_text:
             lines += ["", "## Estimator settings", "", "```toml", self.settings_text.strip(), "```"]
         return "\n".join(lines)
+
+
+@lru_cache(maxsize=64)
+def nis_band(dof: int) -> tuple[float, float]:
+    """The 95 % band of a χ²(dof) NIS."""
+    return float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof))
+
+
+def _time_column(seconds) -> rr.TimeColumn:
+    """A `time` column from seconds, converted to exact nanoseconds in one numpy step (a list of
+    floats would be converted one element at a time)."""
+    nanos = np.round(np.asarray(seconds, dtype=float) * 1e9).astype(np.int64)
+    return rr.TimeColumn(TIMELINE, duration=nanos.astype("timedelta64[ns]"))
 
 
 def _md(value) -> str:
