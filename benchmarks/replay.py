@@ -33,15 +33,35 @@ landmarks = 8 measurements, F/Q/B from the filter's own `plant.step(dt)`, h and 
 tests/test_estimator_math.py::test_single_iteration_equals_filterpy_ekf. Each repetition runs
 many calls on fresh copies of the filter state; µs per call is the best repetition.
 
+The Rerun logging cost: on the `rough-road` log and on a third log of the same length, `in-view` (the scenario with
+`speed=0.05`, so the landmarks stay in view for the whole run and every frame has a camera update,
+i.e. predicted points for both camera filters on every frame), it times, side by side and
+interleaved (best of 3 each):
+
+* (a) replay with all three default estimators (kinetic, kinematic, direct) and
+  `settings_path_for("rough-road")`, no sink;
+* (b) the same replay with a `viewer.recording.RerunRecording` sink writing an .rrd to a temporary
+  file, set up and closed exactly as `ridelog replay --rrd` does (`open_stream`, `RerunRecording`,
+  `replay_log(..., sinks=(sink,))`, then `sink.finish(comparison_markdown(comparison_table(
+  results_frame(rows))))`, `stream.flush()`, `stream.disconnect()`), all of it timed.
+
+The Rerun share is (b − a) / b: the part of a replay with Rerun output that the output costs
+(including the engine's extra decoding of truth, road and accelerometer messages for the sink, and
+the results table for the comparison document; the latter is shown separately for information).
+The Rerun SDK encodes and writes on its own threads, so part of its work can overlap the replay
+(an informational column gives the process CPU time of (b), all threads).
+
 Goals (reported as PASS/FAIL; the script always exits 0: benchmarks report, they do not gate):
 
 * no-op replay msgs/s ≥ 0.8 × floor msgs/s, on every log;
 * kinetic IEKF replay msgs/s ≥ 0.5 × floor msgs/s, on every log and settings file;
 * IEKF frame update (all iterations) µs ≤ 1.0 × filterpy EKF predict + update µs, at every
-  timed frame.
+  timed frame;
+* Rerun share of the replay time ≤ 25 %, on both Rerun logs.
 
-`--profile` additionally runs each failing path once under cProfile and prints the top functions
-by cumulative time.
+If a Rerun share fails, the replay with the Rerun sink is run once more under cProfile (whatever
+`--profile` says) and its top functions by cumulative time are printed. `--profile` additionally
+runs each other failing path once under cProfile and prints the top functions by cumulative time.
 """
 
 from __future__ import annotations
@@ -82,6 +102,11 @@ ESTIMATOR_NAMES = ("kinetic", "kinematic", "direct")
 MIN_NOOP_RATIO = 0.8
 MIN_KINETIC_RATIO = 0.5
 MAX_UPDATE_RATIO = 1.0
+RERUN_LOGS = {  # label -> scenario overrides; "rough-road" is the log above, reused
+    "rough-road": [],
+    "in-view": ["speed=0.05"],  # landmarks in view all along: a camera update on every frame
+}
+MAX_RERUN_SHARE = 0.25
 UPDATE_CALLS = 2000
 QUICK_UPDATE_CALLS = 500
 TIMED_FRAMES = (1, 5)  # 1-based frame numbers of the IEKF update timing (cold start, warm)
@@ -214,8 +239,8 @@ def measure_log(log: LogInfo, configs: list[Config]) -> list[ReplayRow]:
     for label, names, settings_name, settings in configs:
         print(f"...   {log.label}: {label}", file=sys.stderr, flush=True)
         wall, outcome = best_of(lambda: replay_pass(log.path, names, settings))
-        if outcome.status.messages != log.messages:
-            raise RuntimeError(f"{label}: replay read {outcome.status.messages} of {log.messages} messages")
+        if not outcome.status.complete:  # (the engine skips topics it does not read, so count no messages)
+            raise RuntimeError(f"{label}: replay stopped early: {outcome.status.problem}")
         mine = [r for r in outcome.rows if r["estimator"] == names[0]]
         camera = next((e for e in ("kinetic", "kinematic") if e in names), None)
         updates = [r for r in outcome.rows if r["estimator"] == camera and r["landmarks"] > 0]
@@ -254,6 +279,101 @@ def replay_configs() -> tuple[list[Config], str]:
             loaded[path] = load_settings(path)
         out.append((label, names, path.name, loaded[path]))
     return out, note
+
+
+# -- the Rerun logging cost -----------------------------------------------------------------------
+@dataclass
+class RerunRow:
+    log: str
+    messages: int
+    frames: int  # per estimator
+    updates: int  # kinetic frames with a camera update
+    plain_s: float  # (a) replay, no sink
+    rerun_s: float  # (b) replay with the RerunRecording sink, .rrd written and closed
+    rerun_cpu_s: float  # (info) process CPU time of that (b) repetition, all threads (Rerun's own included)
+    share: float  # (b - a) / b
+    table_s: float  # (info) results_frame + comparison_table + comparison_markdown, inside (b)
+    rrd_mb: float
+
+
+def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: Path | None) -> Any:
+    """Replay with the three default estimators; with an .rrd path, stream it to Rerun as the CLI does."""
+    from estimator.registry import make_estimator
+    from replay.engine import replay_log
+    from replay.results import comparison_table, results_frame
+    from viewer.recording import RerunRecording, comparison_markdown, open_stream
+
+    estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
+    if rrd is None:
+        return replay_log(path, estimators, settings, progress=False)
+    stream = open_stream("bench", rrd=rrd)
+    sink = RerunRecording(stream, settings_text=settings_text)
+    outcome = replay_log(path, estimators, settings, progress=False, sinks=(sink,))
+    sink.finish(comparison_markdown(comparison_table(results_frame(outcome.rows))))
+    stream.flush()
+    stream.disconnect()
+    return outcome
+
+
+def comparison_document(rows: list[dict]) -> str:
+    from replay.results import comparison_table, results_frame
+    from viewer.recording import comparison_markdown
+
+    return comparison_markdown(comparison_table(results_frame(rows)))
+
+
+def rerun_settings() -> tuple[Path, EstimatorSettings, str]:
+    path = settings_path_for(SCENARIO)
+    return path, load_settings(path), path.read_text(encoding="utf-8")
+
+
+def measure_rerun(log: LogInfo, settings: EstimatorSettings, settings_text: str, tmp: Path) -> RerunRow:
+    """(a) and (b), interleaved, best of REPEATS each."""
+    rrd = tmp / f"{log.label}.rrd"
+    plain = with_sink = cpu = float("inf")
+    outcome = None
+    for _ in range(REPEATS):
+        start = time.perf_counter()
+        rerun_pass(log.path, settings, settings_text, None)
+        plain = min(plain, time.perf_counter() - start)
+        rrd.unlink(missing_ok=True)
+        start, start_cpu = time.perf_counter(), time.process_time()
+        outcome = rerun_pass(log.path, settings, settings_text, rrd)
+        wall = time.perf_counter() - start
+        if wall < with_sink:
+            with_sink, cpu = wall, time.process_time() - start_cpu
+    if not outcome.status.complete:
+        raise RuntimeError(f"{log.label}: replay stopped early: {outcome.status.problem}")
+    table_s, _ = best_of(lambda: comparison_document(outcome.rows))
+    rrd_mb = rrd.stat().st_size / 1e6
+    rrd.unlink()
+    kinetic = [r for r in outcome.rows if r["estimator"] == "kinetic"]
+    return RerunRow(log=log.label, messages=log.messages, frames=len(kinetic),
+                    updates=sum(1 for r in kinetic if r["landmarks"] > 0), plain_s=plain, rerun_s=with_sink, rerun_cpu_s=cpu,
+                    share=(with_sink - plain) / with_sink, table_s=table_s, rrd_mb=rrd_mb)
+
+
+def rerun_goals(rows: list[RerunRow]) -> dict[str, dict[str, Any]]:
+    return {
+        f"Rerun share of replay time (b - a) / b, log {r.log}": {
+            "value": r.share, "limit": f"<= {MAX_RERUN_SHARE}", "pass": r.share <= MAX_RERUN_SHARE,
+            "path": ("rerun", r.log), "profile_key": ("rerun",)}
+        for r in rows
+    }
+
+
+def rerun_profile(goals: dict[str, dict[str, Any]], logs: dict[str, LogInfo], settings: EstimatorSettings,
+                  settings_text: str, tmp: Path) -> str:
+    """cProfile of the replay with the Rerun sink, once, on the first log whose share fails ("" if none)."""
+    failed = [g["path"][1] for g in goals.values() if g["path"][0] == "rerun" and not g["pass"]]
+    if not failed:
+        return ""
+    rrd = tmp / "profile.rrd"
+    text = profile_text(lambda: rerun_pass(logs[failed[0]].path, settings, settings_text, rrd), 25,
+                        (r"viewer/recording\.py|/rerun/|engine\.py.*(_fields|handle|_drain)|\(ppf\)", 25))
+    rrd.unlink(missing_ok=True)
+    return (f"cProfile, replay with the Rerun sink (b), log {failed[0]} (top functions by cumulative time; "
+            f"work on the Rerun SDK's own threads is not seen):\n{text}")
 
 
 # -- one IEKF update against one filterpy EKF predict + update ------------------------------------
@@ -396,6 +516,17 @@ def update_table(rows: list[UpdateRow]) -> str:
     ])
 
 
+def rerun_table(rows: list[RerunRow]) -> str:
+    headers = ["log", "frames", "cam updates", "(a) no sink s", "(b) Rerun .rrd s", "b - a s", "share",
+               "(info) b CPU s", "(info) table s", ".rrd MB"]
+    return format_table(headers, [
+        [r.log, f"{r.frames:,}", f"{r.updates:,}", f"{r.plain_s:.2f}", f"{r.rerun_s:.2f}",
+         f"{r.rerun_s - r.plain_s:.2f}", f"{100 * r.share:.1f} %", f"{r.rerun_cpu_s:.2f}", f"{r.table_s:.2f}",
+         f"{r.rrd_mb:.1f}"]
+        for r in rows
+    ])
+
+
 def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dict[str, Any]]:
     goals: dict[str, dict[str, Any]] = {}
     for r in replay:
@@ -414,13 +545,22 @@ def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dic
     return goals
 
 
-def profile_text(fn: Callable[[], Any], top: int = 18) -> str:
+def profile_text(fn: Callable[[], Any], top: int = 18, *also: tuple[str, int]) -> str:
+    """cProfile of one call of fn: the top functions by cumulative time; for each (regex, n) in
+    `also`, the top n of the functions whose file:line(name) matches the regex, after a blank line."""
     prof = cProfile.Profile()
     prof.enable()
     fn()
     prof.disable()
+    parts = [stats_text(prof, top)]
+    for regex, n in also:
+        parts.append(f"only functions matching '{regex}':\n" + stats_text(prof, regex, n))
+    return "\n\n".join(parts)
+
+
+def stats_text(prof: cProfile.Profile, *restrictions: Any) -> str:
     out = io.StringIO()
-    pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(top)
+    pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(*restrictions)
     lines = out.getvalue().splitlines()
     start = next((i for i, l in enumerate(lines) if l.lstrip().startswith("ncalls")), 0)
     head = next((l.strip() for l in lines if "function calls" in l), "")
@@ -432,7 +572,7 @@ def profile_failures(goals: dict[str, dict[str, Any]], logs: dict[str, LogInfo],
     parts, seen = [], set()
     for name, g in goals.items():
         key = g.get("profile_key", g["path"])
-        if g["pass"] or key in seen:
+        if g["pass"] or key in seen or g["path"][0] == "rerun":  # the Rerun path has its own profile
             continue
         seen.add(key)
         if g["path"][0] == "replay":
@@ -475,26 +615,47 @@ def main(argv: list[str] | None = None) -> int:
             replay_rows += measure_log(log, configs)
         print("... IEKF update vs filterpy", file=sys.stderr, flush=True)
         update_rows, profile_inputs = measure_updates(main_settings, calls)
+        rerun_path, rr_settings, rr_text = rerun_settings()
+        rerun_logs = {label: logs[label] for label in RERUN_LOGS if label in logs}
+        for label, overrides in RERUN_LOGS.items():
+            if label not in rerun_logs:
+                print(f"... recording {label} ({seconds:g} s)", file=sys.stderr, flush=True)
+                rerun_logs[label] = record_log(label, overrides, seconds, Path(tmp))
+        rerun_rows = []
+        for log in rerun_logs.values():
+            print(f"... Rerun logging cost: {log.label}", file=sys.stderr, flush=True)
+            rerun_rows.append(measure_rerun(log, rr_settings, rr_text, Path(tmp)))
         goals = evaluate(replay_rows, update_rows)
+        goals.update(rerun_goals(rerun_rows))
 
+        all_logs = {**logs, **rerun_logs}
         lines = [f"Replay benchmark, scenario {SCENARIO}; best of {REPEATS} per timing; {settings_note}",
-                 logs_table(list(logs.values())), "",
+                 logs_table(list(all_logs.values())), "",
                  "Replay throughput (messages in the log / wall s; x floor = ratio to the floor on the same log)",
                  replay_table(replay_rows), "",
                  f"One IEKF frame update (all iterations, after propagation) vs one filterpy EKF predict+update "
                  f"({calls} calls per repetition; {configs[0][2]} [kinetic] tuning)",
-                 update_table(update_rows), ""]
+                 update_table(update_rows), "",
+                 f"Rerun logging cost: {', '.join(ESTIMATOR_NAMES)} with {rerun_path.name}; (a) no sink, "
+                 f"(b) RerunRecording to an .rrd as `ridelog replay --rrd` (finish, flush, disconnect timed); "
+                 f"share = (b - a) / b; a and b interleaved, best of {REPEATS}",
+                 rerun_table(rerun_rows), ""]
         for name, g in goals.items():
             lines.append(f"{'PASS' if g['pass'] else 'FAIL'}  {name}: {g['value']:.2f} (goal {g['limit']})")
         print("\n".join(lines), flush=True)
-        if args.profile and not all(g["pass"] for g in goals.values()):
+        text = rerun_profile(goals, rerun_logs, rr_settings, rr_text, Path(tmp))
+        if text:
+            print("\n" + text, flush=True)
+        others = [g for g in goals.values() if g["path"][0] != "rerun"]
+        if args.profile and not all(g["pass"] for g in others):
             print("\n" + profile_failures(goals, logs, configs, profile_inputs), flush=True)
 
     if args.json:
         args.json.write_text(json.dumps({
             "scenario": SCENARIO, "python": sys.version.split()[0], "cpus": os.cpu_count(),
-            "settings_note": settings_note, "logs": [asdict(l) for l in logs.values()],
+            "settings_note": settings_note, "logs": [asdict(l) for l in all_logs.values()],
             "replay": [asdict(r) for r in replay_rows], "updates": [asdict(u) for u in update_rows],
+            "rerun": [asdict(r) for r in rerun_rows], "rerun_settings": rerun_path.name,
             "goals": {k: {kk: vv for kk, vv in g.items() if kk in ("value", "limit", "pass")}
                       for k, g in goals.items()},
         }, indent=2) + "\n")
