@@ -14,8 +14,6 @@ keeps the parameters positive and makes 1/M_B, 1/I_yy in A less nonlinear in the
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
@@ -23,7 +21,7 @@ from estimator.config import FilterConfig
 from estimator.iekf import KineticIEKF, divergence_threshold, iterated_update
 from estimator.measurement import measurement_function
 from estimator.plant import LinearPlant
-from vehicle.derivatives import PARAMETERS, matrix_derivatives
+from vehicle.derivatives import sensitivity_system
 from vehicle.halfcar import HalfCarModel
 
 
@@ -77,7 +75,7 @@ class KineticAdaptive(KineticIEKF):
         if len(times):
             dt = float(np.median(np.diff(np.concatenate(([self.t], times)))))
             n = len(times)
-            sensitivity = LinearPlant(*_augmented(A, B, params, self.parameters), np.zeros((5 * (p + 1),) * 2))
+            sensitivity = LinearPlant(*sensitivity_system(params, self.parameters, relative=True), np.zeros((5 * (p + 1),) * 2))
             z = np.zeros(5 * (p + 1))
             z[:5] = self.x
             z, _ = sensitivity.propagate(z, np.zeros((z.size, z.size)), self.u_prev, u, dt)
@@ -131,22 +129,4 @@ class KineticAdaptive(KineticIEKF):
         return report
 
 
-def _augmented(A, B, params, names):
-    """(A_aug, B_aug) of z = [x; ∂x/∂p_1; ...]: ż = A_aug z + B_aug u (eq 38 with λ = λ_nominal e^p)."""
-    dA, dB = matrix_derivatives(params)
-    p = len(names)
-    n = 5 * (p + 1)
-    A_aug = np.zeros((n, n))
-    B_aug = np.zeros((n, 4))
-    A_aug[:5, :5], B_aug[:5] = A, B
-    for j, name in enumerate(names):
-        i = PARAMETERS.index(name)
-        scale = getattr(params, name)  # ∂/∂p = λ ∂/∂λ at the current estimate
-        rows = slice(5 * (j + 1), 5 * (j + 2))
-        A_aug[rows, :5] = scale * dA[i]
-        A_aug[rows, rows] = A
-        B_aug[rows] = scale * dB[i]
-    return A_aug, B_aug
-
-
-__all__ = ["KineticAdaptive", "dataclasses"]
+__all__ = ["KineticAdaptive"]

@@ -22,24 +22,16 @@ from recorder.recorder import RandomStreams
 from recorder.scenario import load_scenario
 from recorder.simulation import simulate
 from vehicle.discretize import foh_discretize
-from vehicle.derivatives import PARAMETERS, matrix_derivatives
+from vehicle.derivatives import PARAMETERS, sensitivity_system
 from vehicle.halfcar import BODY_STATE, HalfCarModel
 from vehicle.parameters import VehicleParameters
 
+
 def sensitivity(params: VehicleParameters, x0: np.ndarray, x_w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Nominal trajectory x (n, 5) and S (n, 5, 7) for wheel motion x_w (n, 4) sampled every dt."""
-    A, B = HalfCarModel(params).body_matrices
-    dA, dB = matrix_derivatives(params)
     p = len(PARAMETERS)
     n = 5 * (p + 1)
-    A_aug = np.zeros((n, n))
-    B_aug = np.zeros((n, 4))
-    A_aug[:5, :5], B_aug[:5] = A, B
-    for i in range(p):
-        rows = slice(5 * (i + 1), 5 * (i + 2))
-        A_aug[rows, :5] = dA[i]  # G_i = dA_i x + dB_i x_w
-        A_aug[rows, rows] = A
-        B_aug[rows] = dB[i]
+    A_aug, B_aug = sensitivity_system(params)
     Phi, G0, G1 = foh_discretize(A_aug, B_aug, dt)
     z = np.zeros(n)
     z[:5] = x0

@@ -33,3 +33,29 @@ def matrix_derivatives(params: VehicleParameters) -> tuple[np.ndarray, np.ndarra
         dA.append(A.imag / step)
         dB.append(B.imag / step)
     return np.array(dA), np.array(dB)
+
+
+def sensitivity_system(
+    params: VehicleParameters, names: tuple[str, ...] = PARAMETERS, relative: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A_aug, B_aug) of eq (38) beside eq (35): z = [x; ∂x/∂λ_1; ...; ∂x/∂λ_p], ż = A_aug z + B_aug x_w.
+
+    Each sensitivity block obeys Ṡ_i = A S_i + (∂A/∂λ_i) x + (∂B/∂λ_i) x_w. With `relative` the
+    derivatives are with respect to log λ (λ ∂/∂λ), as a self-calibrating filter estimating log scale
+    factors needs.
+    """
+    A, B = HalfCarModel(params).body_matrices
+    dA, dB = matrix_derivatives(params)
+    p = len(names)
+    n = 5 * (p + 1)
+    A_aug = np.zeros((n, n))
+    B_aug = np.zeros((n, 4))
+    A_aug[:5, :5], B_aug[:5] = A, B
+    for j, name in enumerate(names):
+        i = PARAMETERS.index(name)
+        scale = getattr(params, name) if relative else 1.0
+        rows = slice(5 * (j + 1), 5 * (j + 2))
+        A_aug[rows, :5] = scale * dA[i]
+        A_aug[rows, rows] = A
+        B_aug[rows] = scale * dB[i]
+    return A_aug, B_aug
