@@ -46,8 +46,10 @@ interleaved (best of 3 each):
   results_frame(rows))))`, `stream.flush()`, `stream.disconnect()`), all of it timed.
 
 The Rerun share is (b − a) / b: the part of a replay with Rerun output that the output costs
-(including the engine's extra decoding of truth, road and accelerometer messages for the sink, and
-the results table for the comparison document; the latter is shown separately for information).
+(including the engine's extra reading and decoding of truth, road and accelerometer messages for
+the sink, and the results table for the comparison document). For information, it also times the
+replay with a sink that does nothing but asks for the same samples (the null sink: the engine's own
+work for a sink, so b − null is RerunRecording and the Rerun SDK) and the results table alone.
 The Rerun SDK encodes and writes on its own threads, so part of its work can overlap the replay
 (an informational column gives the process CPU time of (b), all threads).
 
@@ -291,9 +293,34 @@ class RerunRow:
     plain_s: float  # (a) replay, no sink
     rerun_s: float  # (b) replay with the RerunRecording sink, .rrd written and closed
     rerun_cpu_s: float  # (info) process CPU time of that (b) repetition, all threads (Rerun's own included)
+    null_sink_s: float  # (info) replay with a sink that does nothing: the engine's own work for a sink
     share: float  # (b - a) / b
     table_s: float  # (info) results_frame + comparison_table + comparison_markdown, inside (b)
     rrd_mb: float
+
+
+class NullSink:
+    """A ReplaySink that asks for what RerunRecording asks for (accelerometer, decimated truth and
+    road samples) and does nothing with it: the engine's own cost of having a sink."""
+
+    truth_decimation = 10  # as RerunRecording
+
+    def begin(self, summary, landmarks, camera, estimators) -> None:
+        pass
+
+    def samples(self, accel_t, accel, wheel_t, x_w, truth_t, truth, road_t, road) -> None:
+        pass
+
+    def frame(self, frame, truth, reports) -> None:
+        pass
+
+
+def null_sink_pass(path: str, settings: EstimatorSettings) -> Any:
+    from estimator.registry import make_estimator
+    from replay.engine import replay_log
+
+    estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
+    return replay_log(path, estimators, settings, progress=False, sinks=(NullSink(),))
 
 
 def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: Path | None) -> Any:
@@ -328,11 +355,18 @@ def rerun_settings() -> tuple[Path, EstimatorSettings, str]:
 
 
 def measure_rerun(log: LogInfo, settings: EstimatorSettings, settings_text: str, tmp: Path) -> RerunRow:
-    """(a) and (b), interleaved, best of REPEATS each."""
+    """(a), (b) and the null-sink pass, interleaved, best of REPEATS each."""
+    from viewer.recording import RerunRecording
+
+    if NullSink.truth_decimation != RerunRecording.truth_decimation:
+        raise RuntimeError("NullSink.truth_decimation no longer matches RerunRecording's")
     rrd = tmp / f"{log.label}.rrd"
-    plain = with_sink = cpu = float("inf")
+    plain = with_sink = cpu = null = float("inf")
     outcome = None
     for _ in range(REPEATS):
+        start = time.perf_counter()
+        null_sink_pass(log.path, settings)
+        null = min(null, time.perf_counter() - start)
         start = time.perf_counter()
         rerun_pass(log.path, settings, settings_text, None)
         plain = min(plain, time.perf_counter() - start)
@@ -349,7 +383,7 @@ def measure_rerun(log: LogInfo, settings: EstimatorSettings, settings_text: str,
     rrd.unlink()
     kinetic = [r for r in outcome.rows if r["estimator"] == "kinetic"]
     return RerunRow(log=log.label, messages=log.messages, frames=len(kinetic),
-                    updates=sum(1 for r in kinetic if r["landmarks"] > 0), plain_s=plain, rerun_s=with_sink, rerun_cpu_s=cpu,
+                    updates=sum(1 for r in kinetic if r["landmarks"] > 0), plain_s=plain, rerun_s=with_sink, rerun_cpu_s=cpu, null_sink_s=null,
                     share=(with_sink - plain) / with_sink, table_s=table_s, rrd_mb=rrd_mb)
 
 
@@ -518,11 +552,11 @@ def update_table(rows: list[UpdateRow]) -> str:
 
 def rerun_table(rows: list[RerunRow]) -> str:
     headers = ["log", "frames", "cam updates", "(a) no sink s", "(b) Rerun .rrd s", "b - a s", "share",
-               "(info) b CPU s", "(info) table s", ".rrd MB"]
+               "(info) b CPU s", "(info) null sink s", "(info) table s", ".rrd MB"]
     return format_table(headers, [
         [r.log, f"{r.frames:,}", f"{r.updates:,}", f"{r.plain_s:.2f}", f"{r.rerun_s:.2f}",
-         f"{r.rerun_s - r.plain_s:.2f}", f"{100 * r.share:.1f} %", f"{r.rerun_cpu_s:.2f}", f"{r.table_s:.2f}",
-         f"{r.rrd_mb:.1f}"]
+         f"{r.rerun_s - r.plain_s:.2f}", f"{100 * r.share:.1f} %", f"{r.rerun_cpu_s:.2f}", f"{r.null_sink_s:.2f}",
+         f"{r.table_s:.2f}", f"{r.rrd_mb:.1f}"]
         for r in rows
     ])
 
@@ -638,7 +672,7 @@ def main(argv: list[str] | None = None) -> int:
                  update_table(update_rows), "",
                  f"Rerun logging cost: {', '.join(ESTIMATOR_NAMES)} with {rerun_path.name}; (a) no sink, "
                  f"(b) RerunRecording to an .rrd as `ridelog replay --rrd` (finish, flush, disconnect timed); "
-                 f"share = (b - a) / b; a and b interleaved, best of {REPEATS}",
+                 f"share = (b - a) / b; a, b and a null sink interleaved, best of {REPEATS}",
                  rerun_table(rerun_rows), ""]
         for name, g in goals.items():
             lines.append(f"{'PASS' if g['pass'] else 'FAIL'}  {name}: {g['value']:.2f} (goal {g['limit']})")
