@@ -11,6 +11,7 @@ from scipy.stats import chi2
 
 from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from estimator.config import FilterConfig
+from estimator.kernels import camera_iterated_update, is_positive_definite
 from estimator.measurement import measurement_function
 from estimator.plant import LinearPlant
 from vehicle.halfcar import HalfCarModel
@@ -91,6 +92,9 @@ class CameraFilter(Estimator):
         self._r_xy = np.array([(self.config.pixel_sigma * px) ** 2, (self.config.pixel_sigma * py) ** 2])
         self._over_threshold = 0
         self._r_cache: dict[int, np.ndarray] = {}
+        # landmark positions relative to the CG height (X0 - h, Y0, Z0), as the camera kernel takes them
+        self._rows = np.ascontiguousarray(landmarks.positions - np.array([camera.cg_height, 0.0, 0.0]), dtype=float)
+        self._known_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self.diverged = False
 
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
@@ -124,32 +128,34 @@ class CameraFilter(Estimator):
 
     def update(self, frame: Observation) -> FrameReport:
         self._predict_to(frame.t)
-        known = np.fromiter((i in self._index for i in frame.ids.tolist()), dtype=bool, count=len(frame.ids))
-        keep = known & np.isfinite(frame.xy).all(axis=1)
-        rejected = int(len(frame.ids) - keep.sum())
-        ids = frame.ids[keep]
+        finite = np.isfinite(frame.xy).all(axis=1)
+        known, rows = self._known(frame.ids)
+        if not finite.all():
+            keep = known & finite
+            rows = self._rows[self._map_index(frame.ids[keep])]
+        else:
+            keep = known
+        used = len(rows)
+        rejected = len(frame.ids) - used
         # the filter never changes its arrays in place, so reports can share them
         report = FrameReport(t=frame.t, x=self.x, P=self.P, rejected=rejected, diverged=self.diverged)
-        if not self.uses_camera or len(ids) == 0:
+        if not self.uses_camera or used == 0:
             return report
-        positions = self.landmarks.positions[[self._index[i] for i in ids.tolist()]]
         z = frame.xy[keep].reshape(-1)
-        r_diag = self._r_diag(len(ids))
-        h_fn = measurement_function(positions, self.camera, frame.t)
         try:
-            x, P, iterations, innovation, nis, h_post = self._measurement_update(z, r_diag, h_fn)
-        except (LinAlgError, ValueError):
+            x, P, iterations, innovation, nis, h_post = self._measurement_update(z, self._r_diag(used), rows, frame.t)
+        except (LinAlgError, ValueError, ZeroDivisionError):
             self.diverged = True
             report.diverged = True
             return report
-        self.x, self.P = x, self._checked(P)
+        self.x, self.P = x, P
         dof = z.size
         self._over_threshold = self._over_threshold + 1 if nis > divergence_threshold(dof) else 0
         if self._over_threshold >= DIVERGENCE_FRAMES:
             self.diverged = True
         report.x, report.P = self.x, self.P
         report.innovation, report.nis, report.dof = innovation, nis, dof
-        report.iterations, report.landmarks, report.diverged = iterations, len(ids), self.diverged
+        report.iterations, report.landmarks, report.diverged = iterations, used, self.diverged
         report.predicted_xy = h_post.reshape(-1, 2)
         return report
 
@@ -157,9 +163,37 @@ class CameraFilter(Estimator):
     def _moved(self, dt: float, steps: int) -> None:
         """Hook after the state moved by `steps` steps of dt (the smoother records the transition)."""
 
-    def _measurement_update(self, z: np.ndarray, r_diag: np.ndarray, h_fn):
-        """(x, P, iterations, innovation, NIS, h(x)) after the frame: the iterated EKF update."""
-        return iterated_update(self.x, self.P, z, r_diag, h_fn, self.config.max_iterations, self.config.tolerance)
+    def _measurement_update(self, z: np.ndarray, r_diag: np.ndarray, rows: np.ndarray, t: float):
+        """(x, P, iterations, innovation, NIS, h(x)) after the frame: the iterated EKF update.
+
+        rows are the used landmarks relative to the CG height, (X0 − h, Y0, Z0) (`self.h_fn(rows, t)`
+        gives eq (28) as a function for estimators that need one)."""
+        g = self.camera.geometry
+        x, P, iterations, innovation, nis, h_post, positive = camera_iterated_update(
+            self.x, self.P, z, r_diag, rows, t, g.focal_length, g.d0, g.l,
+            self.config.max_iterations, self.config.tolerance)
+        if not positive:
+            P = self._repaired(P)
+        return x, P, iterations, innovation, float(nis), h_post
+
+    def h_fn(self, rows: np.ndarray, t: float):
+        """x ↦ (h(x), H) of eq (28) for landmarks given as rows (X0 − h, Y0, Z0) at time t."""
+        positions = rows + np.array([self.camera.cg_height, 0.0, 0.0])
+        return measurement_function(positions, self.camera, t)
+
+    def _known(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mask of the ids in the map, their landmark rows), cached by the frame's id list."""
+        key = ids.tobytes()
+        hit = self._known_cache.get(key)
+        if hit is None:
+            known = np.fromiter((i in self._index for i in ids.tolist()), dtype=bool, count=len(ids))
+            hit = (known, np.ascontiguousarray(self._rows[self._map_index(ids[known])]))
+            if len(self._known_cache) < 4096:
+                self._known_cache[key] = hit
+        return hit
+
+    def _map_index(self, ids: np.ndarray) -> list[int]:
+        return [self._index[i] for i in ids.tolist()]
 
     def _r_diag(self, landmarks: int) -> np.ndarray:
         """Diagonal of R for a frame with this many landmarks (X, Y per landmark)."""
@@ -176,15 +210,13 @@ class CameraFilter(Estimator):
 
     def _checked(self, P: np.ndarray) -> np.ndarray:
         """P if it is finite and positive definite; otherwise flag divergence and repair it."""
-        try:
-            if not np.all(np.isfinite(P)):
-                raise LinAlgError("non-finite covariance")
-            np.linalg.cholesky(P)
-            return P
-        except LinAlgError:
-            self.diverged = True
-            w, V = np.linalg.eigh(np.nan_to_num(P))
-            return (V * np.maximum(w, 1e-18)) @ V.T
+        return P if is_positive_definite(P) else self._repaired(P)
+
+    def _repaired(self, P: np.ndarray) -> np.ndarray:
+        """The nearest positive definite matrix to a broken covariance; flags divergence."""
+        self.diverged = True
+        w, V = np.linalg.eigh(np.nan_to_num(P))
+        return (V * np.maximum(w, 1e-18)) @ V.T
 
 
 def _process_noise(config: FilterConfig) -> np.ndarray:

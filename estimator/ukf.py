@@ -48,6 +48,6 @@ class KineticUKF(KineticIEKF):
 
     name = "kinetic-ukf"
 
-    def _measurement_update(self, z, r_diag, h_fn):
-        x, P, innovation, nis, h_post = unscented_update(self.x, self.P, z, r_diag, h_fn)
-        return x, P, 1, innovation, nis, h_post
+    def _measurement_update(self, z, r_diag, rows, t):
+        x, P, innovation, nis, h_post = unscented_update(self.x, self.P, z, r_diag, self.h_fn(rows, t))
+        return x, self._checked(P), 1, innovation, nis, h_post

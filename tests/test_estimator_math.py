@@ -142,3 +142,82 @@ def test_iterations_converge_to_the_map_estimate():
     gradient = np.linalg.solve(P_prior, x - x_prior) - H.T @ np.linalg.solve(R, frame.xy.reshape(-1) - h)
     assert 1 < iterations < 50
     assert np.linalg.norm(gradient) < 1e-6 * np.linalg.norm(np.linalg.solve(P_prior, x - x_prior))
+
+
+# -- the compiled kernels (estimator/kernels.py) against the plain-Python reference versions -------
+def _rows(landmarks: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(landmarks - np.array([CAMERA.cg_height, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("x,t", [
+    (np.array([0.01, 0.1, 0.01, 0.1, 13.45]), 0.7),
+    (np.array([-0.03, -0.2, -0.02, 0.3, 10.0]), 2.1),
+])
+def test_compiled_measurement_equals_reference(x, t):
+    from estimator.kernels import camera_measurement
+
+    landmarks = TABLE2[:, 1:]
+    h_ref, H_ref = landmark_measurement(x, t, landmarks, CAMERA)
+    h, H = np.empty(h_ref.size), np.full(H_ref.shape, np.nan)
+    g = CAMERA.geometry
+    camera_measurement(x, t, _rows(landmarks), g.focal_length, g.d0, g.l, h, H)
+    np.testing.assert_allclose(h, h_ref, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(H, H_ref, rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("max_iterations", [1, 2, 50])
+def test_compiled_iterated_update_equals_reference(max_iterations):
+    from estimator.kernels import camera_iterated_update
+
+    _, landmarks, frames, _, _ = _setup()
+    frame = frames[-1]
+    x_prior = np.array([0.02, 0.05, -0.01, 0.1, 11.0])
+    P_prior = np.diag([0.02, 0.2, 0.02, 0.2, 3.0]) ** 2 + 1e-6  # correlated
+    r_diag = np.full(8, 0.58e-3 ** 2)
+    z = frame.xy.reshape(-1)
+    h_fn = lambda x: landmark_measurement(x, frame.t, landmarks.positions, CAMERA)  # noqa: E731
+    ref = iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations, 1e-6)
+    g = CAMERA.geometry
+    got = camera_iterated_update(x_prior, P_prior, z, r_diag, _rows(landmarks.positions), frame.t,
+                                 g.focal_length, g.d0, g.l, max_iterations, 1e-6)
+    assert got[2] == ref[2]  # iterations
+    assert (ref[2] == max_iterations) == (max_iterations < 50)
+    for a, b in zip(got[:2], ref[:2]):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got[3], ref[3], rtol=1e-12, atol=1e-15)  # innovation
+    np.testing.assert_allclose(got[4], ref[4], rtol=1e-8)  # NIS
+    np.testing.assert_allclose(got[5], ref[5], rtol=1e-12, atol=1e-15)  # h at the result
+    assert got[6]  # P positive definite
+
+
+@pytest.mark.parametrize("P,expected", [
+    (np.diag([1.0, 2.0, 3.0]), True),
+    (np.array([[1.0, 2.0], [2.0, 1.0]]), False),  # eigenvalues 3, -1
+    (np.array([[1.0, 0.0], [0.0, 0.0]]), False),  # singular
+    (np.array([[1.0, np.nan], [np.nan, 1.0]]), False),
+    (np.array([[np.inf, 0.0], [0.0, 1.0]]), False),
+])
+def test_positive_definite_check_agrees_with_cholesky(P, expected):
+    from estimator.kernels import is_positive_definite
+
+    assert is_positive_definite(P) is expected
+    if np.all(np.isfinite(P)):
+        try:
+            np.linalg.cholesky(P)
+            numpy_says = bool(np.all(np.linalg.eigvalsh(P) > 0))
+        except np.linalg.LinAlgError:
+            numpy_says = False
+        assert numpy_says is expected
+
+
+def test_positive_definite_check_on_random_covariances():
+    from estimator.kernels import is_positive_definite
+
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        A = rng.normal(size=(5, 5))
+        P = A @ A.T + 1e-3 * np.eye(5)
+        assert is_positive_definite(P)
+        w, V = np.linalg.eigh(P)
+        w[rng.integers(5)] = -abs(w[0]) - 1e-3
+        assert not is_positive_definite((V * w) @ V.T)

@@ -1,0 +1,118 @@
+"""Compiled (numba) kernels of the camera filters' frame update: the camera measurement of eq (28)
+with its analytic Jacobian, and the iterated EKF update on it.
+
+These are the per-frame hot path of every replay and study. Written in numpy/numba they do the
+same arithmetic as `estimator.measurement.measurement_function` and `estimator.iekf.iterated_update`
+(the plain-Python reference versions, which the tests compare them with), without numpy's
+per-call overhead on 5 × 5 matrices: one frame update with 2-3 Gauss-Newton iterations costs a few
+microseconds instead of ~100.
+
+Compiled on first use and cached on disk (`cache=True`, in `__pycache__`), so only the first
+process after an install pays the compilation (a few seconds).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def camera_measurement(x, t, rows, f, d0, l_, h, H):
+    """Fill h (2m,) and H (2m, 5) with eq (28) and ∂h/∂x at the body state x, time t.
+
+    rows (m, 3) are the landmarks with the CG height taken off X: (X0 − h, Y0, Z0). With
+    dx = X0 − h − x_c, dz = Z0 − v t, eq (27): N_X = cos θ dx − sin θ dz − d0, N_Y = Y0,
+    D = sin θ dx + cos θ dz − l; eq (28): X = f N_X / D, Y = f N_Y / D.
+    """
+    x_c, theta, vt = x[0], x[2], x[4] * t
+    c, s = np.cos(theta), np.sin(theta)
+    for k in range(rows.shape[0]):
+        dx, Y0, dz = rows[k, 0] - x_c, rows[k, 1], rows[k, 2] - vt
+        NX = c * dx - s * dz - d0
+        D = s * dx + c * dz - l_
+        inv_D = 1.0 / D
+        fD2 = f * inv_D * inv_D
+        dD_dth = c * dx - s * dz  # ∂D/∂θ; ∂N_X/∂θ = −s dx − c dz; ∂(N_X, D)/∂x_c = (−c, −s)
+        fY = fD2 * Y0
+        i, j = 2 * k, 2 * k + 1
+        h[i] = f * NX * inv_D
+        h[j] = f * Y0 * inv_D
+        H[i, 0] = fD2 * (NX * s - c * D)
+        H[i, 1] = 0.0
+        H[i, 2] = fD2 * ((-s * dx - c * dz) * D - NX * dD_dth)
+        H[i, 3] = 0.0
+        H[i, 4] = fD2 * t * (s * D + c * NX)
+        H[j, 0] = fY * s
+        H[j, 1] = 0.0
+        H[j, 2] = -fY * dD_dth
+        H[j, 3] = 0.0
+        H[j, 4] = fY * c * t
+
+
+@njit(cache=True)
+def is_positive_definite(P) -> bool:
+    """Whether the symmetric P is finite and positive definite (a Cholesky factorisation exists)."""
+    n = P.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = P[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not (d > 0.0) or not np.isfinite(d):
+            return False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            v = P[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    return True
+
+
+@njit(cache=True)
+def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, f, d0, l_, max_iterations, tolerance):
+    """The iterated EKF update (`estimator.iekf.iterated_update`) with the camera of eq (28).
+
+    Gauss-Newton on the MAP cost, x_{i+1} = x̄ + K_i (z − h(x_i) − H_i (x̄ − x_i)), in information
+    form with R diagonal: K_i = M_i⁻¹ H_iᵀ R⁻¹, M_i = P̄⁻¹ + H_iᵀ R⁻¹ H_i; stop when every
+    |x_{i+1} − x_i| < tolerance · σ̄; NIS = νᵀR⁻¹ν − bᵀ M₀⁻¹ b (Woodbury), b = H₀ᵀ R⁻¹ ν; Joseph-form
+    covariance at the last linearisation.
+
+    Returns (x, P, iterations, innovation ν = z − h(x̄), NIS, h at the result, P positive definite).
+    """
+    n, m = x_prior.shape[0], z.shape[0]
+    w = 1.0 / np.sqrt(r_diag)
+    limit = tolerance * np.sqrt(np.diag(P_prior))
+    P_inv = np.linalg.inv(P_prior)
+    h = np.empty(m)
+    H = np.empty((m, n))
+    camera_measurement(x_prior, t, rows, f, d0, l_, h, H)
+    innovation = z - h
+    Hs = H * w.reshape(-1, 1)
+    delta = np.zeros(n)  # x_i − x̄
+    residual = np.empty(m)
+    nis = 0.0
+    iterations = 0
+    information = np.empty((n, n))
+    M_inv = np.empty((n, n))
+    while True:
+        iterations += 1
+        information = Hs.T @ Hs  # Hᵀ R⁻¹ H at this linearisation
+        M_inv = np.linalg.inv(P_inv + information)
+        if iterations == 1:
+            b = Hs.T @ (innovation * w)
+            nis = np.sum(innovation * innovation / r_diag) - b @ (M_inv @ b)
+        residual[:] = (z - h) * w + Hs @ delta  # whitened z − h(x_i) + H_i (x_i − x̄)
+        delta_next = M_inv @ (Hs.T @ residual)
+        converged = np.all(np.abs(delta_next - delta) < limit)
+        delta = delta_next
+        camera_measurement(x_prior + delta, t, rows, f, d0, l_, h, H)
+        if converged or iterations >= max_iterations:
+            break
+        Hs = H * w.reshape(-1, 1)
+    K = M_inv @ (Hs.T * w)  # the gain of the last linearisation, M⁻¹ Hᵀ R⁻¹
+    I_KH = np.eye(n) - M_inv @ information
+    P = I_KH @ P_prior @ I_KH.T + (K * r_diag) @ K.T
+    P = 0.5 * (P + P.T)
+    return x_prior + delta, P, iterations, innovation, nis, h, is_positive_definite(P)
