@@ -11,7 +11,7 @@ from scipy.stats import chi2
 
 from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from estimator.config import FilterConfig
-from estimator.kernels import camera_iterated_update, is_positive_definite
+from estimator.kernels import camera_iterated_update, equal_step_runs, is_positive_definite
 from estimator.measurement import measurement_function
 from estimator.plant import LinearPlant
 from vehicle.halfcar import HalfCarModel
@@ -98,7 +98,8 @@ class CameraFilter(Estimator):
         self.diverged = False
 
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
-        """Through every wheel sample (not only frame times): runs of equal steps in one batch."""
+        """Through every wheel sample (not only frame times), in time order: runs of equal steps in
+        one batch."""
         times = np.asarray(times, dtype=float)
         if times.size == 0:
             return
@@ -108,23 +109,20 @@ class CameraFilter(Estimator):
                 self._moved(times[0] - self.t, 1)
                 self.t = times[0]
             self.u_prev = x_w[0]
-        later = times > self.t + 1e-12
-        if not later.all():  # samples at or before the state time only move the input
-            if (~later).any():
-                self.u_prev = x_w[~later][-1]
+        if times[0] <= self.t + 1e-12:  # samples at or before the state time only move the input
+            later = times > self.t + 1e-12
+            self.u_prev = x_w[~later][-1]
             times, x_w = times[later], x_w[later]
-        start = 0
-        steps = np.diff(np.concatenate(([self.t], times)))
-        while start < times.size:
-            dt = steps[start]
-            end = start + 1
-            while end < times.size and abs(steps[end] - dt) < 1e-12:
-                end += 1
+            if times.size == 0:
+                return
+        # runs of equal steps (a log's samples are evenly spaced: usually one run per frame interval)
+        bounds = equal_step_runs(self.t, times, 1e-12).tolist()
+        for start, end in zip(bounds[:-1], bounds[1:]):
+            dt = float(times[start] - (times[start - 1] if start else self.t))
             self.x, self.P = self.plant.propagate(self.x, self.P, self.u_prev, x_w[start:end], dt)
             self._moved(dt, end - start)
             self.u_prev = x_w[end - 1]
-            self.t = times[end - 1]
-            start = end
+            self.t = float(times[end - 1])
 
     def update(self, frame: Observation) -> FrameReport:
         self._predict_to(frame.t)

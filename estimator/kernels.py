@@ -116,3 +116,48 @@ def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, f, d0, l_, max_
     P = I_KH @ P_prior @ I_KH.T + (K * r_diag) @ K.T
     P = 0.5 * (P + P.T)
     return x_prior + delta, P, iterations, innovation, nis, h, is_positive_definite(P)
+
+
+@njit(cache=True)
+def propagate_linear(Phi, G0, G1, Phi_n, noise_n, x, P, u_prev, u):
+    """Mean and covariance after n = len(u) steps of a linear plant with a first-order-hold input.
+
+    x[j+1] = Φ x[j] + Γ0 u[j−1] + Γ1 u[j] step by step (u[−1] = u_prev), and
+    P[n] = Φⁿ P Φⁿᵀ + Σ_{i<n} Φⁱ Q_d Φⁱᵀ from the tabulated Φⁿ and noise sum (`LinearPlant`).
+    """
+    dim, inputs = Phi.shape[0], G0.shape[1]
+    x = x.copy()
+    x_next = np.empty(dim)
+    previous = u_prev
+    for j in range(u.shape[0]):
+        current = u[j]
+        for a in range(dim):
+            acc = 0.0
+            for b in range(dim):
+                acc += Phi[a, b] * x[b]
+            for b in range(inputs):
+                acc += G0[a, b] * previous[b] + G1[a, b] * current[b]
+            x_next[a] = acc
+        x[:] = x_next
+        previous = current
+    P_n = Phi_n @ P @ Phi_n.T + noise_n
+    return x, 0.5 * (P_n + P_n.T)
+
+
+@njit(cache=True)
+def equal_step_runs(t0, times, tolerance):
+    """Boundaries [0, ..., n] of the runs of equal steps in t0 < times[0] < times[1] < ...: run k is
+    times[b[k]:b[k+1]], every step in it (the first from the time before it) equal to within tolerance."""
+    n = times.shape[0]
+    bounds = np.empty(n + 1, dtype=np.int64)
+    bounds[0] = 0
+    runs = 1
+    previous_step = times[0] - t0
+    for j in range(1, n):
+        step = times[j] - times[j - 1]
+        if abs(step - previous_step) >= tolerance:
+            bounds[runs] = j
+            runs += 1
+        previous_step = step
+    bounds[runs] = n
+    return bounds[: runs + 1]

@@ -7,8 +7,8 @@ Q_c) adds Q_d = ∫ e^{Aσ} Q_c e^{Aᵀσ} dσ (Van Loan). Over n equal steps
 
     x[n] = Φⁿ x[0] + Σ_j Φ^(n-j) (Γ0 u[j-1] + Γ1 u[j]),    P[n] = Φⁿ P[0] Φⁿᵀ + Σ_i Φⁱ Q_d Φⁱᵀ
 
-with the powers of Φ and the noise sums cached, so a whole frame interval of wheel samples costs
-one tensor contraction instead of a Python loop per sample.
+with the powers of Φ and the noise sums cached: the mean is stepped through every sample and the
+covariance jumps over the whole frame interval in one compiled call (estimator/kernels.py).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
+from estimator.kernels import propagate_linear
 from vehicle.discretize import foh_discretize
 
 
@@ -83,14 +84,10 @@ class LinearPlant:
         n = len(u)
         if n == 0:
             return x, P
-        _, G0, G1, _ = self.step(dt)
+        Phi, G0, G1, _ = self.step(dt)
         powers, sums = self._tables(dt, n)
-        before = np.vstack((u_prev[None, :], u[:-1]))
-        forcing = before @ G0.T + u @ G1.T  # (n, dim): input added at each step
-        stack = np.stack(powers[n - 1 :: -1])  # Φ^(n-1) ... Φ^0
-        x_n = powers[n] @ x + np.einsum("jab,jb->a", stack, forcing)
-        P_n = powers[n] @ P @ powers[n].T + sums[n]
-        return x_n, 0.5 * (P_n + P_n.T)
+        return propagate_linear(Phi, G0, G1, powers[n], sums[n], np.asarray(x, float), np.asarray(P, float),
+                                np.asarray(u_prev, float), np.ascontiguousarray(u, dtype=float))
 
     def propagate_held(self, x: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One step of dt with the input held at u (for a time between two samples)."""

@@ -221,3 +221,30 @@ def test_positive_definite_check_on_random_covariances():
         w, V = np.linalg.eigh(P)
         w[rng.integers(5)] = -abs(w[0]) - 1e-3
         assert not is_positive_definite((V * w) @ V.T)
+
+
+def test_equal_step_runs_split_where_the_step_changes():
+    from estimator.kernels import equal_step_runs
+
+    times = np.concatenate((0.001 * np.arange(1, 6), 0.005 + 0.002 * np.arange(1, 4), [0.0115]))
+    # steps: 0.001 x5 (the first from t0 = 0), then 0.002 x3, then 0.0005
+    assert equal_step_runs(0.0, times, 1e-12).tolist() == [0, 5, 8, 9]
+    assert equal_step_runs(0.0, times[:5], 1e-12).tolist() == [0, 5]
+    assert equal_step_runs(0.0005, times[:5], 1e-12).tolist() == [0, 1, 5]  # first step 0.0005
+
+
+def test_propagation_through_uneven_samples_equals_step_by_step():
+    """CameraFilter.propagate splits uneven sample times into runs; the result is the FOH recursion."""
+    cfg, landmarks, _, _, _ = _setup()
+    f = KineticIEKF(cfg)
+    f.start(landmarks, CAMERA, 0.0)
+    times = np.concatenate((0.001 * np.arange(0, 6), 0.005 + 0.002 * np.arange(1, 4)))
+    u = np.column_stack([np.sin(40 * times), np.cos(30 * times), 0.1 * times, times ** 2])
+    f.propagate(times, u)
+    x, P = np.array(cfg.initial_state, dtype=float), np.diag(np.square(cfg.initial_sigma))
+    for j in range(1, times.size):
+        Phi, G0, G1, Qd = f.plant.step(times[j] - times[j - 1])
+        x, P = Phi @ x + G0 @ u[j - 1] + G1 @ u[j], Phi @ P @ Phi.T + Qd
+    np.testing.assert_allclose(f.x, x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(f.P, P, rtol=1e-10, atol=1e-18)
+    assert f.t == times[-1]
