@@ -3,6 +3,10 @@
 Dask's Client serves as a concurrent.futures executor, so one code path serves every backend;
 results are put back in submission order, so the tables do not depend on the backend or on the
 number of jobs.
+
+Every run gets one BLAS thread (threadpoolctl): a run's matrices are small, and OpenBLAS's own
+thread pool would otherwise keep a second core busy spinning, so that one job looked like 1.8 cores
+and two jobs contended for the same cores (docs/studies.md, "Parallel runs").
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import concurrent.futures as cf
 from contextlib import contextmanager
 from typing import Callable, Iterator, Sequence, TypeVar
 
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 T = TypeVar("T")
@@ -29,6 +34,11 @@ class InlineExecutor(cf.Executor):
         return future
 
 
+def one_blas_thread() -> None:
+    """Pool-worker initializer: limit the BLAS libraries of this process to one thread."""
+    threadpool_limits(limits=1, user_api="blas")
+
+
 @contextmanager
 def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executor]:
     """An executor for `jobs` local processes, or for the Dask scheduler at `scheduler`."""
@@ -36,16 +46,19 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executo
         from dask.distributed import Client
 
         with Client(scheduler) as client:
+            client.run(one_blas_thread)  # the workers there now; workers joining later keep their own
             yield client.get_executor()
     elif jobs <= 1:
-        yield InlineExecutor()
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield InlineExecutor()
     else:
         import multiprocessing
 
         # fork where there is one: workers start at once with ridelog already imported (spawn would
         # re-import numpy, scipy, pandas and rerun in every worker, seconds per study)
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context(method)) as pool:
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context(method),
+                                    initializer=one_blas_thread) as pool:
             yield pool
 
 
