@@ -101,6 +101,8 @@ LOGS = {  # label -> scenario overrides
     "slow": ["speed=0.5"],
 }
 ESTIMATOR_NAMES = ("kinetic", "kinematic", "direct")
+#: The estimators beyond the paper (issue 6: "benchmarks/replay.py gains a row per estimator"), one row each.
+EXTRA_ESTIMATORS = ("kinetic-ukf", "kinetic-smoother", "kinetic-adaptive")
 MIN_NOOP_RATIO = 0.8
 MIN_KINETIC_RATIO = 0.5
 MAX_UPDATE_RATIO = 1.0
@@ -244,7 +246,7 @@ def measure_log(log: LogInfo, configs: list[Config]) -> list[ReplayRow]:
         if not outcome.status.complete:  # (the engine skips topics it does not read, so count no messages)
             raise RuntimeError(f"{label}: replay stopped early: {outcome.status.problem}")
         mine = [r for r in outcome.rows if r["estimator"] == names[0]]
-        camera = next((e for e in ("kinetic", "kinematic") if e in names), None)
+        camera = next((e for e in ("kinetic", "kinematic", *EXTRA_ESTIMATORS) if e in names), None)
         updates = [r for r in outcome.rows if r["estimator"] == camera and r["landmarks"] > 0]
         rows.append(ReplayRow(
             log=log.label, label=label, settings=settings_name, wheel_input=settings.wheel_motion.source,
@@ -267,6 +269,7 @@ def replay_configs() -> tuple[list[Config], str]:
     configs = [("noop", ("noop",), main)]
     configs += [(n, (n,), main) for n in ESTIMATOR_NAMES]
     configs.append(("all three", ESTIMATOR_NAMES, main))
+    configs += [(n, (n,), main) for n in EXTRA_ESTIMATORS]
     if rough != main:
         configs.append((f"kinetic [{rough.name}]", ("kinetic",), rough))
     else:
@@ -568,7 +571,7 @@ def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dic
             goals[f"no-op replay / floor, log {r.log}"] = {
                 "value": r.ratio, "limit": f">= {MIN_NOOP_RATIO}", "pass": r.ratio >= MIN_NOOP_RATIO,
                 "path": ("replay", r.log, "noop", r.settings)}
-        elif r.label.startswith("kinetic"):
+        elif r.label.split(" [")[0] == "kinetic":  # the kinetic rows (not kinetic-ukf, -smoother, -adaptive)
             goals[f"kinetic replay / floor, log {r.log}, {r.settings} ({r.wheel_input})"] = {
                 "value": r.ratio, "limit": f">= {MIN_KINETIC_RATIO}", "pass": r.ratio >= MIN_KINETIC_RATIO,
                 "path": ("replay", r.log, r.label, r.settings)}
