@@ -1,7 +1,8 @@
 """A Rerun recording of a replay, streamed while the replay runs (`ReplaySink`).
 
-Long series go to Rerun in columns (`rr.send_columns`), a batch every `flush_frames` frames, never
-one call per sample. Entity paths (docs/viewer.md):
+Per-frame values are copied into preallocated numpy buffers (a row per frame and estimator); every
+`flush_frames` frames the derived series are computed over the batch in numpy and each entity goes to
+Rerun as one column (`rr.send_columns`), never one call per sample. Entity paths (docs/viewer.md):
 
     /truth/<state>                    truth, 100 Hz           /estimate/<name>/<state>[/upper|/lower]
     /error/<name>/<state>[/upper|/lower]                      /nis/<name>[/chi2_lower|/chi2_upper]
@@ -30,12 +31,67 @@ TIMELINE = "time"
 #: TruthState fields, in field-number order (the engine passes rows in this order).
 TRUTH_FIELDS = ("x1", "x1_dot", "x2", "x2_dot", "x_c", "x_c_dot", "theta", "theta_dot", "v", "z",
                 "x1_ddot", "x2_ddot", "x_c_ddot", "theta_ddot")
+#: Columns of BODY_STATE in a TruthState row (contiguous: x_c ... v).
+TRUTH_BODY = slice(TRUTH_FIELDS.index(BODY_STATE[0]), TRUTH_FIELDS.index(BODY_STATE[-1]) + 1)
 BODY_SIZE = (1.3, 1.7, 4.2)  # X (height), Y (width), Z (length) of the drawn body [m]
 WHEEL_RADIUS = 0.32
+_SCALARS = rr.Scalars.descriptor_scalars()
+
+# Columns of an estimator's buffered frames (one row per report).
+_T, _TRUTH, _HAS_TRUTH = 0, slice(1, 6), 6  # frame time, truth of BODY_STATE (NaN if none), 1.0 if truth
+_PREFIX = 7  # the columns above, shared by every estimator of a frame
+_X, _VAR, _ITER, _NIS, _DOF, _NPRED, _WIDTH = slice(7, 12), slice(12, 17), 17, 18, 19, 20, 21
+
+
+class _Buffer:
+    """Rows of a fixed width, appended in place into a preallocated array that doubles when full."""
+
+    def __init__(self, width: int, capacity: int = 512) -> None:
+        self._data = np.empty((capacity, width))
+        self.n = 0
+
+    def reserve(self, k: int) -> np.ndarray:
+        """The next k rows, a view to fill in."""
+        if self.n + k > len(self._data):
+            grown = np.empty((max(2 * len(self._data), self.n + k), self._data.shape[1]))
+            grown[: self.n] = self._data[: self.n]
+            self._data = grown
+        self.n += k
+        return self._data[self.n - k : self.n]
+
+    def row(self) -> np.ndarray:
+        """The next row, a view to fill in."""
+        if self.n == len(self._data):
+            self.reserve(1)
+            return self._data[self.n - 1]
+        self.n += 1
+        return self._data[self.n - 1]
+
+    def take(self) -> np.ndarray:
+        """The filled rows; the buffer starts afresh (the returned array is never written again)."""
+        out = self._data[: self.n]
+        self._data = np.empty_like(self._data)
+        self.n = 0
+        return out
+
+
+class _EstimatorBuffer:
+    """One estimator's buffered frames: a row per report, its predicted points, its parameters."""
+
+    def __init__(self, name: str, camera: bool) -> None:
+        self.name = name
+        self.camera = camera
+        self.rows = _Buffer(_WIDTH)
+        self.predicted = _Buffer(2)  # image-plane (X, Y) of h(x̂), every frame's in turn
+        self.parameters: dict[str, _Buffer] = {}  # name -> (t, value, σ) rows
 
 
 class RerunRecording:
-    """Streams a replay into a Rerun RecordingStream (file, live viewer, or both)."""
+    """Streams a replay into a Rerun RecordingStream (file, live viewer, or both).
+
+    Per-frame values are copied into preallocated numpy buffers; every `flush_frames` frames the
+    derived series (±2σ bands, errors, poses, pixels) are computed over the whole batch and each
+    entity is sent as one column."""
 
     truth_decimation = 10  # 1 kHz truth → 100 Hz plots
 
@@ -43,10 +99,16 @@ class RerunRecording:
         self.rec = stream
         self.settings_text = settings_text
         self.flush_frames = flush_frames
-        self._series: dict[str, tuple[list, list]] = {}  # path -> (times, values)
-        self._points: dict[str, tuple[list, list, list]] = {}  # path -> (times, positions, labels)
-        self._poses: dict[str, tuple[list, list, list]] = {}  # path -> (times, translations, quaternions)
-        self._road: list[np.ndarray] = []
+        self._accel = _Buffer(3)  # t, front, rear
+        self._truth = _Buffer(1 + len(TRUTH_FIELDS))  # t, TruthState fields
+        self._roads = _Buffer(4)  # t, RoadInput fields (front, rear, front tyre distance)
+        self._observed = _Buffer(3)  # X, Y, landmark id of every observed point, frame after frame
+        self._frame_rows = _Buffer(2)  # t, observed points of every frame() call
+        self._estimators: dict[str, _EstimatorBuffer] = {}
+        self._road: list[np.ndarray] = []  # (front height, front tyre distance) blocks, for the static strip
+        self._no_truth = np.full(_PREFIX, np.nan)
+        self._no_truth[_HAS_TRUTH] = 0.0
+        self._prefix = np.empty(_PREFIX)
         self._frames = 0
 
     # -- ReplaySink ----------------------------------------------------------------------------
@@ -60,6 +122,7 @@ class RerunRecording:
         self.W_B = float(params.get("vehicle.W_B", 1.337))
         g = camera.geometry
         self.image_size = (g.columns, g.rows)
+        self._estimators = {name: _EstimatorBuffer(name, name in self.camera_names) for name in self.names}
         rr.log("/", rr.ViewCoordinates.URF, static=True, recording=self.rec)  # paper axes: X up, Y right, Z forward
         self._styles()
         self._static_scene(landmarks)
@@ -67,62 +130,56 @@ class RerunRecording:
         self.blueprint = build_blueprint(self.names, self.camera_names, self.image_size)
         send_blueprint(self.rec, self.blueprint)
 
-    def samples(self, accel_t, accel, wheel_t, x_w, truth_t, truth, road_t, road) -> None:
-        for i, side in enumerate(("front", "rear")):
-            if accel.shape[0]:
-                self._add_many(f"/wheel/{side}/accel", accel_t, accel[:, i])
-            if road.shape[0]:
-                self._add_many(f"/road/{side}", road_t, road[:, i])
-        if road.shape[0]:
-            self._road.append(road[:, [0, 2]])  # front height and the front tyre's distance
-        if truth.shape[0]:
-            for name in BODY_STATE:
-                self._add_many(f"/truth/{name}", truth_t, truth[:, TRUTH_FIELDS.index(name)])
-            x_c, theta, z = truth[:, 4], truth[:, 6], truth[:, 9]
-            self._pose("/world/truth/body", truth_t, x_c, theta, z)
-            wheels = np.stack(
-                (
-                    np.column_stack((truth[:, 0] + WHEEL_RADIUS, np.zeros_like(z), z + self.W_A)),
-                    np.column_stack((truth[:, 2] + WHEEL_RADIUS, np.zeros_like(z), z - self.W_B)),
-                ),
-                axis=1,
-            )
-            store = self._points.setdefault("/world/truth/wheels", ([], [], []))
-            for t, pair in zip(truth_t.tolist(), wheels):
-                store[0].append(t)
-                store[1].append(pair)
-                store[2].append(None)
+    def samples(self, accel_t: np.ndarray, accel: np.ndarray, wheel_t: np.ndarray, x_w: np.ndarray,
+                truth_t: np.ndarray, truth: np.ndarray, road_t: np.ndarray, road: np.ndarray) -> None:
+        """Buffer the accelerometer, decimated truth and road samples (the wheel motion is not shown)."""
+        for buffer, t, values in ((self._accel, accel_t, accel), (self._truth, truth_t, truth), (self._roads, road_t, road)):
+            k = len(values)
+            if k:
+                block = buffer.reserve(k)
+                block[:, 0] = t
+                block[:, 1:] = values
 
     def frame(self, frame: Observation, truth: np.ndarray | None, reports: list[tuple[str, FrameReport]]) -> None:
+        """Buffer the frame's observed points and each report (state, variances, NIS, predicted points)."""
         t = frame.t
-        self._add_points("/camera/image/observed", t, self._pixels(frame.xy), [str(i) for i in frame.ids.tolist()])
+        xy = np.asarray(frame.xy, dtype=float).reshape(-1, 2)
+        m = len(xy)
+        if m:
+            block = self._observed.reserve(m)
+            block[:, :2] = xy
+            block[:, 2] = frame.ids
+        self._frame_rows.row()[:] = (t, m)
+        if truth is None:
+            prefix = self._no_truth
+        else:
+            prefix = self._prefix
+            prefix[_TRUTH] = truth[TRUTH_BODY]
+            prefix[_HAS_TRUTH] = 1.0
+        prefix[_T] = t
         for name, r in reports:
-            sd = np.sqrt(np.clip(np.diag(r.P), 0.0, None))
-            for i, state in enumerate(BODY_STATE):
-                base = f"/estimate/{name}/{state}"
-                self._add(base, t, r.x[i])
-                self._add(f"{base}/upper", t, r.x[i] + 2 * sd[i])
-                self._add(f"{base}/lower", t, r.x[i] - 2 * sd[i])
-                if truth is not None:
-                    err = r.x[i] - truth[TRUTH_FIELDS.index(state)]
-                    self._add(f"/error/{name}/{state}", t, err)
-                    self._add(f"/error/{name}/{state}/upper", t, 2 * sd[i])
-                    self._add(f"/error/{name}/{state}/lower", t, -2 * sd[i])
-            if name in self.camera_names:
-                self._add(f"/iterations/{name}", t, float(r.iterations))
-                if r.dof:
-                    self._add(f"/nis/{name}", t, r.nis)
-                    lower, upper = nis_band(r.dof)
-                    self._add(f"/nis/{name}/chi2_lower", t, lower)
-                    self._add(f"/nis/{name}/chi2_upper", t, upper)
-                self._add_points(f"/camera/image/predicted/{name}", t, self._pixels(r.predicted_xy), None)
+            est = self._estimators.get(name)
+            if est is None:  # a report from an estimator begin() was not told about
+                est = self._estimators[name] = _EstimatorBuffer(name, name in self.camera_names)
+            row = est.rows.row()
+            row[:_PREFIX] = prefix
+            row[_X] = r.x[:5]
+            row[_VAR] = r.P.diagonal()[:5]
+            row[_ITER] = r.iterations
+            row[_NIS] = r.nis
+            row[_DOF] = r.dof
+            if est.camera:
+                predicted = np.asarray(r.predicted_xy, dtype=float).reshape(-1, 2)
+                row[_NPRED] = len(predicted)
+                if len(predicted):
+                    est.predicted.reserve(len(predicted))[:] = predicted
+            else:
+                row[_NPRED] = 0.0
             for param, (value, sigma) in r.parameters.items():  # self-calibrating estimators
-                base = f"/parameters/{name}/{param}"
-                self._add(base, t, value)
-                self._add(f"{base}/upper", t, value + 2 * sigma)
-                self._add(f"{base}/lower", t, value - 2 * sigma)
-            if name == "kinetic":
-                self._pose("/world/kinetic/body", np.array([t]), r.x[[0]], r.x[[2]], np.array([r.x[4] * t]))
+                buffer = est.parameters.get(param)
+                if buffer is None:
+                    buffer = est.parameters[param] = _Buffer(3, 64)
+                buffer.row()[:] = (t, value, sigma)
         self._frames += 1
         if self._frames % self.flush_frames == 0:
             self.flush()
@@ -139,61 +196,117 @@ class RerunRecording:
         self.rec.flush()
 
     def flush(self) -> None:
-        for path, (times, values) in self._series.items():
-            if times:
-                rr.send_columns(path, indexes=[_time_column(times)],
-                                columns=rr.Scalars.columns(scalars=values), recording=self.rec)
-                times.clear()
-                values.clear()
-        for path, (times, positions, labels) in self._points.items():
-            if times:
-                lengths = [len(p) for p in positions]
-                flat = np.vstack([np.asarray(p, dtype=float).reshape(-1, len(p[0]) if len(p) else 2) for p in positions])
-                kwargs = {"positions": flat}
-                if all(l is not None for l in labels):
-                    kwargs["labels"] = [x for l in labels for x in l]
-                column = (rr.Points3D if flat.shape[1] == 3 else rr.Points2D).columns(**kwargs).partition(lengths)
-                rr.send_columns(path, indexes=[_time_column(times)], columns=column, recording=self.rec)
-                times.clear()
-                positions.clear()
-                labels.clear()
-        for path, (times, translations, quaternions) in self._poses.items():
-            if times:
-                rr.send_columns(
-                    path, indexes=[_time_column(times)],
-                    columns=rr.Transform3D.columns(translation=np.vstack(translations), quaternion=np.vstack(quaternions)),
-                    recording=self.rec,
-                )
-                times.clear()
-                translations.clear()
-                quaternions.clear()
+        """Send everything buffered since the last flush: one `send_columns` per entity."""
+        self._flush_samples()
+        frames = self._frame_rows.take()
+        if len(frames):
+            observed = self._observed.take()
+            self._send_points("/camera/image/observed", _time_column(frames[:, 0]), self._pixels(observed[:, :2]),
+                              frames[:, 1].astype(np.int64), observed[:, 2].astype(np.int64).astype(str).tolist())
+        for est in self._estimators.values():
+            self._flush_estimator(est)
+
+    # -- sending -------------------------------------------------------------------------------
+    def _flush_samples(self) -> None:
+        accel = self._accel.take()
+        if len(accel):
+            times = _time_column(accel[:, 0])
+            for i, side in enumerate(("front", "rear")):
+                self._send_scalars(f"/wheel/{side}/accel", times, accel[:, 1 + i])
+        road = self._roads.take()
+        if len(road):
+            times = _time_column(road[:, 0])
+            for i, side in enumerate(("front", "rear")):
+                self._send_scalars(f"/road/{side}", times, road[:, 1 + i])
+            self._road.append(road[:, [1, 3]])  # front height and the front tyre's distance
+        truth = self._truth.take()
+        if len(truth):
+            t, fields = truth[:, 0], truth[:, 1:]
+            times = _time_column(t)
+            for i, name in enumerate(BODY_STATE):
+                self._send_scalars(f"/truth/{name}", times, fields[:, TRUTH_BODY.start + i])
+            x_c, theta, z = (fields[:, TRUTH_FIELDS.index(f)] for f in ("x_c", "theta", "z"))
+            self._send_pose("/world/truth/body", times, x_c, theta, z)
+            n = len(z)
+            wheels = np.empty((n, 2, 3))
+            wheels[:, 0, 0] = fields[:, TRUTH_FIELDS.index("x1")] + WHEEL_RADIUS
+            wheels[:, 1, 0] = fields[:, TRUTH_FIELDS.index("x2")] + WHEEL_RADIUS
+            wheels[:, :, 1] = 0.0
+            wheels[:, 0, 2] = z + self.W_A
+            wheels[:, 1, 2] = z - self.W_B
+            self._send_points("/world/truth/wheels", times, wheels.reshape(-1, 3), np.full(n, 2), None)
+
+    def _flush_estimator(self, est: _EstimatorBuffer) -> None:
+        rows = est.rows.take()
+        if len(rows):
+            name, t = est.name, rows[:, _T]
+            times = _time_column(t)
+            x = rows[:, _X]
+            two_sd = 2 * np.sqrt(np.clip(rows[:, _VAR], 0.0, None))
+            upper, lower = x + two_sd, x - two_sd
+            has_truth = rows[:, _HAS_TRUTH] > 0
+            any_truth, every = bool(has_truth.any()), bool(has_truth.all())
+            if any_truth:
+                error = x[has_truth] - rows[has_truth, _TRUTH]
+                error_sd = two_sd if every else two_sd[has_truth]
+                error_times = times if every else _time_column(t[has_truth])
+            for i, state in enumerate(BODY_STATE):
+                base = f"/estimate/{name}/{state}"
+                self._send_scalars(base, times, x[:, i])
+                self._send_scalars(f"{base}/upper", times, upper[:, i])
+                self._send_scalars(f"{base}/lower", times, lower[:, i])
+                if any_truth:
+                    base = f"/error/{name}/{state}"
+                    self._send_scalars(base, error_times, error[:, i])
+                    self._send_scalars(f"{base}/upper", error_times, error_sd[:, i])
+                    self._send_scalars(f"{base}/lower", error_times, -error_sd[:, i])
+            if est.camera:
+                self._send_scalars(f"/iterations/{name}", times, rows[:, _ITER])
+                dof = rows[:, _DOF]
+                used = dof != 0
+                if used.any():
+                    nis_times = times if used.all() else _time_column(t[used])
+                    dofs, which = np.unique(dof[used].astype(np.int64), return_inverse=True)
+                    bands = np.array([nis_band(int(d)) for d in dofs]).reshape(-1, 2)[which]
+                    self._send_scalars(f"/nis/{name}", nis_times, rows[used, _NIS])
+                    self._send_scalars(f"/nis/{name}/chi2_lower", nis_times, bands[:, 0])
+                    self._send_scalars(f"/nis/{name}/chi2_upper", nis_times, bands[:, 1])
+                self._send_points(f"/camera/image/predicted/{name}", times, self._pixels(est.predicted.take()),
+                                  rows[:, _NPRED].astype(np.int64), None)
+            if name == "kinetic":
+                self._send_pose("/world/kinetic/body", times, x[:, 0], x[:, 2], x[:, 4] * t)
+        for param, buffer in est.parameters.items():
+            block = buffer.take()
+            if len(block):
+                base = f"/parameters/{est.name}/{param}"
+                times = _time_column(block[:, 0])
+                value, two_sigma = block[:, 1], 2 * block[:, 2]
+                self._send_scalars(base, times, value)
+                self._send_scalars(f"{base}/upper", times, value + two_sigma)
+                self._send_scalars(f"{base}/lower", times, value - two_sigma)
+
+    def _send_scalars(self, path: str, times: rr.TimeColumn, values: np.ndarray) -> None:
+        """One scalar a row (the column is a fresh contiguous copy: Rerun may keep the memory)."""
+        column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(np.array(values, dtype=float)))
+        rr.send_columns(path, indexes=[times], columns=[column], recording=self.rec)
+
+    def _send_points(self, path: str, times: rr.TimeColumn, positions: np.ndarray, lengths: np.ndarray,
+                     labels: list[str] | None) -> None:
+        """Variable-length point batches: row i holds the next lengths[i] positions (and labels)."""
+        kwargs = {"positions": positions} if labels is None else {"positions": positions, "labels": labels}
+        column = (rr.Points3D if positions.shape[1] == 3 else rr.Points2D).columns(**kwargs).partition(lengths)
+        rr.send_columns(path, indexes=[times], columns=column, recording=self.rec)
+
+    def _send_pose(self, path: str, times: rr.TimeColumn, x_c: np.ndarray, theta: np.ndarray, z: np.ndarray) -> None:
+        """Body-to-world transforms: CG at (x_c + h, 0, z), rotated by θ about +Y (eqs 1-2, 26)."""
+        h = self.camera.cg_height
+        translation = np.column_stack((x_c + h, np.zeros_like(z), z))
+        half = 0.5 * theta
+        quaternion = np.column_stack((np.zeros_like(half), np.sin(half), np.zeros_like(half), np.cos(half)))
+        rr.send_columns(path, indexes=[times], columns=rr.Transform3D.columns(translation=translation, quaternion=quaternion),
+                        recording=self.rec)
 
     # -- helpers -------------------------------------------------------------------------------
-    def _add(self, path: str, t: float, value: float) -> None:
-        times, values = self._series.setdefault(path, ([], []))
-        times.append(t)
-        values.append(float(value))
-
-    def _add_many(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
-        times, vals = self._series.setdefault(path, ([], []))
-        times.extend(t.tolist())
-        vals.extend(np.asarray(values, dtype=float).tolist())
-
-    def _add_points(self, path: str, t: float, positions: np.ndarray, labels: list[str] | None) -> None:
-        times, pos, labs = self._points.setdefault(path, ([], [], []))
-        times.append(t)
-        pos.append(np.asarray(positions, dtype=float).reshape(-1, 2))
-        labs.append(labels)
-
-    def _pose(self, path: str, t: np.ndarray, x_c: np.ndarray, theta: np.ndarray, z: np.ndarray) -> None:
-        """Body-to-world transform: CG at (x_c + h, 0, z), rotated by θ about +Y (eqs 1-2, 26)."""
-        times, translations, quaternions = self._poses.setdefault(path, ([], [], []))
-        h = self.camera.cg_height
-        times.extend(np.asarray(t).tolist())
-        translations.append(np.column_stack((x_c + h, np.zeros_like(z), z)))
-        half = 0.5 * np.asarray(theta)
-        quaternions.append(np.column_stack((np.zeros_like(half), np.sin(half), np.zeros_like(half), np.cos(half))))
-
     def _pixels(self, xy: np.ndarray) -> np.ndarray:
         """Image-plane (X up, Y right) → pixel (column right, row down) coordinates."""
         g = self.camera.geometry
