@@ -1,16 +1,18 @@
 """The replay engine: one pass over a log, feeding several estimators in log-time order.
 
-Per message the engine only decodes and buffers. A camera frame is held until the stream has
+The log comes in blocks (`replay.source.MessageBlock`: a chunk group's messages in log-time order,
+as columns). Per block the engine decodes each sample channel in bulk (`logformat.blocks`) and
+appends the rows to per-channel buffers; the few other messages (camera frames, camera info, map)
+are handled one by one at their place in the order. A camera frame is held until the stream has
 passed its timestamp (so messages with equal timestamps are all in, whatever their order in the
 file); then the wheel samples up to the frame are turned into wheel motion x_w once, shared by all
 estimators, each estimator propagates through them and updates with the frame, and one results
-row per estimator is kept, with the truth at the frame time where the log has it.
+row per estimator is kept, with the truth at the frame time where the log has it. A frame only
+ever takes samples at or before its own time, so buffering the rest of a block first changes nothing.
 """
 
 from __future__ import annotations
 
-from bisect import bisect_right
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -23,38 +25,73 @@ from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Obs
 from estimator.config import EstimatorSettings
 from logformat import messages as pb
 from logformat import topics as T
-from logformat.encoding import DoubleMessageDecoder
+from logformat.blocks import BlockDecoder, DecodedBlock
 from replay.logfile import LogSummary, read_summary
-from replay.source import StreamStatus, iter_log_messages
+from replay.source import MessageBlock, StreamStatus, iter_log_blocks
 from replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
 from ridelog.errors import LogError
 from vehicle.camera import CameraGeometry
 from vehicle.halfcar import BODY_STATE
 
 
-_ACCEL = DoubleMessageDecoder(pb.WheelAcceleration)
-_TRUTH = DoubleMessageDecoder(pb.TruthState)
-_ROAD = DoubleMessageDecoder(pb.RoadInput)
-_WHEEL = DoubleMessageDecoder(pb.WheelState)
+_ACCEL = BlockDecoder(pb.WheelAcceleration)
+_TRUTH = BlockDecoder(pb.TruthState)
+_ROAD = BlockDecoder(pb.RoadInput)
+_WHEEL = BlockDecoder(pb.WheelState)
+_TRUTH_INDEX = {name: _TRUTH.field_names.index(name) for name in BODY_STATE}
 
 
 class _SampleBuffer:
-    """Time-stamped samples waiting for the next frame."""
+    """Time-stamped sample rows waiting for the next frame, in log-time order (ns).
+
+    Rows are never changed in place: what `take_until` returns stays valid."""
+
+    def __init__(self, shape: tuple[int, ...] = ()) -> None:
+        self.times = np.empty(0, dtype=np.int64)
+        self.values = np.empty((0, *shape))
+
+    def extend(self, times: np.ndarray, values: np.ndarray) -> None:
+        if not times.size:
+            return
+        if self.times.size:
+            times, values = np.concatenate((self.times, times)), np.concatenate((self.values, values))
+        self.times, self.values = times, values
+
+    def take_until(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """Remove and return the samples at or before t_ns."""
+        n = int(np.searchsorted(self.times, t_ns, side="right"))
+        times, values = self.times[:n], self.values[:n]
+        self.times, self.values = self.times[n:], self.values[n:]
+        return times, values
+
+
+class _TruthBuffer:
+    """Truth rows since the last frame processed; rows protobuf could not decode fail when used."""
 
     def __init__(self) -> None:
-        self.times: list[int] = []
-        self.values: list = []
+        self.times = np.empty(0, dtype=np.int64)
+        self.values = np.empty((0, len(_TRUTH.field_names)))
+        self.errors: dict[int, str] = {}  # row (counted from the first truth message) -> reason
+        self.base = 0  # row number of times[0]
+        self.head = 0  # the oldest row still wanted
 
-    def add(self, t_ns: int, value) -> None:
-        self.times.append(t_ns)
-        self.values.append(value)
+    def extend(self, times: np.ndarray, block: DecodedBlock, first_row: int) -> None:
+        keep = slice(self.head, None)
+        self.base += self.head
+        self.errors = {r: e for r, e in self.errors.items() if r >= self.base}
+        self.errors.update({first_row + i: e for i, e in block.errors.items()})
+        self.times = np.concatenate((self.times[keep], times))
+        self.values = np.concatenate((self.values[keep], block.values))
+        self.head = 0
 
-    def take_until(self, t_ns: int) -> tuple[np.ndarray, list]:
-        """Remove and return the samples at or before t_ns (times in ns)."""
-        n = bisect_right(self.times, t_ns)
-        times, values = np.array(self.times[:n], dtype=np.int64), self.values[:n]
-        del self.times[:n], self.values[:n]
-        return times, values
+    def at(self, t_ns: int) -> tuple[int, np.ndarray | str] | None:
+        """(log time, row or decode error) of the last truth at or before t_ns; None if none."""
+        last = int(np.searchsorted(self.times, t_ns, side="right")) - 1
+        self.head = max(self.head, last)
+        if self.head >= self.times.size or self.times[self.head] > t_ns:
+            return None
+        row = self.base + self.head
+        return int(self.times[self.head]), self.errors.get(row, self.values[self.head].copy())
 
 
 class ReplaySink(Protocol):
@@ -134,9 +171,10 @@ class _Engine:
         self.camera: CameraModel | None = None
         self.started = False
         self.pending: list[Observation] = []
-        self.front, self.rear, self.states = _SampleBuffer(), _SampleBuffer(), _SampleBuffer()
-        self.truth_samples, self.road_samples = _SampleBuffer(), _SampleBuffer()
-        self.truth_recent: deque[tuple[int, bytes]] = deque()  # truth since the last frame processed
+        self.front, self.rear, self.states = _SampleBuffer(), _SampleBuffer(), _SampleBuffer((4,))
+        self.truth_samples, self.road_samples = _SampleBuffer((14,)), _SampleBuffer((3,))
+        self.truth = _TruthBuffer()
+        self.channel_topics: dict[int, str] = {}
         self.frame_at_arrival = settings.replay.frame_time == "arrival"
         self.rows: list[dict] = []
         self.counts: dict[str, int] = {}
@@ -145,51 +183,109 @@ class _Engine:
         self.offline = [e for e in estimators if getattr(e, "offline", False)]
         self.frames_seen: list[tuple[Observation, object]] = []  # kept only for offline estimators
 
-    # -- per message ---------------------------------------------------------------------------
-    def handle(self, topic: str, m) -> None:
-        n = self.counts[topic] = self.counts.get(topic, 0) + 1
-        if topic == T.WHEEL_FRONT_ACCEL.topic:
+    # -- per block ----------------------------------------------------------------------------
+    def handle_block(self, block: MessageBlock) -> None:
+        """Buffer the block's samples, then handle its frames and one-off messages in log-time order,
+        processing every pending frame where the message-by-message order would have."""
+        log_time = block.log_time
+        events: dict[int, str] = {}  # position -> topic, for the messages handled one by one
+        for cid, rows in block.rows_of().items():
+            topic = self._topic(cid)
+            before = self.counts.get(topic, 0)
+            self.counts[topic] = before + rows.size
+            if topic in (T.CAMERA_LANDMARKS.topic, T.CAMERA_INFO.topic, T.MAP_LANDMARKS.topic):
+                events.update(dict.fromkeys(rows.tolist(), topic))
+            else:
+                self._samples(topic, block, rows, before)
+        # A frame is processed before the first later message past its time (flush_frames_before):
+        # the positions where that can happen are all there is to visit besides the events.
+        stops = set(events)
+        for t_ns in [self._frame_ns(f) for f in self.pending]:
+            stops.add(int(np.searchsorted(log_time, t_ns, side="right")))
+        for p, topic in events.items():
+            if topic == T.CAMERA_LANDMARKS.topic:
+                t_ns = int(log_time[p] if self.frame_at_arrival else block.publish_time[p])
+                stops.add(max(p + 1, int(np.searchsorted(log_time, t_ns, side="right"))))
+        for p in sorted(stops):
+            if p >= len(block):
+                break
+            if self.pending:
+                self.flush_frames_before(int(log_time[p]))
+            topic = events.get(p)
+            if topic is not None:
+                self.handle_message(topic, block.payload(p), int(log_time[p]), int(block.publish_time[p]))
+
+    def _topic(self, cid: int) -> str:
+        topic = self.channel_topics.get(cid)
+        if topic is None:
+            ch = self.status.channels.get(cid)
+            topic = self.channel_topics[cid] = ch.topic if ch else ""
+        return topic
+
+    def _samples(self, topic: str, block: MessageBlock, rows: np.ndarray, before: int) -> None:
+        """Decode and buffer a sample channel's rows of a block (`before`: its messages so far)."""
+        times = block.log_time[rows]
+        if topic in (T.WHEEL_FRONT_ACCEL.topic, T.WHEEL_REAR_ACCEL.topic):
             if self.want_accel:
-                self.front.add(m.log_time, self._fast(_ACCEL, m, topic)[0])
-        elif topic == T.WHEEL_REAR_ACCEL.topic:
-            if self.want_accel:
-                self.rear.add(m.log_time, self._fast(_ACCEL, m, topic)[0])
+                values = self._bulk(_ACCEL, block, rows, topic).values[:, 0]
+                (self.front if topic == T.WHEEL_FRONT_ACCEL.topic else self.rear).extend(times, values)
+        elif topic == T.WHEEL_STATE.topic:
+            if self.wheel_source == "wheel-state":
+                self.states.extend(times, self._bulk(_WHEEL, block, rows, topic).values)
         elif topic == T.TRUTH_STATE.topic:
-            self.truth_recent.append((m.log_time, m.data))
-            if self.truth_every and (n - 1) % self.truth_every == 0:
-                self.truth_samples.add(m.log_time, self._fast(_TRUTH, m, topic))
+            decoded = _TRUTH.decode(block.data, block.offset[rows], block.length[rows])
+            self.truth.extend(times, decoded, before)  # undecodable rows fail only if a frame uses them
+            if self.truth_every:
+                kept = self._decimated(rows.size, before)
+                self._check(decoded, kept, times, topic)
+                self.truth_samples.extend(times[kept], decoded.values[kept])
         elif topic == T.TRUTH_ROAD.topic:
-            if self.truth_every and (n - 1) % self.truth_every == 0:
-                self.road_samples.add(m.log_time, self._fast(_ROAD, m, topic))
-        elif topic == T.CAMERA_LANDMARKS.topic:
-            frame = self._decode(pb.LandmarkFrame, m, topic)
+            if self.truth_every:
+                kept = rows[self._decimated(rows.size, before)]
+                self.road_samples.extend(block.log_time[kept], self._bulk(_ROAD, block, kept, topic).values)
+
+    def _decimated(self, n: int, before: int) -> np.ndarray:
+        """Which of n new samples the sinks get: every truth_every-th message of the channel."""
+        return np.flatnonzero((np.arange(before, before + n) % self.truth_every) == 0)
+
+    def _bulk(self, decoder: BlockDecoder, block: MessageBlock, rows: np.ndarray, topic: str) -> DecodedBlock:
+        decoded = decoder.decode(block.data, block.offset[rows], block.length[rows])
+        self._check(decoded, np.arange(rows.size), block.log_time[rows], topic)
+        return decoded
+
+    def _check(self, decoded: DecodedBlock, used: np.ndarray, times: np.ndarray, topic: str) -> None:
+        """A LogError naming the first used row protobuf could not decode."""
+        bad = [i for i in used.tolist() if i in decoded.errors] if decoded.errors else []
+        if bad:
+            i = bad[0]
+            raise LogError(f"{self.path}: undecodable {topic} message at t = {int(times[i]) / 1e9:.6f} s ({decoded.errors[i]})")
+
+    def handle_message(self, topic: str, data: bytes, log_time: int, publish_time: int) -> None:
+        """A camera frame, camera info or map message."""
+        if topic == T.CAMERA_LANDMARKS.topic:
+            frame = self._decode(pb.LandmarkFrame, data, log_time, topic)
             obs = frame.observations
             self.pending.append(
                 Observation(
-                    t=(m.log_time if self.frame_at_arrival else m.publish_time) / 1e9,
+                    t=(log_time if self.frame_at_arrival else publish_time) / 1e9,
                     ids=np.array([o.id for o in obs], dtype=np.int64),
                     xy=np.array([(o.x, o.y) for o in obs], dtype=float).reshape(-1, 2),
                 )
             )
-        elif topic == T.WHEEL_STATE.topic:
-            if self.wheel_source == "wheel-state":
-                self.states.add(m.log_time, self._fast(_WHEEL, m, topic))
         elif topic == T.CAMERA_INFO.topic:
-            self.camera = self._camera(self._decode(pb.CameraInfo, m, topic))
+            self.camera = self._camera(self._decode(pb.CameraInfo, data, log_time, topic))
         elif topic == T.MAP_LANDMARKS.topic:
-            self.landmarks = self._map(self._decode(pb.LandmarkMap, m, topic))
+            self.landmarks = self._map(self._decode(pb.LandmarkMap, data, log_time, topic))
 
-    def _fast(self, decoder: DoubleMessageDecoder, m, topic):
+    def _decode(self, cls, data: bytes, log_time: int, topic: str):
         try:
-            return decoder.decode(m.data)
+            return cls.FromString(data)
         except DecodeError as exc:
-            raise LogError(f"{self.path}: undecodable {topic} message at t = {m.log_time / 1e9:.6f} s ({exc})") from None
+            raise LogError(f"{self.path}: undecodable {topic} message at t = {log_time / 1e9:.6f} s ({exc})") from None
 
-    def _decode(self, cls, m, topic):
-        try:
-            return cls.FromString(m.data)
-        except DecodeError as exc:
-            raise LogError(f"{self.path}: undecodable {topic} message at t = {m.log_time / 1e9:.6f} s ({exc})") from None
+    @staticmethod
+    def _frame_ns(frame: Observation) -> int:
+        return round(frame.t * 1e9)
 
     def _camera(self, info) -> CameraModel:
         try:
@@ -276,9 +372,8 @@ class _Engine:
             truth_t, truth_rows = self.truth_samples.take_until(t_ns)
             road_t, road_rows = self.road_samples.take_until(t_ns)
             for sink in self.sinks:
-                sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, np.array(truth_rows).reshape(-1, 14),
-                             road_t / 1e9, np.array(road_rows).reshape(-1, 3))
-                sink.frame(frame, None if truth is None else np.array(_fields(truth)), reports)
+                sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
+                sink.frame(frame, truth, reports)
 
     def _finish_offline(self) -> None:
         """Offline estimators (smoothers) revise every frame at the end: replace their rows."""
@@ -288,7 +383,7 @@ class _Engine:
             self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
             for sink in self.sinks:
                 for report, (frame, truth) in zip(reports, self.frames_seen):
-                    sink.frame(frame, None if truth is None else np.array(_fields(truth)), [(e.name, report)])
+                    sink.frame(frame, truth, [(e.name, report)])
 
     def _drain_sinks(self) -> None:
         """Give the sinks the samples after the last frame (the estimators have no use for them)."""
@@ -299,19 +394,20 @@ class _Engine:
         truth_t, truth_rows = self.truth_samples.take_until(end)
         road_t, road_rows = self.road_samples.take_until(end)
         for sink in self.sinks:
-            sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, np.array(truth_rows).reshape(-1, 14),
-                         road_t / 1e9, np.array(road_rows).reshape(-1, 3))
+            sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
 
-    def _truth_at(self, t_ns: int):
-        """The last truth at or before t_ns (frames arrive late when the camera has latency)."""
-        recent = self.truth_recent
-        while len(recent) > 1 and recent[1][0] <= t_ns:
-            recent.popleft()
-        if not recent or recent[0][0] > t_ns:
+    def _truth_at(self, t_ns: int) -> np.ndarray | None:
+        """The last truth at or before t_ns (TruthState fields; frames arrive late when the camera
+        has latency)."""
+        found = self.truth.at(t_ns)
+        if found is None:
             return None
-        return pb.TruthState.FromString(recent[0][1])
+        log_time, truth = found
+        if isinstance(truth, str):
+            raise LogError(f"{self.path}: undecodable {T.TRUTH_STATE.topic} message at t = {log_time / 1e9:.6f} s ({truth})")
+        return truth
 
-    def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth) -> dict:
+    def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth: np.ndarray | None) -> dict:
         sd = np.sqrt(np.clip(np.diag(r.P), 0.0, None))
         row = {"t": r.t, "estimator": e.name}
         for i, name in enumerate(BODY_STATE):
@@ -328,7 +424,7 @@ class _Engine:
         if truth is not None:
             err = np.empty(len(BODY_STATE))
             for i, name in enumerate(BODY_STATE):
-                row[f"true_{name}"] = float(getattr(truth, name))
+                row[f"true_{name}"] = float(truth[_TRUTH_INDEX[name]])
                 err[i] = row[f"err_{name}"] = row[name] - row[f"true_{name}"]
             try:
                 row["nees"] = float(err @ np.linalg.solve(r.P, err))  # normalised estimation error squared
@@ -350,25 +446,19 @@ class _Engine:
 
     def run(self, summary: LogSummary, progress: bool | None) -> ReplayOutcome:
         self.summary = summary
-        status = StreamStatus()
-        topics: dict[int, str] = {}
+        status = self.status = StreamStatus()
         run = summary.metadata.get(T.RUN_METADATA, {})
         total = float(run.get("duration_s", summary.duration_s or 0.0))
         bar = tqdm(total=round(total, 3), unit="s", desc=f"replay {self.path.name}",
                    disable=None if progress is None else not progress, leave=False)
         shown = 0.0
         with bar:
-            for m in iter_log_messages(self.path, status, self.topics()):
-                topic = topics.get(m.channel_id)
-                if topic is None:
-                    ch = status.channels.get(m.channel_id)
-                    topic = topics[m.channel_id] = ch.topic if ch else ""
-                if self.pending:
-                    self.flush_frames_before(m.log_time)
-                self.handle(topic, m)
-                if m.log_time / 1e9 - shown >= 0.5:
-                    bar.update(round(m.log_time / 1e9 - shown, 3))
-                    shown = m.log_time / 1e9
+            for block in iter_log_blocks(self.path, status, self.topics()):
+                self.handle_block(block)
+                t = int(block.log_time[-1]) / 1e9
+                if t - shown >= 0.5:
+                    bar.update(round(t - shown, 3))
+                    shown = t
             self.flush_frames_before(None)
             self._finish_offline()
             self._drain_sinks()
@@ -376,11 +466,6 @@ class _Engine:
             rows=self.rows, summary=summary, status=status, counts=self.counts,
             wheel_rejected=self.motion.rejected if self.motion else 0, map_rejected=self.map_rejected,
         )
-
-
-def _fields(msg) -> tuple[float, ...]:
-    """A flat message's fields in field-number order."""
-    return tuple(getattr(msg, f.name) for f in msg.DESCRIPTOR.fields)
 
 
 def replay_log(

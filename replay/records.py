@@ -1,0 +1,112 @@
+"""The records of a decompressed MCAP chunk, walked by compiled code into columns.
+
+A chunk's records are `opcode (u8) | length (u64) | body`; a Message body is `channel id (u16) |
+sequence (u32) | log time (u64) | publish time (u64) | data`. `walk_chunk` finds every record in
+one pass and returns the Message headers as arrays (with the offset and length of each payload in
+the chunk) and the other records (Schema, Channel, ...) by offset, for Python to parse: a chunk
+holds thousands of messages and at most a few others.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+_MESSAGE = 0x05
+_HEAD = 9  # opcode + length
+_MESSAGE_HEAD = 22  # channel id, sequence, log time, publish time
+
+#: Error codes of `_walk` (0: none).
+_ERRORS = {
+    1: "record header cut short",
+    2: "record runs past the end of the chunk",
+    3: "message record shorter than its header",
+}
+
+
+class ChunkRecords(NamedTuple):
+    """A chunk's records: Message headers as columns (file order), other records by position."""
+
+    channel_id: np.ndarray  # uint16
+    sequence: np.ndarray  # uint32
+    log_time: np.ndarray  # int64, ns
+    publish_time: np.ndarray  # int64, ns
+    offset: np.ndarray  # int64: payload start in the chunk
+    length: np.ndarray  # int64: payload length
+    record_index: np.ndarray  # int64: index of each message among all the chunk's records
+    others: list[tuple[int, int, int, int]]  # (record index, opcode, body start, body end)
+
+
+class RecordError(ValueError):
+    """The chunk's records do not fit together (a corrupt chunk)."""
+
+
+@njit(cache=True)
+def _u64(data: np.ndarray, p: int) -> int:
+    """Little-endian u64 at p, or -1 if it does not fit in an int64."""
+    if data[p + 7] >= 0x80:
+        return -1
+    v = 0
+    for k in range(7, -1, -1):
+        v = (v << 8) | np.int64(data[p + k])
+    return v
+
+
+@njit(cache=True)
+def _walk(data: np.ndarray, fill: bool, cid: np.ndarray, seq: np.ndarray, log_t: np.ndarray, pub_t: np.ndarray,
+          off: np.ndarray, length: np.ndarray, rec: np.ndarray, o_rec: np.ndarray, o_op: np.ndarray,
+          o_start: np.ndarray, o_end: np.ndarray) -> tuple[int, int, int, int]:
+    """(error code, byte of the error, messages, other records); fills the arrays if `fill`."""
+    end = data.size
+    pos = 0
+    n = 0
+    k = 0
+    r = 0
+    while pos < end:
+        if end - pos < _HEAD:
+            return 1, pos, n, k
+        opcode = data[pos]
+        size = _u64(data, pos + 1)
+        body = pos + _HEAD
+        if size < 0 or size > end - body:
+            return 2, pos, n, k
+        if opcode == _MESSAGE:
+            if size < _MESSAGE_HEAD:
+                return 3, pos, n, k
+            if fill:
+                cid[n] = np.int64(data[body]) | (np.int64(data[body + 1]) << 8)
+                s = 0
+                for b in range(3, -1, -1):
+                    s = (s << 8) | np.int64(data[body + 2 + b])
+                seq[n] = s
+                log_t[n] = _u64(data, body + 6)
+                pub_t[n] = _u64(data, body + 14)
+                off[n] = body + _MESSAGE_HEAD
+                length[n] = size - _MESSAGE_HEAD
+                rec[n] = r
+            n += 1
+        else:
+            if fill:
+                o_rec[k] = r
+                o_op[k] = opcode
+                o_start[k] = body
+                o_end[k] = body + size
+            k += 1
+        pos = body + size
+        r += 1
+    return 0, pos, n, k
+
+
+def walk_chunk(data: np.ndarray) -> ChunkRecords:
+    """The records of a decompressed chunk (uint8 array); RecordError if they do not fit together."""
+    empty = np.empty(0, dtype=np.int64)
+    code, at, n, k = _walk(data, False, np.empty(0, np.uint16), np.empty(0, np.uint32), empty, empty, empty,
+                           empty, empty, empty, np.empty(0, np.uint8), empty, empty)
+    if code:
+        raise RecordError(f"{_ERRORS[code]} at byte {at} of {data.size}")
+    cols = (np.empty(n, np.uint16), np.empty(n, np.uint32), *(np.empty(n, np.int64) for _ in range(5)))
+    others = (np.empty(k, np.int64), np.empty(k, np.uint8), np.empty(k, np.int64), np.empty(k, np.int64))
+    _walk(data, True, *cols, *others)
+    return ChunkRecords(*cols, others=list(zip(*(o.tolist() for o in others))))
