@@ -38,7 +38,10 @@ _ACCEL = BlockDecoder(pb.WheelAcceleration)
 _TRUTH = BlockDecoder(pb.TruthState)
 _ROAD = BlockDecoder(pb.RoadInput)
 _WHEEL = BlockDecoder(pb.WheelState)
-_TRUTH_INDEX = {name: _TRUTH.field_names.index(name) for name in BODY_STATE}
+_TRUTH_COLUMNS = np.array([_TRUTH.field_names.index(name) for name in BODY_STATE])
+_SD_NAMES = tuple(f"sd_{name}" for name in BODY_STATE)
+_TRUE_NAMES = tuple(f"true_{name}" for name in BODY_STATE)
+_ERR_NAMES = tuple(f"err_{name}" for name in BODY_STATE)
 
 
 class _SampleBuffer:
@@ -408,12 +411,11 @@ class _Engine:
         return truth
 
     def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth: np.ndarray | None) -> dict:
-        sd = np.sqrt(np.clip(np.diag(r.P), 0.0, None))
+        x = np.asarray(r.x, dtype=float)[: len(BODY_STATE)].tolist()
+        sd = np.sqrt(np.clip(np.diag(r.P), 0.0, None)).tolist()
         row = {"t": r.t, "estimator": e.name}
-        for i, name in enumerate(BODY_STATE):
-            row[name] = float(r.x[i])
-        for i, name in enumerate(BODY_STATE):
-            row[f"sd_{name}"] = float(sd[i])
+        row.update(zip(BODY_STATE, x))
+        row.update(zip(_SD_NAMES, sd))
         row.update(
             nis=r.nis, dof=r.dof, iterations=r.iterations, landmarks=r.landmarks,
             observed=len(frame.ids), rejected=r.rejected, diverged=r.diverged,
@@ -422,10 +424,11 @@ class _Engine:
         for name, (value, sigma) in r.parameters.items():  # self-calibrating estimators
             row[f"param_{name}"], row[f"sd_param_{name}"] = value, sigma
         if truth is not None:
-            err = np.empty(len(BODY_STATE))
-            for i, name in enumerate(BODY_STATE):
-                row[f"true_{name}"] = float(truth[_TRUTH_INDEX[name]])
-                err[i] = row[f"err_{name}"] = row[name] - row[f"true_{name}"]
+            true = truth[_TRUTH_COLUMNS].tolist()
+            errors = [a - b for a, b in zip(x, true)]
+            for true_name, err_name, value, error in zip(_TRUE_NAMES, _ERR_NAMES, true, errors):
+                row[true_name], row[err_name] = value, error
+            err = np.array(errors)
             try:
                 row["nees"] = float(err @ np.linalg.solve(r.P, err))  # normalised estimation error squared
             except np.linalg.LinAlgError:

@@ -79,12 +79,16 @@ class WheelStateMotion:
         self.rejected = 0
 
     def process(self, states: np.ndarray) -> np.ndarray:
+        """The rows (n, 4), a row with a non-finite value replaced by the last good one before it."""
         states = np.array(states, dtype=float).reshape(-1, 4)
-        for i in range(states.shape[0]):
-            if not np.all(np.isfinite(states[i])):
-                self.rejected += 1
-                states[i] = self._last
-            self._last = states[i]
+        good = np.isfinite(states).all(axis=1)
+        if not good.all():
+            self.rejected += int(np.count_nonzero(~good))
+            last_good = np.maximum.accumulate(np.where(good, np.arange(good.size), -1))
+            held = np.vstack((self._last, states))[last_good + 1]  # index 0: the last row before this batch
+            states = np.where(good[:, None], states, held)
+        if states.shape[0]:
+            self._last = states[-1].copy()
         return states
 
 
