@@ -64,9 +64,13 @@ class LinearPlant:
 
     def _tables(self, dt: float, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
         key = round(dt * 1e9)
+        powers, sums = self._powers.get(key), self._noise_sums.get(key)
+        if powers is not None and len(powers) > n:
+            return powers, sums
         Phi, _, _, Qd = self.step(dt)
-        powers = self._powers.setdefault(key, [np.eye(self.A.shape[0])])
-        sums = self._noise_sums.setdefault(key, [np.zeros_like(Qd)])
+        if powers is None:
+            powers = self._powers[key] = [np.eye(self.A.shape[0])]
+            sums = self._noise_sums[key] = [np.zeros_like(Qd)]
         while len(powers) <= n:
             sums.append(sums[-1] + powers[-1] @ Qd @ powers[-1].T)
             powers.append(Phi @ powers[-1])
