@@ -51,10 +51,11 @@ def camera_measurement(x, t, rows, f, d0, l_, h, H):
 
 
 @njit(cache=True)
-def is_positive_definite(P) -> bool:
-    """Whether the symmetric P is finite and positive definite (a Cholesky factorisation exists)."""
+def cholesky_into(P, L) -> bool:
+    """Fill L with the lower Cholesky factor of the symmetric P; False if P is not finite and
+    positive definite (L is then incomplete)."""
     n = P.shape[0]
-    L = np.zeros((n, n))
+    L[:, :] = 0.0
     for j in range(n):
         d = P[j, j]
         for k in range(j):
@@ -68,6 +69,12 @@ def is_positive_definite(P) -> bool:
                 v -= L[i, k] * L[j, k]
             L[i, j] = v / L[j, j]
     return True
+
+
+@njit(cache=True)
+def is_positive_definite(P) -> bool:
+    """Whether the symmetric P is finite and positive definite (a Cholesky factorisation exists)."""
+    return cholesky_into(P, np.empty(P.shape))
 
 
 @njit(cache=True)
@@ -161,3 +168,21 @@ def equal_step_runs(t0, times, tolerance):
         previous_step = step
     bounds[runs] = n
     return bounds[: runs + 1]
+
+
+@njit(cache=True)
+def normalized_squared_error(e, P) -> float:
+    """eᵀ P⁻¹ e (NEES) by a Cholesky factorisation of the symmetric P; NaN if P is not positive definite."""
+    n = P.shape[0]
+    L = np.empty((n, n))
+    if not cholesky_into(P, L):
+        return np.nan
+    total = 0.0  # |L⁻¹ e|² by forward substitution
+    y = np.empty(n)
+    for i in range(n):
+        v = e[i]
+        for k in range(i):
+            v -= L[i, k] * y[k]
+        y[i] = v / L[i, i]
+        total += y[i] * y[i]
+    return total

@@ -248,3 +248,14 @@ def test_propagation_through_uneven_samples_equals_step_by_step():
     np.testing.assert_allclose(f.x, x, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(f.P, P, rtol=1e-10, atol=1e-18)
     assert f.t == times[-1]
+
+
+def test_normalized_squared_error_equals_solve():
+    from estimator.kernels import normalized_squared_error
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        A = rng.normal(size=(5, 5))
+        P, e = A @ A.T + 0.1 * np.eye(5), rng.normal(size=5)
+        assert normalized_squared_error(e, P) == pytest.approx(float(e @ np.linalg.solve(P, e)), rel=1e-10)
+    assert np.isnan(normalized_squared_error(np.ones(2), np.array([[1.0, 2.0], [2.0, 1.0]])))
