@@ -1,20 +1,45 @@
-"""`kinetic-adaptive`: the kinetic IEKF with the parameters it is most sensitive to in its state.
+"""`kinetic-adaptive`: the kinetic IEKF with the parameters it is most sensitive to calibrated from the log.
 
 Section 5 of the paper finds the filter most sensitive to W_A, M_B and I_yy. Here those parameters
-(selectable) join the state as log scale factors p (λ = λ_nominal · e^p, W_B = L − W_A), with a prior
-N(0, σ_p²) around the nominal values and a slow random walk, and are estimated jointly with
-x = (x_c, ẋ_c, θ, θ̇, v) from the same wheel motion and camera frames.
+(selectable) are estimated from the same wheel motion and camera frames as the body state, as log
+scale factors p (λ = λ_nominal · e^p, W_B = L − W_A, Section 5) with a prior N(0, σ_p²) around the
+filter's nominal values.
 
-Between frames the plant (21) is propagated with the current parameter estimate through every wheel
-sample; its sensitivity to the parameters over the interval, ∂x/∂s, comes from the same augmented
-system as the sensitivity study (eq 38: ∂A/∂λ, ∂B/∂λ by complex step, vehicle/derivatives.py), so
-the augmented transition is F = [[Φⁿ, ∂x/∂p], [0, I]]. The camera update is the IEKF's. The log scale
-keeps the parameters positive and makes 1/M_B, 1/I_yy in A less nonlinear in the estimated quantity.
+The replay has the whole log, so the parameters are calibrated offline, by the filter-error method
+(maximum a posteriori over p of the kinetic filter's own innovations): for given p the kinetic IEKF
+(plant (21) with A(λ), B(λ) of eqs (23)-(24), camera (28)) runs over the log and gives the
+innovations ν_k = z_k − h(x̄_k) with S_k = H_k P̄_k H_kᵀ + R. Then
+
+    p̂ = argmin_p  ½ Σ_k ‖L_k⁻¹ ν_k(p)‖² + ½ ‖p / σ_p‖²,   S_k = L_k L_kᵀ,
+
+a nonlinear least-squares problem (trust-region Gauss-Newton from the best points of a coarse grid,
+Jacobian by finite differences), whose Gauss-Newton Hessian JᵀJ at p̂ gives Σ_p, the parameters'
+covariance. Last, the kinetic IEKF runs once more at λ(p̂) as a consider (Schmidt-Kalman) filter: p
+rides along in the state, held at p̂ with covariance Σ_p, its cross-covariance with x carried by the
+transition [[Φⁿ, ∂x/∂p], [0, I]] with ∂x/∂p from the sensitivity system of eq (38)
+(`vehicle/derivatives.py`), so the state's σ and the camera gain see what is not known about λ. The
+states are those of the correctly structured causal filter given the calibrated parameters.
+
+Why not the causal joint filter (the state augmented with p and updated by every frame, with the
+same transition)? It linearises the dynamics in p at the current, possibly far-off estimate, and
+with the kinetic filter's small process noise the errors made while p converges are locked into the
+state and into an overconfident Σ_p: on the tuning seeds it was worse than the plain mismatched
+filter (docs/estimators.md). The filter-error objective uses the
+exact dynamics at each p, with no linearisation in p at all.
+
+The online pass (what `update` reports while the log is read) is the kinetic IEKF at the nominal
+parameters; the engine replaces those rows with `finish()`'s (an `offline` estimator).
 """
 
 from __future__ import annotations
 
+import itertools
+import math
+from dataclasses import dataclass
+
 import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.optimize import least_squares
 
 from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
 from estimator.config import FilterConfig
@@ -23,110 +48,261 @@ from estimator.measurement import measurement_function
 from estimator.plant import LinearPlant
 from vehicle.derivatives import sensitivity_system
 from vehicle.halfcar import HalfCarModel
+from vehicle.parameters import VehicleParameters
+
+_EPS_T = 1e-12
+_DIVERGENCE_FRAMES = 3
+
+
+@dataclass(frozen=True)
+class CalibrationSettings:
+    """How the parameters are calibrated (docs/estimators.md, "Self-calibration")."""
+
+    prior_sigma: float = 0.5  # σ_p of each log scale factor's prior N(0, σ_p²): λ within ×/÷ e^(2σ_p) ≈ 2.7 at 2σ
+    bound: float = 3.0  # |p| ≤ bound (λ within ×/÷ 20)
+    diff_step: float = 1e-3  # finite-difference step of the Jacobian, in p
+    tolerance: float = 1e-8  # iterated-update tolerance of the calibration runs (smooth residuals)
+    max_evaluations: int = 200  # filter runs of each optimisation, at most
+    starts: int = 2  # optimisations, from the best points of the start grid
+    consider: bool = True  # the final pass a consider filter over Σ_p (else the plain filter at p̂)
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One camera frame as the calibration runs need it: the wheel samples since the previous frame,
+    and the usable measurements."""
+
+    t: float
+    times: np.ndarray  # (n,) wheel-sample times since the previous frame
+    x_w: np.ndarray  # (n, 4)
+    positions: np.ndarray  # (m, 3) landmarks used
+    z: np.ndarray  # (2m,) stacked X, Y
+    rejected: int
+
+
+@dataclass(frozen=True)
+class _Run:
+    """The kinetic IEKF over the buffered log at one parameter vector."""
+
+    residuals: np.ndarray  # whitened innovations L_k⁻¹ ν_k of every frame, stacked
+    reports: list[FrameReport]
 
 
 class KineticAdaptive(KineticIEKF):
-    """Joint estimation of the body state and parameter scale factors (default W_A, M_B, I_yy)."""
+    """Offline self-calibration of W_A, M_B, I_yy (selectable) and the kinetic IEKF at the calibrated values."""
 
     name = "kinetic-adaptive"
+    offline = True
     parameters: tuple[str, ...] = ("W_A", "M_B", "I_yy")
-    prior_sigma = 0.5  # σ of each log scale factor's prior N(0, σ²)
-    drift = 1e-4  # random-walk density of the log scale factors [1/s]
+    calibration = CalibrationSettings()
 
     def __init__(self, config: FilterConfig) -> None:
         super().__init__(config)
-        self.nominal = config.vehicle
+        self.nominal: VehicleParameters = config.vehicle
 
+    # -- online: the nominal kinetic filter, and the log buffered ------------------------------
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
         super().start(landmarks, camera, t0)
-        p = len(self.parameters)
-        self.log_scale = np.zeros(p)
-        P = np.zeros((5 + p, 5 + p))
-        P[:5, :5] = self.P
-        P[5:, 5:] = np.eye(p) * self.prior_sigma**2
-        self.P_aug = P
-        self._buffer_t: list[float] = []
-        self._buffer_u: list[np.ndarray] = []
+        self._t0 = t0
+        self._cal_camera = camera
+        self._cal_index = landmarks.index()
+        self._cal_positions = landmarks.positions
+        px, py = camera.geometry.pixel_pitch
+        self._r_pair = np.array([(self.config.pixel_sigma * px) ** 2, (self.config.pixel_sigma * py) ** 2])
+        self._pending_t: list[np.ndarray] = []
+        self._pending_u: list[np.ndarray] = []
+        self._frames: list[_Frame] = []
+        self.log_scale = np.zeros(len(self.parameters))
+        self.log_scale_cov = np.eye(len(self.parameters)) * self.calibration.prior_sigma**2
 
-    # the plant changes with the parameter estimate: propagate at the frame, through the buffered samples
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
-        self._buffer_t.extend(np.asarray(times, dtype=float).tolist())
-        self._buffer_u.extend(np.asarray(x_w, dtype=float))
-
-    def vehicle(self):
-        return self.nominal.scaled(**dict(zip(self.parameters, np.exp(self.log_scale).tolist())))
-
-    def _advance(self, t_frame: float) -> None:
-        times = np.array(self._buffer_t)
-        u = np.array(self._buffer_u).reshape(-1, 4)
-        self._buffer_t, self._buffer_u = [], []
-        if self.u_prev is None and len(times):
-            self.u_prev = u[0]
-        later = times > self.t + 1e-12
-        if (~later).any():
-            self.u_prev = u[~later][-1]
-        times, u = times[later], u[later]
-        params = self.vehicle()
-        A, B = HalfCarModel(params).body_matrices
-        plant = LinearPlant(A, B, np.diag(self.config.process_noise))
-        p = len(self.parameters)
-        F_aug = np.eye(5 + p)
-        Q_aug = np.zeros((5 + p, 5 + p))
-        if len(times):
-            dt = float(np.median(np.diff(np.concatenate(([self.t], times)))))
-            n = len(times)
-            sensitivity = LinearPlant(*sensitivity_system(params, self.parameters, relative=True), np.zeros((5 * (p + 1),) * 2))
-            z = np.zeros(5 * (p + 1))
-            z[:5] = self.x
-            z, _ = sensitivity.propagate(z, np.zeros((z.size, z.size)), self.u_prev, u, dt)
-            Phi_n, Q_n = plant.transition(dt, n)
-            self.x = z[:5]
-            F_aug[:5, :5] = Phi_n
-            F_aug[:5, 5:] = z[5:].reshape(p, 5).T
-            Q_aug[:5, :5] = Q_n
-            Q_aug[5:, 5:] = np.eye(p) * self.drift * n * dt
-            self.u_prev = u[-1]
-            self.t = times[-1]
-        if t_frame > self.t + 1e-12:  # a frame between samples: hold the input
-            self.x, _ = plant.propagate_held(self.x, np.eye(5), self.u_prev if self.u_prev is not None else np.zeros(4), t_frame - self.t)
-            self.t = t_frame
-        self.P_aug = F_aug @ self.P_aug @ F_aug.T + Q_aug
+        times = np.asarray(times, dtype=float)
+        x_w = np.asarray(x_w, dtype=float).reshape(-1, 4)
+        self._pending_t.append(times)
+        self._pending_u.append(x_w)
+        super().propagate(times, x_w)
 
     def update(self, frame: Observation) -> FrameReport:
-        self._advance(frame.t)
-        p = len(self.parameters)
-        index = self._index
-        keep = np.array([i in index for i in frame.ids.tolist()], dtype=bool) & np.isfinite(frame.xy).all(axis=1)
-        ids = frame.ids[keep]
-        x_aug = np.concatenate((self.x, self.log_scale))
-        report = FrameReport(t=frame.t, x=self.x, P=self.P_aug[:5, :5], rejected=int((~keep).sum()), diverged=self.diverged)
-        if len(ids):
-            positions = self.landmarks.positions[[index[i] for i in ids.tolist()]]
-            h5 = measurement_function(positions, self.camera, frame.t)
+        known = np.array([i in self._cal_index for i in frame.ids.tolist()], dtype=bool)
+        keep = known & np.isfinite(frame.xy).all(axis=1)
+        ids = frame.ids[keep].tolist()
+        self._frames.append(_Frame(
+            t=frame.t,
+            times=np.concatenate(self._pending_t) if self._pending_t else np.empty(0),
+            x_w=np.concatenate(self._pending_u) if self._pending_u else np.empty((0, 4)),
+            positions=self._cal_positions[[self._cal_index[i] for i in ids]].reshape(-1, 3),
+            z=frame.xy[keep].reshape(-1),
+            rejected=int((~keep).sum()),
+        ))
+        self._pending_t, self._pending_u = [], []
+        return super().update(frame)
 
-            def h_fn(xa):
-                h, H = h5(xa[:5])
-                return h, np.hstack((H, np.zeros((H.shape[0], p))))
+    # -- offline: calibrate, then filter at the calibrated parameters -----------------------------
+    def vehicle(self, log_scale: np.ndarray | None = None) -> VehicleParameters:
+        """The filter's vehicle at log scale factors p (default: the current estimate)."""
+        p = self.log_scale if log_scale is None else log_scale
+        return self.nominal.scaled(**dict(zip(self.parameters, np.exp(p).tolist())))
 
-            x_aug, P, iterations, innovation, nis, h_post = iterated_update(
-                x_aug, self.P_aug, frame.xy[keep].reshape(-1), self._r_diag(len(ids)), h_fn,
-                self.config.max_iterations, self.config.tolerance,
-            )
-            self.P_aug = P
-            self.x, self.log_scale = x_aug[:5], np.clip(x_aug[5:], -3.0, 3.0)
-            dof = 2 * len(ids)
-            self._over_threshold = self._over_threshold + 1 if nis > divergence_threshold(dof) else 0
-            self.diverged = self.diverged or self._over_threshold >= 3
-            report = FrameReport(t=frame.t, x=self.x, P=self.P_aug[:5, :5], innovation=innovation, nis=nis, dof=dof,
-                                 iterations=iterations, landmarks=len(ids), rejected=int((~keep).sum()),
-                                 diverged=self.diverged, predicted_xy=h_post.reshape(-1, 2))
-        self.P = self.P_aug[:5, :5]
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        b = self.calibration.bound
+        lower, upper = np.full(len(self.parameters), -b), np.full(len(self.parameters), b)
+        if "W_A" in self.parameters:  # keep W_B = L − W_A ≥ 1 % of L
+            i = self.parameters.index("W_A")
+            upper[i] = min(b, math.log(0.99 * self.nominal.wheelbase / self.nominal.W_A))
+        return lower, upper
+
+    def _run(self, log_scale: np.ndarray, tolerance: float, reports: bool = False,
+             consider: np.ndarray | None = None) -> _Run:
+        """The kinetic IEKF (eqs 21-24, 28) over the buffered log with λ(p); the whitened innovations.
+
+        With `consider` = Σ_p it is a Schmidt-Kalman (consider) filter: the state is augmented with p,
+        held at its value with covariance Σ_p, and the cross-covariance of x and p is carried through
+        the transition [[Φⁿ, ∂x/∂p], [0, I]], ∂x/∂p from the sensitivity system of eq (38); the camera
+        updates x (its gain sees the parameters' share of the uncertainty) but not p.
+        """
+        params = self.vehicle(log_scale)
+        A, B = HalfCarModel(params).body_matrices
+        plant = LinearPlant(A, B, np.diag(self.config.process_noise))
+        x = np.array(self.config.initial_state, dtype=float)
+        P = np.diag(np.square(self.config.initial_sigma))
+        k = len(self.parameters)
+        if consider is not None:
+            sensitivity = LinearPlant(*sensitivity_system(params, self.parameters, relative=True),
+                                      np.zeros((5 * (k + 1),) * 2))
+            x = np.concatenate((x, log_scale))
+            P = np.block([[P, np.zeros((5, k))], [np.zeros((k, 5)), consider]])
+
+        def advance(x, P, u0, u, dt):  # len(u) equal steps of dt
+            if consider is None:
+                return plant.propagate(x, P, u0, u, dt)
+            z = np.concatenate((x[:5], np.zeros(5 * k)))
+            z, _ = sensitivity.propagate(z, np.zeros((z.size, z.size)), u0, u, dt)
+            Phi_n, Q_n = plant.transition(dt, len(u))
+            F = np.eye(5 + k)
+            F[:5, :5], F[:5, 5:] = Phi_n, z[5:].reshape(k, 5).T
+            P = F @ P @ F.T
+            P[:5, :5] += Q_n
+            return np.concatenate((z[:5], x[5:])), 0.5 * (P + P.T)
+
+        def held(x, P, u, dt):  # one step of dt with the input held (its sensitivity to p neglected)
+            if consider is None:
+                return plant.propagate_held(x, P, u, dt)
+            Phi, G0, G1, Qd = plant.step(dt)
+            F = np.eye(5 + k)
+            F[:5, :5] = Phi
+            P = F @ P @ F.T
+            P[:5, :5] += Qd
+            return np.concatenate((Phi @ x[:5] + (G0 + G1) @ u, x[5:])), 0.5 * (P + P.T)
+
+        t, u_prev = self._t0, None
+        residuals: list[np.ndarray] = []
+        out: list[FrameReport] = []
+        over, diverged = 0, False
+        # the residuals end at the last frame with measurements: a calibration run stops there
+        frames = self._frames if reports else self._frames[: self._last_measured + 1]
+        for fr in frames:
+            times, u = fr.times, fr.x_w
+            if len(times):
+                if u_prev is None:  # the first sample is held back to the start time
+                    if times[0] > t + _EPS_T:
+                        x, P = held(x, P, u[0], times[0] - t)
+                        t = float(times[0])
+                    u_prev = u[0]
+                later = times > t + _EPS_T
+                if (~later).any():
+                    u_prev = u[~later][-1]
+                times, u = times[later], u[later]
+                if len(times):
+                    steps = np.diff(times, prepend=t)
+                    bounds = [0, *(np.flatnonzero(np.abs(np.diff(steps)) >= _EPS_T) + 1).tolist(), len(times)]
+                    for a, b in zip(bounds[:-1], bounds[1:]):  # runs of equal steps
+                        x, P = advance(x, P, u_prev, u[a:b], float(steps[a]))
+                        u_prev = u[b - 1]
+                    t = float(times[-1])
+            if fr.t > t + _EPS_T:  # a frame between samples: hold the input
+                x, P = held(x, P, u_prev if u_prev is not None else np.zeros(4), fr.t - t)
+                t = fr.t
+            report = FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], rejected=fr.rejected, diverged=diverged)
+            if len(fr.z):
+                h5 = measurement_function(fr.positions, self._cal_camera, fr.t)
+                if consider is None:
+                    h_fn = h5
+                else:
+                    def h_fn(xa, h5=h5):
+                        h, H = h5(xa[:5])
+                        return h, np.hstack((H, np.zeros((H.shape[0], k))))
+                r_diag = np.tile(self._r_pair, len(fr.positions))
+                h, H = h5(x[:5])
+                L = np.linalg.cholesky(H @ P[:5, :5] @ H.T + np.diag(r_diag))
+                residuals.append(solve_triangular(L, fr.z - h, lower=True))
+                x, P, iterations, innovation, nis, h_post = iterated_update(
+                    x, P, fr.z, r_diag, h_fn, self.config.max_iterations, tolerance)
+                if consider is not None:  # consider: p and its covariance stay
+                    x = np.concatenate((x[:5], log_scale))
+                    P = P.copy()
+                    P[5:, 5:] = consider
+                if reports:
+                    dof = len(fr.z)
+                    over = over + 1 if nis > divergence_threshold(dof) else 0
+                    diverged = diverged or over >= _DIVERGENCE_FRAMES or not np.isfinite(P).all()
+                    report = FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], innovation=innovation, nis=nis, dof=dof,
+                                         iterations=iterations, landmarks=len(fr.positions), rejected=fr.rejected,
+                                         diverged=diverged, predicted_xy=h_post.reshape(-1, 2))
+            out.append(report)
+        return _Run(residuals=np.concatenate(residuals) if residuals else np.empty(0), reports=out)
+
+    def calibrate(self) -> None:
+        """p̂ and Σ_p: MAP of the filter's innovations (the filter-error method) with the prior N(0, σ_p²)."""
+        cal = self.calibration
+        k = len(self.parameters)
+
+        def residuals(p: np.ndarray) -> np.ndarray:
+            try:
+                r = self._run(p, cal.tolerance).residuals
+            except np.linalg.LinAlgError:  # a model so wrong that S is not positive definite
+                r = np.full(self._measurement_count(), 1e3)
+            return np.concatenate((r, p / cal.prior_sigma))
+
+        lower, upper = self._bounds()
+        # the cost has local minima (a wrong W_A traded against M_B, I_yy): start from the best points of a
+        # coarse grid, p_i ∈ {−σ_p, 0, σ_p}, and keep the best solution
+        grid = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=k))) * cal.prior_sigma
+        grid = np.clip(grid, lower, upper)
+        costs = [float(np.sum(residuals(g) ** 2)) for g in grid]
+        solution = None
+        for start in grid[np.argsort(costs)[: cal.starts]]:
+            candidate = least_squares(residuals, start, bounds=(lower, upper), method="trf", diff_step=cal.diff_step,
+                                      x_scale=cal.prior_sigma, max_nfev=cal.max_evaluations)
+            if solution is None or candidate.cost < solution.cost:
+                solution = candidate
+        J = solution.jac
+        self.log_scale = solution.x
+        self.log_scale_cov = np.linalg.pinv(J.T @ J)
+        self.calibration_result = solution
+
+    def _measurement_count(self) -> int:
+        return int(sum(len(fr.z) for fr in self._frames))
+
+    @property
+    def _last_measured(self) -> int:
+        return max((i for i, fr in enumerate(self._frames) if len(fr.z)), default=-1)
+
+    def finish(self) -> list[FrameReport]:
+        """Calibrate, then the kinetic IEKF at λ(p̂) as a consider filter over Σ_p."""
+        if not self._frames:
+            return []
+        if self._measurement_count():
+            self.calibrate()
+        final = self._run(self.log_scale, self.config.tolerance, reports=True,
+                          consider=self.log_scale_cov if self.calibration.consider else None).reports
         params = self.vehicle()
-        report.parameters = {  # value and its σ (first order: σ_λ = λ σ_p)
-            name: (float(getattr(params, name)), float(getattr(params, name) * np.sqrt(self.P_aug[5 + i, 5 + i])))
-            for i, name in enumerate(self.parameters)
-        }
-        return report
+        sd = np.sqrt(np.diag(self.log_scale_cov))
+        parameters = {name: (float(getattr(params, name)), float(getattr(params, name) * sd[i]))  # σ_λ = λ σ_p
+                      for i, name in enumerate(self.parameters)}
+        for report in final:
+            report.parameters = parameters
+        self.x, self.P = final[-1].x, final[-1].P
+        return final
 
 
-__all__ = ["KineticAdaptive"]
+__all__ = ["CalibrationSettings", "KineticAdaptive"]
