@@ -49,7 +49,8 @@ The Rerun share is (b − a) / b: the part of a replay with Rerun output that th
 (including the engine's extra reading and decoding of truth, road and accelerometer messages for
 the sink, and the results table for the comparison document). For information, it also times the
 replay with a sink that does nothing but asks for the same samples (the null sink: the engine's own
-work for a sink, so b − null is RerunRecording and the Rerun SDK) and the results table alone.
+work for a sink, so b − null, its own column, is RerunRecording, the Rerun SDK and the comparison
+document) and the results table alone.
 The Rerun SDK encodes and writes on its own threads, so part of its work can overlap the replay
 (an informational column gives the process CPU time of (b), all threads).
 
@@ -555,11 +556,11 @@ def update_table(rows: list[UpdateRow]) -> str:
 
 def rerun_table(rows: list[RerunRow]) -> str:
     headers = ["log", "frames", "cam updates", "(a) no sink s", "(b) Rerun .rrd s", "b - a s", "share",
-               "(info) b CPU s", "(info) null sink s", "(info) table s", ".rrd MB"]
+               "(info) b CPU s", "(info) null sink s", "(info) b - null s", "(info) table s", ".rrd MB"]
     return format_table(headers, [
         [r.log, f"{r.frames:,}", f"{r.updates:,}", f"{r.plain_s:.2f}", f"{r.rerun_s:.2f}",
          f"{r.rerun_s - r.plain_s:.2f}", f"{100 * r.share:.1f} %", f"{r.rerun_cpu_s:.2f}", f"{r.null_sink_s:.2f}",
-         f"{r.table_s:.2f}", f"{r.rrd_mb:.1f}"]
+         f"{r.rerun_s - r.null_sink_s:.2f}", f"{r.table_s:.2f}", f"{r.rrd_mb:.1f}"]
         for r in rows
     ])
 

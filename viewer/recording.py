@@ -95,7 +95,7 @@ class RerunRecording:
 
     truth_decimation = 10  # 1 kHz truth → 100 Hz plots
 
-    def __init__(self, stream: rr.RecordingStream, settings_text: str = "", flush_frames: int = 400) -> None:
+    def __init__(self, stream: rr.RecordingStream, settings_text: str = "", flush_frames: int = 1000) -> None:
         self.rec = stream
         self.settings_text = settings_text
         self.flush_frames = flush_frames

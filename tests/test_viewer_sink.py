@@ -1,0 +1,247 @@
+"""The Rerun sink fed directly (no replay): what it sends, read back with Rerun's own reader, against the
+values it was given; frames without truth, without a camera update, with a varying number of points,
+self-calibrated parameters, an offline pass; and the content does not depend on the flush batching."""
+
+from __future__ import annotations
+
+import collections
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
+from replay.logfile import LogSummary
+from vehicle.camera import CameraGeometry
+from vehicle.halfcar import BODY_STATE
+from viewer.recording import TRUTH_FIELDS, WHEEL_RADIUS, RerunRecording, nis_band, open_stream
+
+FRAMES = 23
+DT = 0.05
+H = 2.0  # CG height of the camera model
+W_A, W_B = 1.2, 1.4
+NAMES = ("kinetic", "kinematic", "direct", "adaptive")
+CAMERA = {"kinetic", "kinematic", "adaptive"}
+GEOMETRY = CameraGeometry(focal_length=0.18)
+
+
+class _Estimator:
+    def __init__(self, name: str) -> None:
+        self.name, self.uses_camera = name, name in CAMERA
+
+
+def _inputs(seed: int = 4) -> dict:
+    """Synthetic sink calls: per frame the samples, the observation, the truth (or None) and the reports."""
+    rng = np.random.default_rng(seed)
+    frames = []
+    for k in range(FRAMES):
+        t = DT * (k + 1)
+        accel_t = t - DT + DT / 7 * np.arange(1, 8)
+        truth_t = t - DT / 2 + DT / 2 * np.arange(2)
+        samples = (accel_t, rng.normal(size=(7, 2)), accel_t, rng.normal(size=(7, 4)),
+                   truth_t, rng.normal(size=(2, 14)), truth_t, rng.normal(size=(2, 3)))
+        m = k % 3 + 1
+        obs = Observation(t=t, ids=np.arange(m) + 10 * k, xy=rng.uniform(-1, 1, size=(m, 2)))
+        truth = None if k % 4 == 1 else rng.normal(size=14)
+        reports = []
+        for name in NAMES:
+            A = rng.normal(size=(5, 5))
+            P = A @ A.T
+            if name == "kinematic" and k == 5:
+                P[1, 1] = -1e-9  # a variance rounded below zero: its band collapses to the estimate
+            dof = 0 if k % 3 == 0 else 2 * (k % 4 + 1)
+            reports.append((name, FrameReport(
+                t=t, x=rng.normal(size=5), P=P, nis=float(rng.chisquare(4)), dof=dof, iterations=k % 4,
+                predicted_xy=rng.uniform(-1, 1, size=(k % 5, 2)),
+                parameters={"W_A": (1.3 + 0.01 * k, 0.1 / (k + 1))} if name == "adaptive" else {},
+            )))
+        frames.append((samples, obs, truth, reports))
+    return {"frames": frames}
+
+
+def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False) -> Path:
+    """Drive the sink as the engine does; with `offline`, the kinetic reports again at the end (a smoother)."""
+    summary = LogSummary(path=Path("synthetic.mcap"), size=0, library="",
+                         metadata={"ridelog.scenario": {"vehicle.W_A": str(W_A), "vehicle.W_B": str(W_B)}})
+    camera = CameraModel(geometry=GEOMETRY, cg_height=H)
+    landmarks = LandmarkMap(ids=(1, 2), positions=np.array([[1.0, 2.0, 30.0], [0.5, -2.0, 40.0]]))
+    stream = open_stream("synthetic", rrd=path)
+    sink = RerunRecording(stream, flush_frames=flush_frames)
+    sink.begin(summary, landmarks, camera, [_Estimator(n) for n in NAMES])
+    for samples, obs, truth, reports in inputs["frames"]:
+        sink.samples(*samples)
+        sink.frame(obs, truth, reports)
+    if offline:
+        for _, obs, truth, reports in inputs["frames"]:
+            sink.frame(obs, truth, [reports[0]])
+    sink.finish("# comparison")
+    stream.flush()
+    stream.disconnect()
+    return path
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    path = _record(_inputs(), tmp_path_factory.mktemp("sink") / "synthetic.rrd", flush_frames=5)
+    return rc.RrdReader(path).stream().collect()
+
+
+def _column(store, entity: str, component: str) -> tuple[np.ndarray, list]:
+    table = store.reader(index="time", contents={entity: [component]}).to_arrow_table()
+    name = next(n for n in table.column_names if n.endswith(component) and n.startswith(entity))
+    times = np.array([t.total_seconds() for t in table.column("time").to_pylist()])
+    return times, table.column(name).to_pylist()
+
+
+def _scalars(store, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    times, values = _column(store, entity, "Scalars:scalars")
+    assert all(len(v) == 1 for v in values), entity
+    return times, np.array(values).ravel()
+
+
+def _pixels(xy: np.ndarray) -> np.ndarray:
+    u = (xy[:, 1] / GEOMETRY.image_width + 0.5) * GEOMETRY.columns
+    v = (0.5 - xy[:, 0] / GEOMETRY.image_height) * GEOMETRY.rows
+    return np.column_stack((u, v))
+
+
+def test_estimates_bands_and_errors(store):
+    frames = _inputs()["frames"]
+    t = DT * np.arange(1, FRAMES + 1)
+    with_truth = np.array([truth is not None for _, _, truth, _ in frames])
+    for j, name in enumerate(NAMES):
+        x = np.array([reports[j][1].x for *_, reports in frames])
+        sd = np.sqrt(np.clip(np.array([np.diag(reports[j][1].P) for *_, reports in frames]), 0.0, None))
+        truth = np.array([tr[4:9] for _, _, tr, _ in frames if tr is not None])
+        for i, state in enumerate(BODY_STATE):
+            times, values = _scalars(store, f"/estimate/{name}/{state}")
+            np.testing.assert_allclose(times, t, atol=1e-9)
+            np.testing.assert_array_equal(values, x[:, i])
+            np.testing.assert_array_equal(_scalars(store, f"/estimate/{name}/{state}/upper")[1], x[:, i] + 2 * sd[:, i])
+            np.testing.assert_array_equal(_scalars(store, f"/estimate/{name}/{state}/lower")[1], x[:, i] - 2 * sd[:, i])
+            times, error = _scalars(store, f"/error/{name}/{state}")  # only the frames with truth
+            np.testing.assert_allclose(times, t[with_truth], atol=1e-9)
+            np.testing.assert_array_equal(error, x[with_truth, i] - truth[:, TRUTH_FIELDS.index(state) - 4])
+            np.testing.assert_array_equal(_scalars(store, f"/error/{name}/{state}/upper")[1], 2 * sd[with_truth, i])
+            np.testing.assert_array_equal(_scalars(store, f"/error/{name}/{state}/lower")[1], -2 * sd[with_truth, i])
+    k = NAMES.index("kinematic")
+    np.testing.assert_array_equal(_scalars(store, "/estimate/kinematic/x_c_dot/upper")[1][5], frames[5][3][k][1].x[1])
+
+
+def test_nis_iterations_and_parameters(store):
+    frames = _inputs()["frames"]
+    t = DT * np.arange(1, FRAMES + 1)
+    for j, name in enumerate(NAMES):
+        reports = [f[3][j][1] for f in frames]
+        if name not in CAMERA:
+            assert not store.reader(index="time", contents=[f"/nis/{name}/**", f"/iterations/{name}"]).to_arrow_table().num_rows
+            continue
+        np.testing.assert_array_equal(_scalars(store, f"/iterations/{name}")[1], [r.iterations for r in reports])
+        used = np.array([r.dof > 0 for r in reports])
+        times, nis = _scalars(store, f"/nis/{name}")  # only the frames with a camera update
+        np.testing.assert_allclose(times, t[used], atol=1e-9)
+        np.testing.assert_array_equal(nis, [r.nis for r in reports if r.dof])
+        bands = np.array([nis_band(r.dof) for r in reports if r.dof])
+        assert len(np.unique(bands[:, 0])) == 4  # the band follows each frame's degrees of freedom
+        np.testing.assert_array_equal(_scalars(store, f"/nis/{name}/chi2_lower")[1], bands[:, 0])
+        np.testing.assert_array_equal(_scalars(store, f"/nis/{name}/chi2_upper")[1], bands[:, 1])
+    reports = [f[3][NAMES.index("adaptive")][1] for f in frames]
+    value = np.array([r.parameters["W_A"][0] for r in reports])
+    sigma = np.array([r.parameters["W_A"][1] for r in reports])
+    times, logged = _scalars(store, "/parameters/adaptive/W_A")
+    np.testing.assert_allclose(times, t, atol=1e-9)
+    np.testing.assert_array_equal(logged, value)
+    np.testing.assert_array_equal(_scalars(store, "/parameters/adaptive/W_A/upper")[1], value + 2 * sigma)
+    np.testing.assert_array_equal(_scalars(store, "/parameters/adaptive/W_A/lower")[1], value - 2 * sigma)
+
+
+def test_image_points(store):
+    frames = _inputs()["frames"]
+    _, observed = _column(store, "/camera/image/observed", "Points2D:positions")
+    _, labels = _column(store, "/camera/image/observed", "Points2D:labels")
+    assert len(observed) == FRAMES
+    for (_, obs, _, _), points, names in zip(frames, observed, labels):
+        np.testing.assert_allclose(np.array(points), _pixels(obs.xy), rtol=1e-6)  # f32 positions
+        assert names == [str(i) for i in obs.ids]
+    for j, name in enumerate(("kinetic", "kinematic")):
+        _, predicted = _column(store, f"/camera/image/predicted/{name}", "Points2D:positions")
+        assert len(predicted) == FRAMES
+        for (*_, reports), points in zip(frames, predicted):
+            xy = reports[j][1].predicted_xy
+            assert len(points) == len(xy)
+            if len(xy):
+                np.testing.assert_allclose(np.array(points), _pixels(xy), rtol=1e-6)
+
+
+def test_poses_wheels_and_samples(store):
+    frames = _inputs()["frames"]
+    truth_t = np.concatenate([f[0][4] for f in frames])
+    truth = np.vstack([f[0][5] for f in frames])
+    f = {name: truth[:, i] for i, name in enumerate(TRUTH_FIELDS)}
+    times, translation = _column(store, "/world/truth/body", "Transform3D:translation")
+    np.testing.assert_allclose(times, truth_t, atol=1e-9)
+    np.testing.assert_allclose(np.array(translation).reshape(-1, 3),
+                               np.column_stack((f["x_c"] + H, 0 * f["z"], f["z"])), rtol=1e-6, atol=1e-7)
+    _, quaternion = _column(store, "/world/truth/body", "Transform3D:quaternion")
+    half = f["theta"] / 2
+    np.testing.assert_allclose(np.array(quaternion).reshape(-1, 4),
+                               np.column_stack((0 * half, np.sin(half), 0 * half, np.cos(half))), rtol=1e-6, atol=1e-7)
+    _, wheels = _column(store, "/world/truth/wheels", "Points3D:positions")
+    expected = np.stack((np.column_stack((f["x1"] + WHEEL_RADIUS, 0 * f["z"], f["z"] + W_A)),
+                         np.column_stack((f["x2"] + WHEEL_RADIUS, 0 * f["z"], f["z"] - W_B))), axis=1)
+    np.testing.assert_allclose(np.array(wheels), expected, rtol=1e-6, atol=1e-6)
+    for i, state in enumerate(BODY_STATE):
+        times, values = _scalars(store, f"/truth/{state}")
+        np.testing.assert_allclose(times, truth_t, atol=1e-9)
+        np.testing.assert_array_equal(values, f[state])
+    kinetic = np.array([fr[3][0][1].x for fr in frames])
+    t = DT * np.arange(1, FRAMES + 1)
+    _, ghost = _column(store, "/world/kinetic/body", "Transform3D:translation")
+    np.testing.assert_allclose(np.array(ghost).reshape(-1, 3),
+                               np.column_stack((kinetic[:, 0] + H, 0 * t, kinetic[:, 4] * t)), rtol=1e-6, atol=1e-7)
+    accel_t = np.concatenate([fr[0][0] for fr in frames])
+    accel = np.vstack([fr[0][1] for fr in frames])
+    road = np.vstack([fr[0][7] for fr in frames])
+    for i, side in enumerate(("front", "rear")):
+        times, values = _scalars(store, f"/wheel/{side}/accel")
+        np.testing.assert_allclose(times, accel_t, atol=1e-9)
+        np.testing.assert_array_equal(values, accel[:, i])
+        np.testing.assert_array_equal(_scalars(store, f"/road/{side}")[1], road[:, i])
+    strip = store.reader(index=None, contents={"/world/road": ["LineStrips3D:strips"]}).to_arrow_table()
+    points = np.array(strip.column(strip.column_names[-1]).to_pylist()[0][0])
+    np.testing.assert_allclose(points, np.column_stack((road[:, 0], 0 * road[:, 0], road[:, 2] + W_A)), rtol=1e-6, atol=1e-6)
+
+
+def _content(path: Path) -> tuple[dict, dict]:
+    """Every static component and every temporal row of a recording, row ids and start time aside."""
+    static, temporal = {}, collections.defaultdict(list)
+    for chunk in rc.RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        names = sorted(n for n in batch.schema.names if n != "rerun.controls.RowId")
+        columns = {n: batch.column(n).to_pylist() for n in names}
+        if chunk.is_static:
+            static.update({(chunk.entity_path, n): columns[n][-1] for n in names})
+        else:
+            components = [n for n in names if n != "time"]
+            temporal[(chunk.entity_path, tuple(components))] += [
+                (columns["time"][i], repr([columns[n][i] for n in components])) for i in range(batch.num_rows)]
+    static.pop(("/__properties", "RecordingInfo:start_time"), None)
+    return static, {key: sorted(rows) for key, rows in temporal.items()}
+
+
+def test_content_does_not_depend_on_batching(tmp_path):
+    """The same calls give the same recording, flushed every 3 frames or once at the end; an offline
+    pass adds the kinetic rows (and the observed points) a second time."""
+    inputs = _inputs()
+    often = _content(_record(inputs, tmp_path / "often.rrd", flush_frames=3))
+    once = _content(_record(inputs, tmp_path / "once.rrd", flush_frames=1000))
+    assert often == once
+    assert len(often[1]) > 40 and sum(map(len, often[1].values())) > 1000
+    static, temporal = _content(_record(inputs, tmp_path / "offline.rrd", flush_frames=7, offline=True))
+    assert static == often[0]
+    for key, rows in temporal.items():
+        twice = key[0] == "/camera/image/observed" or key[0].startswith(("/estimate/kinetic/", "/error/kinetic/")) \
+            or key[0] in ("/nis/kinetic", "/nis/kinetic/chi2_lower", "/nis/kinetic/chi2_upper", "/iterations/kinetic",
+                          "/camera/image/predicted/kinetic", "/world/kinetic/body")
+        assert rows == (sorted(often[1][key] * 2) if twice else often[1][key]), key
