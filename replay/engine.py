@@ -412,7 +412,7 @@ class _Engine:
 
     def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth: np.ndarray | None) -> dict:
         x = np.asarray(r.x, dtype=float)[: len(BODY_STATE)].tolist()
-        sd = np.sqrt(np.clip(np.diag(r.P), 0.0, None)).tolist()
+        sd = np.sqrt(np.maximum(np.diagonal(r.P), 0.0)).tolist()  # as np.clip(…, 0, None), bit for bit
         row = {"t": r.t, "estimator": e.name}
         row.update(zip(BODY_STATE, x))
         row.update(zip(_SD_NAMES, sd))
