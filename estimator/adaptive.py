@@ -63,7 +63,11 @@ class CalibrationSettings:
     diff_step: float = 1e-3  # finite-difference step of the Jacobian, in p
     tolerance: float = 1e-8  # iterated-update tolerance of the calibration runs (smooth residuals)
     max_evaluations: int = 200  # filter runs of each optimisation, at most
+    step_tolerance: float = 1e-4  # stop when p moves by less (relative; σ_p̂ is 10⁻² or more)
+    cost_tolerance: float = 1e-6  # or when the cost falls by less (relative)
     starts: int = 2  # optimisations, from the best points of the start grid
+    grid_frames: int = 100  # the grid and those optimisations use the first frames with landmarks, so many
+    calibration_frames: int = 400  # the final optimisation uses the first frames with landmarks, so many
     consider: bool = True  # the final pass a consider filter over Σ_p (else the plain filter at p̂)
 
 
@@ -152,7 +156,7 @@ class KineticAdaptive(KineticIEKF):
         return lower, upper
 
     def _run(self, log_scale: np.ndarray, tolerance: float, reports: bool = False,
-             consider: np.ndarray | None = None) -> _Run:
+             consider: np.ndarray | None = None, frames: int | None = None) -> _Run:
         """The kinetic IEKF (eqs 21-24, 28) over the buffered log with λ(p); the whitened innovations.
 
         With `consider` = Σ_p it is a Schmidt-Kalman (consider) filter: the state is augmented with p,
@@ -198,9 +202,9 @@ class KineticAdaptive(KineticIEKF):
         residuals: list[np.ndarray] = []
         out: list[FrameReport] = []
         over, diverged = 0, False
-        # the residuals end at the last frame with measurements: a calibration run stops there
-        frames = self._frames if reports else self._frames[: self._last_measured + 1]
-        for fr in frames:
+        # a calibration run stops at the last frame of its window (`frames`, default: the last frame with
+        # measurements): there are no residuals after it
+        for fr in (self._frames if reports else self._frames[: frames or self._window(None)]):
             times, u = fr.times, fr.x_w
             if len(times):
                 if u_prev is None:  # the first sample is held back to the start time
@@ -252,40 +256,58 @@ class KineticAdaptive(KineticIEKF):
         return _Run(residuals=np.concatenate(residuals) if residuals else np.empty(0), reports=out)
 
     def calibrate(self) -> None:
-        """p̂ and Σ_p: MAP of the filter's innovations (the filter-error method) with the prior N(0, σ_p²)."""
+        """p̂ and Σ_p: MAP of the filter's innovations (the filter-error method) with the prior N(0, σ_p²).
+
+        The grid and its optimisations run on the first `grid_frames` frames with landmarks, the last
+        optimisation (from their best solution) on the first `calibration_frames`: a long log costs a
+        bounded number of frames per filter run, and the paper's logs (50-60 frames) are used whole."""
         cal = self.calibration
         k = len(self.parameters)
+        lower, upper = self._bounds()
 
-        def residuals(p: np.ndarray) -> np.ndarray:
+        def residuals(p: np.ndarray, frames: int) -> np.ndarray:
             try:
-                r = self._run(p, cal.tolerance).residuals
+                r = self._run(p, cal.tolerance, frames=frames).residuals
             except np.linalg.LinAlgError:  # a model so wrong that S is not positive definite
-                r = np.full(self._measurement_count(), 1e3)
+                r = np.full(self._measurement_count(frames), 1e3)
             return np.concatenate((r, p / cal.prior_sigma))
 
-        lower, upper = self._bounds()
+        def optimise(start: np.ndarray, frames: int):
+            return least_squares(residuals, start, args=(frames,), bounds=(lower, upper), method="trf",
+                                 diff_step=cal.diff_step, x_scale=cal.prior_sigma, max_nfev=cal.max_evaluations,
+                                 xtol=cal.step_tolerance, ftol=cal.cost_tolerance)
+
         # the cost has local minima (a wrong W_A traded against M_B, I_yy): start from the best points of a
         # coarse grid, p_i ∈ {−σ_p, 0, σ_p}, and keep the best solution
-        grid = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=k))) * cal.prior_sigma
-        grid = np.clip(grid, lower, upper)
-        costs = [float(np.sum(residuals(g) ** 2)) for g in grid]
+        coarse, window = self._window(cal.grid_frames), self._window(cal.calibration_frames)
+        grid = np.clip(np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=k))) * cal.prior_sigma, lower, upper)
+        costs = [float(np.sum(residuals(g, coarse) ** 2)) for g in grid]
         solution = None
         for start in grid[np.argsort(costs)[: cal.starts]]:
-            candidate = least_squares(residuals, start, bounds=(lower, upper), method="trf", diff_step=cal.diff_step,
-                                      x_scale=cal.prior_sigma, max_nfev=cal.max_evaluations)
+            candidate = optimise(start, coarse)
             if solution is None or candidate.cost < solution.cost:
                 solution = candidate
+        if window > coarse:
+            solution = optimise(solution.x, window)
         J = solution.jac
         self.log_scale = solution.x
         self.log_scale_cov = np.linalg.pinv(J.T @ J)
         self.calibration_result = solution
 
-    def _measurement_count(self) -> int:
-        return int(sum(len(fr.z) for fr in self._frames))
+    def _window(self, measured: int | None) -> int:
+        """Frames up to and including the `measured`-th frame with landmarks (None: the last one)."""
+        seen = 0
+        end = 0
+        for i, fr in enumerate(self._frames):
+            if len(fr.z):
+                seen += 1
+                end = i + 1
+                if measured is not None and seen >= measured:
+                    break
+        return end
 
-    @property
-    def _last_measured(self) -> int:
-        return max((i for i, fr in enumerate(self._frames) if len(fr.z)), default=-1)
+    def _measurement_count(self, frames: int | None = None) -> int:
+        return int(sum(len(fr.z) for fr in self._frames[: frames or self._window(None)]))
 
     def finish(self) -> list[FrameReport]:
         """Calibrate, then the kinetic IEKF at λ(p̂) as a consider filter over Σ_p."""

@@ -121,3 +121,19 @@ def test_states_sigma_includes_the_parameters_share(rough_mismatch):
     assert (adaptive["sd_x_c_dot"].to_numpy() > kinetic["sd_x_c_dot"].to_numpy()).all()
     assert adaptive["nees"].mean() < 15.1, adaptive["nees"].mean()
 
+
+
+def test_recovers_parameters_mismatched_the_other_way(rough_log):
+    """Not tuned to −50 %: from W_A or M_B at +50 % and I_yy at −25 % the calibration lands within 2σ too."""
+    settings = load_settings(ROOT / "data/estimators/rough-road.toml")
+    estimators = []
+    for param, scale in (("W_A", 1.5), ("M_B", 1.5), ("I_yy", 0.75)):
+        kinetic = dataclasses.replace(settings.kinetic, vehicle=settings.kinetic.vehicle.scaled(**{param: scale}))
+        e = make_estimator("kinetic-adaptive", dataclasses.replace(settings, kinetic=kinetic))
+        e.name = param
+        estimators.append(e)
+    df = results_frame(replay_log(rough_log, estimators, settings, progress=False).rows)
+    last = df[df["t"] == df["t"].max()].set_index("estimator")
+    for param in ("W_A", "M_B", "I_yy"):
+        row = last.loc[param]
+        assert abs(row[f"param_{param}"] - getattr(TRUTH, param)) <= 2 * row[f"sd_param_{param}"], (param, row[f"param_{param}"])
