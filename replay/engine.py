@@ -39,7 +39,8 @@ _TRUTH = BlockDecoder(pb.TruthState)
 _ROAD = BlockDecoder(pb.RoadInput)
 _WHEEL = BlockDecoder(pb.WheelState)
 _TRUTH_COLUMNS = np.array([_TRUTH.field_names.index(name) for name in BODY_STATE])
-_SD_NAMES = tuple(f"sd_{name}" for name in BODY_STATE)
+_ROW_KEYS = ("t", "estimator", *BODY_STATE, *(f"sd_{name}" for name in BODY_STATE), "nis", "dof", "iterations",
+             "landmarks", "observed", "rejected", "diverged", "wheel_rejected")
 _TRUE_NAMES = tuple(f"true_{name}" for name in BODY_STATE)
 _ERR_NAMES = tuple(f"err_{name}" for name in BODY_STATE)
 
@@ -412,15 +413,11 @@ class _Engine:
 
     def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth: np.ndarray | None) -> dict:
         x = np.asarray(r.x, dtype=float)[: len(BODY_STATE)].tolist()
-        sd = np.sqrt(np.maximum(np.diagonal(r.P), 0.0)).tolist()  # as np.clip(…, 0, None), bit for bit
-        row = {"t": r.t, "estimator": e.name}
-        row.update(zip(BODY_STATE, x))
-        row.update(zip(_SD_NAMES, sd))
-        row.update(
-            nis=r.nis, dof=r.dof, iterations=r.iterations, landmarks=r.landmarks,
-            observed=len(frame.ids), rejected=r.rejected, diverged=r.diverged,
-            wheel_rejected=self.motion.rejected if self.motion else 0,
-        )
+        sd = np.sqrt(np.maximum(np.diagonal(r.P), 0.0))[: len(BODY_STATE)].tolist()  # as np.clip(…, 0, None), bit for bit
+        row = dict(zip(_ROW_KEYS, (
+            r.t, e.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids), r.rejected, r.diverged,
+            self.motion.rejected if self.motion else 0,
+        )))
         for name, (value, sigma) in r.parameters.items():  # self-calibrating estimators
             row[f"param_{name}"], row[f"sd_param_{name}"] = value, sigma
         if truth is not None:
