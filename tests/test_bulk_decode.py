@@ -277,3 +277,24 @@ def test_undecodable_sample_names_channel_and_time(rough_log, tmp_path):
     at_frame = rewrite(rough_log, tmp_path / "at.mcap", messages=damage(T.TRUTH_STATE.topic, 1250))
     with pytest.raises(LogError, match=r"undecodable /truth/state message at t = 1.250000 s"):
         replay_log(at_frame, [make_estimator("direct", settings)], settings, progress=False)
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", opcode, len(body)) + body
+
+
+def _string(text: str) -> bytes:
+    return struct.pack("<I", len(text)) + text.encode()
+
+
+def test_chunk_whose_records_do_not_fit_is_a_corrupt_chunk(tmp_path):
+    """A chunk that passes its CRC but whose records overrun it: a corrupt chunk, named with its offset."""
+    records = _record(0x05, struct.pack("<HIQQ", 1, 0, 0, 0) + b"\x00" * 8)[:-4]  # message cut short
+    chunk = struct.pack("<QQQI", 0, 0, len(records), 0) + _string("") + struct.pack("<Q", len(records)) + records
+    magic = b"\x89MCAP0\r\n"
+    header = _record(0x01, _string("") + _string("test"))
+    path = tmp_path / "bad-records.mcap"
+    path.write_bytes(magic + header + _record(0x06, chunk) + _record(0x02, struct.pack("<QQI", 0, 0, 0)) + magic)
+    with pytest.raises(LogError, match=rf"bad-records.mcap: corrupt chunk at byte {len(magic + header)} "
+                                       r"\(RecordError: record runs past the end of the chunk"):
+        list(iter_log_blocks(path, StreamStatus()))
