@@ -94,7 +94,7 @@ class CameraFilter(Estimator):
         self._r_cache: dict[int, np.ndarray] = {}
         # landmark positions relative to the CG height (X0 - h, Y0, Z0), as the camera kernel takes them
         self._rows = np.ascontiguousarray(landmarks.positions - np.array([camera.cg_height, 0.0, 0.0]), dtype=float)
-        self._known_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self._known_cache: dict[bytes, tuple[np.ndarray, np.ndarray, bool]] = {}
         self.diverged = False
 
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
@@ -126,20 +126,19 @@ class CameraFilter(Estimator):
 
     def update(self, frame: Observation) -> FrameReport:
         self._predict_to(frame.t)
-        finite = np.isfinite(frame.xy).all(axis=1)
-        known, rows = self._known(frame.ids)
-        if not finite.all():
-            keep = known & finite
-            rows = self._rows[self._map_index(frame.ids[keep])]
+        xy = frame.xy
+        known, rows, all_known = self._known(frame.ids)
+        if np.isfinite(xy).all():
+            z = xy.reshape(-1) if all_known else xy[known].reshape(-1)
         else:
-            keep = known
+            keep = known & np.isfinite(xy).all(axis=1)
+            rows, z = self._rows[self._map_index(frame.ids[keep])], xy[keep].reshape(-1)
         used = len(rows)
         rejected = len(frame.ids) - used
         # the filter never changes its arrays in place, so reports can share them
         report = FrameReport(t=frame.t, x=self.x, P=self.P, rejected=rejected, diverged=self.diverged)
         if not self.uses_camera or used == 0:
             return report
-        z = frame.xy[keep].reshape(-1)
         try:
             x, P, iterations, innovation, nis, h_post = self._measurement_update(z, self._r_diag(used), rows, frame.t)
         except (LinAlgError, ValueError, ZeroDivisionError):
@@ -179,13 +178,13 @@ class CameraFilter(Estimator):
         positions = rows + np.array([self.camera.cg_height, 0.0, 0.0])
         return measurement_function(positions, self.camera, t)
 
-    def _known(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(mask of the ids in the map, their landmark rows), cached by the frame's id list."""
+    def _known(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(mask of the ids in the map, their landmark rows, all known), cached by the frame's ids."""
         key = ids.tobytes()
         hit = self._known_cache.get(key)
         if hit is None:
             known = np.fromiter((i in self._index for i in ids.tolist()), dtype=bool, count=len(ids))
-            hit = (known, np.ascontiguousarray(self._rows[self._map_index(ids[known])]))
+            hit = (known, np.ascontiguousarray(self._rows[self._map_index(ids[known])]), bool(known.all()))
             if len(self._known_cache) < 4096:
                 self._known_cache[key] = hit
         return hit

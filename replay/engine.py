@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from estimator.config import EstimatorSettings
+from estimator.kernels import normalized_squared_error
 from logformat import messages as pb
 from logformat import topics as T
 from logformat.blocks import BlockDecoder, DecodedBlock
@@ -425,11 +426,8 @@ class _Engine:
             errors = [a - b for a, b in zip(x, true)]
             for true_name, err_name, value, error in zip(_TRUE_NAMES, _ERR_NAMES, true, errors):
                 row[true_name], row[err_name] = value, error
-            err = np.array(errors)
-            try:
-                row["nees"] = float(err @ np.linalg.solve(r.P, err))  # normalised estimation error squared
-            except np.linalg.LinAlgError:
-                row["nees"] = float("nan")
+            # normalised estimation error squared (NaN if P is not positive definite)
+            row["nees"] = normalized_squared_error(np.array(errors), np.ascontiguousarray(r.P[:5, :5], dtype=float))
         return row
 
     # -- the pass ------------------------------------------------------------------------------
