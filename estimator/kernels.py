@@ -78,6 +78,34 @@ def is_positive_definite(P) -> bool:
 
 
 @njit(cache=True)
+def spd_inverse(A):
+    """A⁻¹ of a symmetric positive definite A by its Cholesky factor, A⁻¹ = L⁻ᵀ L⁻¹ (no pivoting
+    needed, and no LAPACK call, which costs more than the arithmetic at 5 × 5). ValueError if A is
+    not positive definite."""
+    n = A.shape[0]
+    L = np.empty((n, n))
+    if not cholesky_into(A, L):
+        raise ValueError("matrix is not positive definite")
+    L_inv = np.zeros((n, n))  # forward substitution, column by column of the identity
+    for j in range(n):
+        L_inv[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            v = 0.0
+            for k in range(j, i):
+                v -= L[i, k] * L_inv[k, j]
+            L_inv[i, j] = v / L[i, i]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            v = 0.0
+            for k in range(i, n):
+                v += L_inv[k, i] * L_inv[k, j]
+            out[i, j] = v
+            out[j, i] = v
+    return out
+
+
+@njit(cache=True)
 def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, f, d0, l_, max_iterations, tolerance):
     """The iterated EKF update (`estimator.iekf.iterated_update`) with the camera of eq (28).
 
@@ -91,7 +119,7 @@ def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, f, d0, l_, max_
     n, m = x_prior.shape[0], z.shape[0]
     w = 1.0 / np.sqrt(r_diag)
     limit = tolerance * np.sqrt(np.diag(P_prior))
-    P_inv = np.linalg.inv(P_prior)
+    P_inv = spd_inverse(P_prior)
     h = np.empty(m)
     H = np.empty((m, n))
     camera_measurement(x_prior, t, rows, f, d0, l_, h, H)
@@ -106,7 +134,7 @@ def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, f, d0, l_, max_
     while True:
         iterations += 1
         information = Hs.T @ Hs  # Hᵀ R⁻¹ H at this linearisation
-        M_inv = np.linalg.inv(P_inv + information)
+        M_inv = spd_inverse(P_inv + information)
         if iterations == 1:
             b = Hs.T @ (innovation * w)
             nis = np.sum(innovation * innovation / r_diag) - b @ (M_inv @ b)

@@ -42,6 +42,7 @@ _WHEEL = BlockDecoder(pb.WheelState)
 _TRUTH_COLUMNS = np.array([_TRUTH.field_names.index(name) for name in BODY_STATE])
 _ROW_KEYS = ("t", "estimator", *BODY_STATE, *(f"sd_{name}" for name in BODY_STATE), "nis", "dof", "iterations",
              "landmarks", "observed", "rejected", "diverged", "wheel_rejected")
+_NO_TIMES, _NO_ACCEL = np.empty(0, dtype=np.int64), np.empty((0, 2))  # no accelerometer samples wanted
 _TRUE_NAMES = tuple(f"true_{name}" for name in BODY_STATE)
 _ERR_NAMES = tuple(f"err_{name}" for name in BODY_STATE)
 
@@ -342,14 +343,17 @@ class _Engine:
 
     def _wheel_motion_until(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(times [s], x_w (n, 4), accelerometer times [s], accelerations (k, 2)) up to t_ns."""
-        front_t, front = self.front.take_until(t_ns)
-        rear_t, rear = self.rear.take_until(t_ns)
-        front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
-        if rear_t.size and not np.array_equal(rear_t, front_t):
-            rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
-        elif not rear_t.size:
-            rear = np.zeros(front_t.size)
-        accel = np.column_stack((front, rear))
+        if self.want_accel:
+            front_t, front = self.front.take_until(t_ns)
+            rear_t, rear = self.rear.take_until(t_ns)
+            front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
+            if rear_t.size and not np.array_equal(rear_t, front_t):
+                rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
+            elif not rear_t.size:
+                rear = np.zeros(front_t.size)
+            accel = np.column_stack((front, rear))
+        else:
+            front_t, accel = _NO_TIMES, _NO_ACCEL
         if self.wheel_source == "accelerometer":
             times = front_t
             x_w = self.motion.process(front, rear) if times.size else np.empty((0, 4))

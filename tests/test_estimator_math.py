@@ -259,3 +259,15 @@ def test_normalized_squared_error_equals_solve():
         P, e = A @ A.T + 0.1 * np.eye(5), rng.normal(size=5)
         assert normalized_squared_error(e, P) == pytest.approx(float(e @ np.linalg.solve(P, e)), rel=1e-10)
     assert np.isnan(normalized_squared_error(np.ones(2), np.array([[1.0, 2.0], [2.0, 1.0]])))
+
+
+def test_spd_inverse_equals_numpy_and_refuses_indefinite():
+    from estimator.kernels import spd_inverse
+
+    rng = np.random.default_rng(5)
+    for n in (1, 3, 5, 7):
+        A = rng.normal(size=(n, n))
+        S = A @ A.T + 0.1 * np.eye(n)
+        np.testing.assert_allclose(spd_inverse(S), np.linalg.inv(S), rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError):
+        spd_inverse(np.array([[1.0, 2.0], [2.0, 1.0]]))
