@@ -236,11 +236,18 @@ class KineticAdaptive(KineticIEKF):
                         h, H = h5(xa[:5])
                         return h, np.hstack((H, np.zeros((H.shape[0], k))))
                 r_diag = np.tile(self._r_pair, len(fr.positions))
-                h, H = h5(x[:5])
-                L = np.linalg.cholesky(H @ P[:5, :5] @ H.T + np.diag(r_diag))
-                residuals.append(solve_triangular(L, fr.z - h, lower=True))
-                x, P, iterations, innovation, nis, h_post = iterated_update(
-                    x, P, fr.z, r_diag, h_fn, self.config.max_iterations, tolerance)
+                try:
+                    h, H = h5(x[:5])
+                    L = np.linalg.cholesky(H @ P[:5, :5] @ H.T + np.diag(r_diag))
+                    residuals.append(solve_triangular(L, fr.z - h, lower=True))
+                    x, P, iterations, innovation, nis, h_post = iterated_update(
+                        x, P, fr.z, r_diag, h_fn, self.config.max_iterations, tolerance)
+                except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+                    if not reports:  # a calibration run: the caller treats the model as infeasible
+                        raise np.linalg.LinAlgError("the filter failed at this parameter vector") from None
+                    diverged = True  # the final pass: flag it and keep the prediction, as the kinetic filter does
+                    out.append(FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], rejected=fr.rejected, diverged=True))
+                    continue
                 if consider is not None:  # consider: p and its covariance stay
                     x = np.concatenate((x[:5], log_scale))
                     P = P.copy()
