@@ -88,10 +88,13 @@ class LinearPlant:
         n = len(u)
         if n == 0:
             return x, P
-        Phi, G0, G1, _ = self.step(dt)
-        powers, sums = self._tables(dt, n)
-        return propagate_linear(Phi, G0, G1, powers[n], sums[n], np.asarray(x, float), np.asarray(P, float),
-                                np.asarray(u_prev, float), np.ascontiguousarray(u, dtype=float))
+        key = round(dt * 1e9)
+        powers = self._powers.get(key)
+        if powers is None or len(powers) <= n:
+            powers = self._tables(dt, n)[0]
+        Phi, G0, G1, _ = self._steps[key]
+        return propagate_linear(Phi, G0, G1, powers[n], self._noise_sums[key][n], np.asarray(x, float),
+                                np.asarray(P, float), np.asarray(u_prev, float), np.ascontiguousarray(u, dtype=float))
 
     def propagate_held(self, x: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One step of dt with the input held at u (for a time between two samples)."""
