@@ -149,7 +149,8 @@ class RerunRecording:
             block = self._observed.reserve(m)
             block[:, :2] = xy
             block[:, 2] = frame.ids
-        self._frame_rows.row()[:] = (t, m)
+        counts = self._frame_rows.row()
+        counts[0], counts[1] = t, m
         if truth is None:
             prefix = self._no_truth
         else:
