@@ -33,6 +33,7 @@ TRUTH_FIELDS = ("x1", "x1_dot", "x2", "x2_dot", "x_c", "x_c_dot", "theta", "thet
                 "x1_ddot", "x2_ddot", "x_c_ddot", "theta_ddot")
 #: Columns of BODY_STATE in a TruthState row (contiguous: x_c ... v).
 TRUTH_BODY = slice(TRUTH_FIELDS.index(BODY_STATE[0]), TRUTH_FIELDS.index(BODY_STATE[-1]) + 1)
+assert TRUTH_FIELDS[TRUTH_BODY] == BODY_STATE, "BODY_STATE is no longer a contiguous run of TruthState"
 BODY_SIZE = (1.3, 1.7, 4.2)  # X (height), Y (width), Z (length) of the drawn body [m]
 WHEEL_RADIUS = 0.32
 _SCALARS = rr.Scalars.descriptor_scalars()
