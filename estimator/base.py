@@ -62,8 +62,9 @@ class FrameReport:
 class Estimator(ABC):
     """One estimator of the body state. Subclasses are one class each (kinetic, kinematic, ...).
 
-    The replay engine calls, in order: `start` once, then any number of `propagate` (wheel-motion
-    samples, in time order) and `update` (camera frames) calls, interleaved by time.
+    The replay engine calls, in order: `start` once, then `track` with runs of frames, each with
+    the wheel-motion samples before it; `track` calls `propagate` (the samples, in time order) and
+    `update` (the frame) in turn, so a new estimator implements those two.
     """
 
     #: Name used on the command line and in result tables.
@@ -87,6 +88,16 @@ class Estimator(ABC):
     @abstractmethod
     def update(self, frame: Observation) -> FrameReport:
         """Process one camera frame at frame.t (after the samples up to frame.t were propagated)."""
+
+    def track(self, steps: list[tuple[np.ndarray, np.ndarray, Observation]]) -> list[FrameReport]:
+        """For each (wheel times, x_w, frame) in order: `propagate` through the samples, then `update`
+        on the frame; one report per frame. The engine hands over every frame it can process in one
+        go; an estimator may override this with a batched equivalent (the camera filters do)."""
+        reports = []
+        for times, x_w, frame in steps:
+            self.propagate(times, x_w)
+            reports.append(self.update(frame))
+        return reports
 
     def finish(self) -> list[FrameReport]:
         """Offline estimators only: the revised report of every frame, in order."""

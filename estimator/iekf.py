@@ -11,7 +11,7 @@ from scipy.stats import chi2
 
 from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from estimator.config import FilterConfig
-from estimator.kernels import camera_iterated_update, equal_step_runs, is_positive_definite
+from estimator.kernels import camera_iterated_update, equal_step_runs, is_positive_definite, track_frames
 from estimator.measurement import measurement_function
 from estimator.plant import LinearPlant
 from vehicle.halfcar import HalfCarModel
@@ -19,6 +19,7 @@ from vehicle.halfcar import HalfCarModel
 #: NIS beyond this quantile of χ²(dof) on this many consecutive frames flags divergence.
 DIVERGENCE_QUANTILE = 1.0 - 1e-9
 DIVERGENCE_FRAMES = 3
+_NO_Z, _NO_ROWS = np.empty(0), np.empty((0, 3))  # no measurements (a filter without camera)
 
 
 def iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations: int, tolerance: float):
@@ -124,15 +125,109 @@ class CameraFilter(Estimator):
             self.u_prev = x_w[end - 1]
             self.t = float(times[end - 1])
 
-    def update(self, frame: Observation) -> FrameReport:
-        self._predict_to(frame.t)
+    #: Track runs of frames in one compiled call (`track`); False: frame by frame, as the base class.
+    batch_frames: bool = True
+
+    def track(self, steps: list[tuple[np.ndarray, np.ndarray, Observation]]) -> list[FrameReport]:
+        """`propagate` + `update` for each (times, x_w, frame), the frames tabulated by the plant in
+        one call of `track_frames` (same arithmetic, same results), the others frame by frame.
+        Subclasses that change the update or watch the propagation get the frame-by-frame path."""
+        cls = type(self)
+        if not (self.batch_frames and cls.update is CameraFilter.update and cls.propagate is CameraFilter.propagate
+                and cls._measurement_update is CameraFilter._measurement_update and cls._moved is CameraFilter._moved
+                and len(steps) > 1):
+            return super().track(steps)
+        batch = self._batch_inputs(steps)
+        reports: list[FrameReport] = []
+        k = 0
+        while k < len(steps):
+            done = self._track_batch(batch, steps, k, reports) if self.u_prev is not None else k
+            if done == k:  # not covered by the tables (or the first frame): this one frame by frame
+                times, x_w, frame = steps[k]
+                self.propagate(times, x_w)
+                reports.append(self.update(frame))
+                done = k + 1
+            k = done
+        return reports
+
+    def _batch_inputs(self, steps):
+        """The frames' samples and measurements concatenated, as `track_frames` takes them."""
+        sample_bounds = np.zeros(len(steps) + 1, dtype=np.int64)
+        measurement_bounds = np.zeros(len(steps) + 1, dtype=np.int64)
+        z_parts, row_parts, rejected = [], [], []
+        for k, (times, _, frame) in enumerate(steps):
+            z, rows = self._usable(frame)
+            rejected.append(len(frame.ids) - len(rows))
+            if not self.uses_camera:
+                z, rows = _NO_Z, _NO_ROWS
+            z_parts.append(z)
+            row_parts.append(rows)
+            sample_bounds[k + 1] = sample_bounds[k] + len(times)
+            measurement_bounds[k + 1] = measurement_bounds[k] + z.size
+        times = np.concatenate([np.asarray(t, dtype=float) for t, _, _ in steps])
+        x_w = np.ascontiguousarray(np.concatenate([np.asarray(u, dtype=float).reshape(-1, 4) for _, u, _ in steps]))
+        z = np.concatenate(z_parts)
+        rows = np.ascontiguousarray(np.concatenate(row_parts).reshape(-1, 3))
+        r_diag = np.tile(self._r_xy, z.size // 2)
+        frame_t = np.array([frame.t for _, _, frame in steps], dtype=float)
+        return times, x_w, sample_bounds, frame_t, z, r_diag, rows, measurement_bounds, rejected
+
+    def _track_batch(self, batch, steps, start: int, reports: list[FrameReport]) -> int:
+        """Frames start, ... through `track_frames`, their reports appended; returns the next frame."""
+        times, x_w, sample_bounds, frame_t, z, r_diag, rows, measurement_bounds, rejected = batch
+        first = sample_bounds[start]
+        if sample_bounds[start + 1] == first:
+            return start
+        dt = float(times[first] - self.t)
+        largest = int(np.diff(sample_bounds[start:]).max())
+        Phi, G0, G1, _ = self.plant.step(dt)
+        powers, sums = self.plant.stacked_tables(dt, largest)
+        n_frames = len(steps)
+        out_x, out_P = np.empty((n_frames, 5)), np.empty((n_frames, 5, 5))
+        out_iterations, out_nis = np.zeros(n_frames, dtype=np.int64), np.full(n_frames, np.nan)
+        out_innovation, out_h = np.empty(z.size), np.empty(z.size)
+        out_positive = np.ones(n_frames, dtype=np.bool_)
+        g = self.camera.geometry
+        try:
+            done, x, P, t, u_prev = track_frames(
+                start, self.x, self.P, self.t, self.u_prev, dt, Phi, G0, G1, powers, sums, times, x_w,
+                sample_bounds, frame_t, z, r_diag, rows, measurement_bounds, g.focal_length, g.d0, g.l,
+                self.config.max_iterations, self.config.tolerance, self.uses_camera,
+                out_x, out_P, out_iterations, out_nis, out_innovation, out_h, out_positive)
+        except (ValueError, ZeroDivisionError):  # a failed update: frame by frame, which flags it
+            return start
+        self.t, self.u_prev = float(t), u_prev
+        for k in range(start, done):
+            frame = steps[k][2]
+            m0, m1 = int(measurement_bounds[k]), int(measurement_bounds[k + 1])
+            x_k, P_k = out_x[k], out_P[k]
+            if not out_positive[k]:
+                P_k = self._repaired(P_k)
+            report = FrameReport(t=frame.t, x=x_k, P=P_k, rejected=rejected[k], diverged=self.diverged)
+            if self.uses_camera and m1 > m0:
+                nis, dof = float(out_nis[k]), m1 - m0
+                self._over_threshold = self._over_threshold + 1 if nis > divergence_threshold(dof) else 0
+                if self._over_threshold >= DIVERGENCE_FRAMES:
+                    self.diverged = True
+                report.innovation, report.nis, report.dof = out_innovation[m0:m1], nis, dof
+                report.iterations, report.landmarks = int(out_iterations[k]), (m1 - m0) // 2
+                report.predicted_xy, report.diverged = out_h[m0:m1].reshape(-1, 2), self.diverged
+            reports.append(report)
+            self.x, self.P = x_k, P_k
+        return done
+
+    def _usable(self, frame: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """(z, landmark rows) of the frame's observations that are in the map and finite."""
         xy = frame.xy
         known, rows, all_known = self._known(frame.ids)
         if np.isfinite(xy).all():
-            z = xy.reshape(-1) if all_known else xy[known].reshape(-1)
-        else:
-            keep = known & np.isfinite(xy).all(axis=1)
-            rows, z = self._rows[self._map_index(frame.ids[keep])], xy[keep].reshape(-1)
+            return (xy.reshape(-1) if all_known else xy[known].reshape(-1)), rows
+        keep = known & np.isfinite(xy).all(axis=1)
+        return xy[keep].reshape(-1), self._rows[self._map_index(frame.ids[keep])]
+
+    def update(self, frame: Observation) -> FrameReport:
+        self._predict_to(frame.t)
+        z, rows = self._usable(frame)
         used = len(rows)
         rejected = len(frame.ids) - used
         # the filter never changes its arrays in place, so reports can share them

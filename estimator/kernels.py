@@ -214,3 +214,58 @@ def normalized_squared_error(e, P) -> float:
         y[i] = v / L[i, i]
         total += y[i] * y[i]
     return total
+
+
+@njit(cache=True)
+def track_frames(start, x, P, t, u_prev, dt, Phi, G0, G1, powers, noise_sums, times, u, sample_bounds,
+                 frame_t, z, r_diag, rows, measurement_bounds, f, d0, l_, max_iterations, tolerance, use_camera,
+                 out_x, out_P, out_iterations, out_nis, out_innovation, out_h, out_positive):
+    """Frames start, start+1, ... of a run, each propagated through its wheel samples
+    (`propagate_linear`) and updated on its landmarks (`camera_iterated_update`): the camera
+    filters' `propagate` + `update`, frame after frame, in one call, with the same arithmetic.
+
+    Frame k's samples are times/u[sample_bounds[k]:sample_bounds[k+1]], its measurements
+    z/r_diag[measurement_bounds[k]:measurement_bounds[k+1]] (rows: one per landmark, half as many).
+    Stops before a frame the tabulated case does not cover (no new sample, a step other than dt,
+    more samples than tabulated, a frame time after its last sample), and after a frame whose
+    covariance is not positive definite (out_positive[k] False), for the caller to handle; returns
+    (frames done up to, x, P, t, u_prev).
+    """
+    frames = frame_t.shape[0]
+    for k in range(start, frames):
+        s0, s1 = sample_bounds[k], sample_bounds[k + 1]
+        n = s1 - s0
+        if n == 0 or n >= powers.shape[0] or frame_t[k] > times[s1 - 1] + 1e-12:
+            return k, x, P, t, u_prev
+        previous = t
+        for j in range(s0, s1):
+            if abs(times[j] - previous - dt) >= 1e-12:
+                return k, x, P, t, u_prev
+            previous = times[j]
+        x, P = propagate_linear(Phi, G0, G1, powers[n], noise_sums[n], x, P, u_prev, u[s0:s1])
+        t, u_prev = times[s1 - 1], u[s1 - 1]
+        m0, m1 = measurement_bounds[k], measurement_bounds[k + 1]
+        out_iterations[k] = 0
+        out_nis[k] = np.nan
+        out_positive[k] = True
+        if use_camera and m1 > m0:
+            x, P, iterations, innovation, nis, h, positive = camera_iterated_update(
+                x, P, z[m0:m1], r_diag[m0:m1], rows[m0 // 2 : m1 // 2], frame_t[k], f, d0, l_,
+                max_iterations, tolerance)
+            out_iterations[k], out_nis[k], out_positive[k] = iterations, nis, positive
+            out_innovation[m0:m1] = innovation
+            out_h[m0:m1] = h
+        out_x[k] = x
+        out_P[k] = P
+        if not out_positive[k]:
+            return k + 1, x, P, t, u_prev
+    return frames, x, P, t, u_prev
+
+
+@njit(cache=True)
+def normalized_squared_errors(E, P):
+    """`normalized_squared_error` of each row of E (k, n) with its P (k, n, n)."""
+    out = np.empty(E.shape[0])
+    for i in range(E.shape[0]):
+        out[i] = normalized_squared_error(E[i], P[i])
+    return out

@@ -46,6 +46,10 @@ def _discretized(A: bytes, B: bytes, Qc: bytes, a_shape, b_shape, dt_ns: int):
     return Phi, G0, G1, van_loan_noise(A_, Qc_, dt)
 
 
+#: (A, B, Q_c, dt in ns) -> stacked powers of Φ and noise sums (LinearPlant.stacked_tables)
+_STACKED: dict[tuple[bytes, bytes, bytes, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
 class LinearPlant:
     """Exact, batched propagation of a linear plant with a sampled input."""
 
@@ -75,6 +79,18 @@ class LinearPlant:
             sums.append(sums[-1] + powers[-1] @ Qd @ powers[-1].T)
             powers.append(Phi @ powers[-1])
         return powers, sums
+
+    def stacked_tables(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ⁰ … Φᵐ, their noise sums) as (m+1, dim, dim) arrays, m ≥ n; shared by every plant with
+        the same matrices (a study builds new filters for every run)."""
+        key = (self.A.tobytes(), self.B.tobytes(), self.Qc.tobytes(), round(dt * 1e9))
+        hit = _STACKED.get(key)
+        if hit is None or hit[0].shape[0] <= n:
+            powers, sums = self._tables(dt, max(n, 2 * (hit[0].shape[0] if hit else 0), 64))
+            hit = _STACKED[key] = (np.stack(powers), np.stack(sums))
+            if len(_STACKED) > 64:
+                _STACKED.pop(next(iter(_STACKED)))
+        return hit
 
     def transition(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
         """(Φⁿ, Σ_{i<n} Φⁱ Q_d Φⁱᵀ): the state transition and process noise over n steps of dt."""

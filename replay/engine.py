@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from estimator.config import EstimatorSettings
-from estimator.kernels import normalized_squared_error
+from estimator.kernels import normalized_squared_errors
 from logformat import messages as pb
 from logformat import topics as T
 from logformat.blocks import BlockDecoder, DecodedBlock
@@ -176,7 +176,8 @@ class _Engine:
         self.landmarks: LandmarkMap | None = None
         self.camera: CameraModel | None = None
         self.started = False
-        self.pending: list[Observation] = []
+        self.pending: list[Observation] = []  # frames decoded, waiting for their processing point
+        self.ready: list[Observation] = []  # frames past their processing point, to process in one go
         self.front, self.rear, self.states = _SampleBuffer(), _SampleBuffer(), _SampleBuffer((4,))
         self.truth_samples, self.road_samples = _SampleBuffer((14,)), _SampleBuffer((3,))
         self.truth = _TruthBuffer()
@@ -219,7 +220,10 @@ class _Engine:
                 self.flush_frames_before(int(log_time[p]))
             topic = events.get(p)
             if topic is not None:
+                if topic != T.CAMERA_LANDMARKS.topic:
+                    self.process_ready()  # the frames before a map or camera message see the old ones
                 self.handle_message(topic, block.payload(p), int(log_time[p]), int(block.publish_time[p]))
+        self.process_ready()
 
     def _topic(self, cid: int) -> str:
         topic = self.channel_topics.get(cid)
@@ -315,9 +319,10 @@ class _Engine:
 
     # -- per frame -----------------------------------------------------------------------------
     def flush_frames_before(self, t_ns: int | None) -> None:
-        """Process every pending frame strictly before t_ns (all of them if None)."""
+        """Make every pending frame strictly before t_ns (all of them if None) ready: it is processed,
+        in order with the other ready frames, before the next one-off message or the block's end."""
         while self.pending and (t_ns is None or self.pending[0].t * 1e9 < t_ns - 0.5):
-            self._process(self.pending.pop(0))
+            self.ready.append(self.pending.pop(0))
 
     def _start(self, t0: float) -> None:
         if self.landmarks is None or self.camera is None:
@@ -362,33 +367,44 @@ class _Engine:
             x_w = self.motion.process(np.array(states)) if times.size else np.empty((0, 4))
         return times / 1e9, x_w, front_t / 1e9, accel
 
-    def _process(self, frame: Observation) -> None:
-        t_ns = round(frame.t * 1e9)
+    def process_ready(self) -> None:
+        """Process the ready frames: each estimator tracks them all in one call (`Estimator.track`),
+        then rows and sinks follow frame by frame, as if each frame had been processed on its own
+        (the samples of a frame are the same, the buffers being filled only at a block's start)."""
+        if not self.ready:
+            return
+        frames, self.ready = self.ready, []
         if not self.started:
             self._start(0.0)
-        times, x_w, accel_t, accel = self._wheel_motion_until(t_ns)
-        truth = self._truth_at(t_ns)
-        reports = []
-        for e in self.estimators:
-            e.propagate(times, x_w)
-            report = e.update(frame)
-            if not getattr(e, "offline", False):
-                reports.append((e.name, report))
-            self.rows.append(self._row(e, report, frame, truth))
-        if self.offline:
-            self.frames_seen.append((frame, truth))
-        if self.sinks:
-            truth_t, truth_rows = self.truth_samples.take_until(t_ns)
-            road_t, road_rows = self.road_samples.take_until(t_ns)
-            for sink in self.sinks:
-                sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
-                sink.frame(frame, truth, reports)
+        inputs = []  # per frame: (x_w times, x_w, accelerometer times, accelerations, wheel_rejected, truth)
+        for frame in frames:
+            t_ns = round(frame.t * 1e9)
+            inputs.append((*self._wheel_motion_until(t_ns), self.motion.rejected, self._truth_at(t_ns)))
+        steps = [(times, x_w, frame) for (times, x_w, *_), frame in zip(inputs, frames)]
+        tracked = [e.track(steps) for e in self.estimators]
+        truths, rejected = [i[5] for i in inputs], [i[4] for i in inputs]
+        rows = [self._rows_of(e, reports, frames, truths, rejected) for e, reports in zip(self.estimators, tracked)]
+        for k, (frame, (times, x_w, accel_t, accel, wheel_rejected, truth)) in enumerate(zip(frames, inputs)):
+            self.rows.extend(rows_of_e[k] for rows_of_e in rows)  # frame by frame, estimators in order
+            reports = [(e.name, reports_of_e[k]) for e, reports_of_e in zip(self.estimators, tracked)
+                       if not getattr(e, "offline", False)]
+            if self.offline:
+                self.frames_seen.append((frame, truth))
+            if self.sinks:
+                t_ns = round(frame.t * 1e9)
+                truth_t, truth_rows = self.truth_samples.take_until(t_ns)
+                road_t, road_rows = self.road_samples.take_until(t_ns)
+                for sink in self.sinks:
+                    sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
+                    sink.frame(frame, truth, reports)
 
     def _finish_offline(self) -> None:
         """Offline estimators (smoothers) revise every frame at the end: replace their rows."""
         for e in self.offline:
             reports = e.finish()
-            rows = iter(self._row(e, r, f, truth) for r, (f, truth) in zip(reports, self.frames_seen))
+            final = self.motion.rejected if self.motion else 0
+            seen = self.frames_seen[: len(reports)]
+            rows = iter(self._rows_of(e, reports, [f for f, _ in seen], [t for _, t in seen], [final] * len(reports)))
             self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
             for sink in self.sinks:
                 for report, (frame, truth) in zip(reports, self.frames_seen):
@@ -416,23 +432,33 @@ class _Engine:
             raise LogError(f"{self.path}: undecodable {T.TRUTH_STATE.topic} message at t = {log_time / 1e9:.6f} s ({truth})")
         return truth
 
-    def _row(self, e: Estimator, r: FrameReport, frame: Observation, truth: np.ndarray | None) -> dict:
-        x = np.asarray(r.x, dtype=float)[: len(BODY_STATE)].tolist()
-        sd = np.sqrt(np.maximum(np.diagonal(r.P), 0.0))[: len(BODY_STATE)].tolist()  # as np.clip(…, 0, None), bit for bit
-        row = dict(zip(_ROW_KEYS, (
-            r.t, e.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids), r.rejected, r.diverged,
-            self.motion.rejected if self.motion else 0,
-        )))
-        for name, (value, sigma) in r.parameters.items():  # self-calibrating estimators
-            row[f"param_{name}"], row[f"sd_param_{name}"] = value, sigma
-        if truth is not None:
-            true = truth[_TRUTH_COLUMNS].tolist()
-            errors = [a - b for a, b in zip(x, true)]
-            for true_name, err_name, value, error in zip(_TRUE_NAMES, _ERR_NAMES, true, errors):
-                row[true_name], row[err_name] = value, error
-            # normalised estimation error squared (NaN if P is not positive definite)
-            row["nees"] = normalized_squared_error(np.array(errors), np.ascontiguousarray(r.P[:5, :5], dtype=float))
-        return row
+    def _rows_of(self, e: Estimator, reports: list[FrameReport], frames: list[Observation],
+                 truths: list[np.ndarray | None], wheel_rejected: list[int]) -> list[dict]:
+        """The results rows of one estimator's reports on these frames (errors and NEES where there
+        is truth), the numbers computed for all frames at once."""
+        n = len(BODY_STATE)
+        X = np.array([np.asarray(r.x, dtype=float)[:n] for r in reports]).reshape(-1, n)
+        SD = np.sqrt(np.maximum(np.array([np.diagonal(r.P)[:n] for r in reports]).reshape(-1, n), 0.0))
+        rows = [
+            dict(zip(_ROW_KEYS, (r.t, e.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids),
+                                 r.rejected, r.diverged, w)))
+            for r, frame, x, sd, w in zip(reports, frames, X.tolist(), SD.tolist(), wheel_rejected)
+        ]
+        for row, r in zip(rows, reports):
+            for name, (value, sigma) in r.parameters.items():  # self-calibrating estimators
+                row[f"param_{name}"], row[f"sd_param_{name}"] = value, sigma
+        known = [k for k, truth in enumerate(truths) if truth is not None]
+        if known:
+            true = np.array([truths[k][_TRUTH_COLUMNS] for k in known])
+            errors = X[known] - true
+            # normalised estimation error squared (NaN where P is not positive definite)
+            nees = normalized_squared_errors(errors, np.array([r.P[:n, :n] for r in (reports[k] for k in known)], dtype=float))
+            for k, t_row, e_row, value in zip(known, true.tolist(), errors.tolist(), nees.tolist()):
+                row = rows[k]
+                for true_name, err_name, t_value, error in zip(_TRUE_NAMES, _ERR_NAMES, t_row, e_row):
+                    row[true_name], row[err_name] = t_value, error
+                row["nees"] = value
+        return rows
 
     # -- the pass ------------------------------------------------------------------------------
     def topics(self) -> set[str]:
@@ -462,6 +488,7 @@ class _Engine:
                     bar.update(round(t - shown, 3))
                     shown = t
             self.flush_frames_before(None)
+            self.process_ready()
             self._finish_offline()
             self._drain_sinks()
         return ReplayOutcome(

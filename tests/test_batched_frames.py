@@ -1,0 +1,110 @@
+"""The camera filters' batched `track` (one compiled call for a run of frames) gives exactly the
+results of the frame-by-frame path (`Estimator.track`: propagate, then update, per frame)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from estimator.config import load_settings, settings_path_for
+from estimator.iekf import CameraFilter
+from estimator.registry import make_estimator
+from recorder.recorder import record
+from recorder.scenario import load_scenario
+from replay.engine import replay_log
+from replay.results import results_frame
+
+NAMES = ("kinetic", "kinematic", "direct")
+
+
+def _replay(log, config: str, batch: bool, frame_time: str = "exposure") -> pd.DataFrame:
+    settings = load_settings(settings_path_for(config))
+    settings = dataclasses.replace(settings, replay=dataclasses.replace(settings.replay, frame_time=frame_time))
+    estimators = [make_estimator(n, settings) for n in NAMES]
+    for e in estimators:
+        assert isinstance(e, CameraFilter)
+        e.batch_frames = batch
+    return results_frame(replay_log(log, estimators, settings, progress=False).rows)
+
+
+@pytest.fixture(scope="module")
+def odd_logs(tmp_path_factory):
+    """Logs the batch cannot take whole: late, jittered frames; NaN and unknown landmarks."""
+    d = tmp_path_factory.mktemp("batched")
+    late = record(load_scenario("rough-road", ["camera.latency=0.05", "camera.latency_jitter=0.02"], seed=21),
+                  d / "late.mcap", progress=False).path
+    return {"late": late}
+
+
+@pytest.mark.parametrize("config", ["rough-road", "accelerometer"])
+def test_batched_equals_frame_by_frame_on_the_rough_road(rough_log, config):
+    batched, single = _replay(rough_log, config, True), _replay(rough_log, config, False)
+    pd.testing.assert_frame_equal(batched, single, check_exact=True)
+    assert (batched["iterations"] > 1).any()  # the iterated update ran
+
+
+def test_batched_equals_frame_by_frame_on_the_bump(bump_log):
+    pd.testing.assert_frame_equal(_replay(bump_log, "bump", True), _replay(bump_log, "bump", False), check_exact=True)
+
+
+@pytest.mark.parametrize("frame_time", ["exposure", "arrival"])
+def test_batched_equals_frame_by_frame_with_late_frames(odd_logs, frame_time):
+    log = odd_logs["late"]
+    pd.testing.assert_frame_equal(_replay(log, "rough-road", True, frame_time),
+                                  _replay(log, "rough-road", False, frame_time), check_exact=True)
+
+
+def test_batched_track_handles_rejected_and_empty_frames(rough_log):
+    """Frames with unknown ids, NaN coordinates and no landmarks at all, fed to `track` directly."""
+    from replay.engine import _Engine  # noqa: F401 - the engine is not needed: drive track by hand
+
+    settings = load_settings(settings_path_for("rough-road"))
+    from estimator.base import CameraModel, LandmarkMap, Observation
+    from vehicle.camera import CameraGeometry
+
+    table2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
+    landmarks = LandmarkMap(ids=tuple(int(i) for i in table2[:, 0]), positions=table2[:, 1:].copy())
+    camera = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
+    rng = np.random.default_rng(4)
+    steps = []
+    t_prev = 0.0
+    for k in range(1, 13):
+        t = 0.05 * k
+        times = np.arange(round(t_prev * 1000) + 1, round(t * 1000) + 1) / 1000.0
+        x_w = 0.01 * rng.normal(size=(times.size, 4))
+        ids = np.array([5, 6, 7, 8, 99][: (0 if k == 4 else 5)], dtype=np.int64)  # 99 is not in the map
+        xy = 0.01 * rng.normal(size=(ids.size, 2))
+        if k == 7:
+            xy[1, 0] = np.nan
+        steps.append((times, x_w, Observation(t=t, ids=ids, xy=xy)))
+        t_prev = t
+    for name in NAMES:
+        a, b = make_estimator(name, settings), make_estimator(name, settings)
+        b.batch_frames = False
+        for f in (a, b):
+            f.start(landmarks, camera, 0.0)
+        ra, rb = a.track(steps), b.track(steps)
+        for x, y in zip(ra, rb):
+            assert np.array_equal(x.x, y.x) and np.array_equal(x.P, y.P)
+            assert (x.rejected, x.landmarks, x.iterations, x.dof, x.diverged) == (y.rejected, y.landmarks, y.iterations, y.dof, y.diverged)
+            assert np.array_equal(x.innovation, y.innovation) and np.array_equal(x.predicted_xy, y.predicted_xy)
+            assert (np.isnan(x.nis) and np.isnan(y.nis)) or x.nis == y.nis
+        assert [r.rejected for r in ra][3:7] == [0, 1, 1, 2]  # frame 4 is empty; frame 7 has a NaN too
+
+
+def test_the_batch_takes_most_frames_of_a_paper_log(rough_log, monkeypatch):
+    """Not a vacuous equality: the compiled batch really processes the frames."""
+    done = {"frames": 0}
+    original = CameraFilter._track_batch
+
+    def counting(self, batch, steps, start, reports):
+        end = original(self, batch, steps, start, reports)
+        done["frames"] += end - start
+        return end
+
+    monkeypatch.setattr(CameraFilter, "_track_batch", counting)
+    df = _replay(rough_log, "rough-road", True)
+    assert done["frames"] >= 0.9 * len(df)
