@@ -43,16 +43,21 @@ def camera_information(
     true_states: np.ndarray, t: float, landmarks: np.ndarray, camera, r_xy: np.ndarray
 ) -> np.ndarray:
     """E[Hᵀ R⁻¹ H] over runs at one frame: true_states (runs, 5), landmarks in view only."""
-    from estimator.measurement import landmark_measurement
+    from estimator.kernels import camera_measurement
     from vehicle.camera import project_landmarks
 
+    g = camera.geometry
+    true_states = np.asarray(true_states, dtype=float)
+    X, Y, depth = project_landmarks(landmarks, true_states[:, 0], true_states[:, 2], true_states[:, 4] * t,
+                                    g, camera.cg_height)
+    visible = g.in_image(X, Y, depth)  # (runs, landmarks)
+    rows = np.ascontiguousarray(landmarks - np.array([camera.cg_height, 0.0, 0.0]), dtype=float)
+    r_inv = np.tile(1.0 / np.asarray(r_xy, dtype=float), len(landmarks))
+    h, H = np.empty(2 * len(landmarks)), np.empty((2 * len(landmarks), 5))
     info = np.zeros((5, 5))
-    for x in true_states:
-        X, Y, depth = project_landmarks(landmarks, x[0], x[2], x[4] * t, camera.geometry, camera.cg_height)
-        visible = camera.geometry.in_image(X[0], Y[0], depth[0])
-        if not visible.any():
-            continue
-        _, H = landmark_measurement(x, t, landmarks[visible], camera)
-        Rinv = np.tile(1.0 / r_xy, int(visible.sum()))
-        info += H.T @ (Rinv[:, None] * H)
+    for x, seen in zip(true_states, visible):
+        if seen.any():
+            camera_measurement(np.ascontiguousarray(x), t, rows, g.focal_length, g.d0, g.l, h, H)
+            weights = r_inv * np.repeat(seen, 2)  # R⁻¹ on the landmarks in view, 0 elsewhere
+            info += H.T @ (weights[:, None] * H)
     return info / len(true_states)

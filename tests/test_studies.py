@@ -122,3 +122,31 @@ def test_cache_reuses_finished_runs(tmp_path):
     pd.testing.assert_frame_equal(first, again, check_exact=True)
     other = RunSpec(scenario="rough-road", seed=42, estimators=("kinematic",), settings_path=spec.settings_path)
     assert other.key() != spec.key()
+
+
+def test_camera_information_is_the_average_over_runs_of_the_visible_landmarks():
+    """E[HᵀR⁻¹H] against the definition, run by run, with some landmarks out of view."""
+    from estimator.base import CameraModel
+    from estimator.measurement import landmark_measurement
+    from studies.pcrlb import camera_information
+    from vehicle.camera import CameraGeometry, project_landmarks
+
+    table2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
+    landmarks = table2[:, 1:]
+    camera = CameraModel(CameraGeometry(focal_length=0.6), cg_height=2.0)
+    rng = np.random.default_rng(2)
+    states = np.column_stack([0.02 * rng.normal(size=6), np.zeros(6), 0.02 * rng.normal(size=6), np.zeros(6),
+                              13.45 + rng.normal(size=6)])
+    t, r_xy = 1.3, np.array([1e-7, 2e-7])
+    expected = np.zeros((5, 5))
+    partly = False
+    for x in states:
+        X, Y, depth = project_landmarks(landmarks, x[0], x[2], x[4] * t, camera.geometry, 2.0)
+        seen = camera.geometry.in_image(X[0], Y[0], depth[0])
+        partly |= bool(seen.any() and not seen.all())
+        if seen.any():
+            _, H = landmark_measurement(x, t, landmarks[seen], camera)
+            expected += H.T @ (np.tile(1.0 / r_xy, int(seen.sum()))[:, None] * H)
+    assert partly  # the case of landmarks out of view is exercised
+    np.testing.assert_allclose(camera_information(states, t, landmarks, camera, r_xy), expected / len(states),
+                               rtol=1e-12)
