@@ -56,9 +56,13 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executo
 
         # fork where there is one: workers start at once with ridelog already imported (spawn would
         # re-import numpy, scipy, pandas and rerun in every worker, seconds per study)
+        # forked workers inherit the parent's BLAS thread setting, so it is set once, here (the
+        # initializer's library scan costs each spawned worker tens of milliseconds)
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context(method),
-                                    initializer=one_blas_thread) as pool:
+        with threadpool_limits(limits=1, user_api="blas"), cf.ProcessPoolExecutor(
+            max_workers=jobs, mp_context=multiprocessing.get_context(method),
+            initializer=None if method == "fork" else one_blas_thread,
+        ) as pool:
             yield pool
 
 

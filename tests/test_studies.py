@@ -150,3 +150,21 @@ def test_camera_information_is_the_average_over_runs_of_the_visible_landmarks():
     assert partly  # the case of landmarks out of view is exercised
     np.testing.assert_allclose(camera_information(states, t, landmarks, camera, r_xy), expected / len(states),
                                rtol=1e-12)
+
+
+def _blas_threads(_: int) -> list[int]:
+    from threadpoolctl import threadpool_info
+
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
+def test_study_runs_get_one_blas_thread():
+    """Inline and pooled runs use one BLAS thread each (docs/studies.md, "Parallel runs")."""
+    import scipy.linalg  # noqa: F401 - load the BLAS libraries scipy brings
+
+    from studies.parallel import executor
+
+    for jobs in (1, 2):
+        with executor(jobs) as pool:
+            seen = [f.result() for f in [pool.submit(_blas_threads, i) for i in range(4)]]
+        assert seen and all(threads and set(threads) == {1} for threads in seen), (jobs, seen)
