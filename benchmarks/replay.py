@@ -38,16 +38,17 @@ The Rerun logging cost: on the `rough-road` log and on a third log of the same l
 i.e. predicted points for both camera filters on every frame), it times, side by side and
 interleaved (best of 3 each):
 
-* (a) replay with all three default estimators (kinetic, kinematic, direct) and
-  `settings_path_for("rough-road")`, no sink;
-* (b) the same replay with a `viewer.recording.RerunRecording` sink writing an .rrd to a temporary
+* (a) `ridelog replay` without Rerun: the replay with all three default estimators (kinetic,
+  kinematic, direct) and `settings_path_for("rough-road")`, no sink, then its results table and
+  comparison (`comparison_table(results_frame(rows))`, which the CLI prints either way);
+* (b) the same with a `viewer.recording.RerunRecording` sink writing an .rrd to a temporary
   file, set up and closed exactly as `ridelog replay --rrd` does (`open_stream`, `RerunRecording`,
   `replay_log(..., sinks=(sink,))`, then `sink.finish(comparison_markdown(comparison_table(
   results_frame(rows))))`, `stream.flush()`, `stream.disconnect()`), all of it timed.
 
 The Rerun share is (b − a) / b: the part of a replay with Rerun output that the output costs
 (including the engine's extra reading and decoding of truth, road and accelerometer messages for
-the sink, and the results table for the comparison document). For information, it also times the
+the sink; the results table is in both). For information, it also times the
 replay with a sink that does nothing but asks for the same samples (the null sink: the engine's own
 work for a sink, so b − null, its own column, is RerunRecording, the Rerun SDK and the comparison
 document) and the results table alone.
@@ -323,12 +324,18 @@ def null_sink_pass(path: str, settings: EstimatorSettings) -> Any:
     from estimator.registry import make_estimator
     from replay.engine import replay_log
 
+    from replay.results import comparison_table, results_frame
+
     estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
-    return replay_log(path, estimators, settings, progress=False, sinks=(NullSink(),))
+    outcome = replay_log(path, estimators, settings, progress=False, sinks=(NullSink(),))
+    comparison_table(results_frame(outcome.rows))  # as (a) and (b)
+    return outcome
 
 
 def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: Path | None) -> Any:
-    """Replay with the three default estimators; with an .rrd path, stream it to Rerun as the CLI does."""
+    """What `ridelog replay` does with the three default estimators: the replay and its results
+    table and comparison (printed by the CLI either way); with an .rrd path, also the recording
+    (the comparison goes into it, as the CLI does)."""
     from estimator.registry import make_estimator
     from replay.engine import replay_log
     from replay.results import comparison_table, results_frame
@@ -336,7 +343,9 @@ def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: 
 
     estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
     if rrd is None:
-        return replay_log(path, estimators, settings, progress=False)
+        outcome = replay_log(path, estimators, settings, progress=False)
+        comparison_table(results_frame(outcome.rows))
+        return outcome
     stream = open_stream("bench", rrd=rrd)
     sink = RerunRecording(stream, settings_text=settings_text)
     outcome = replay_log(path, estimators, settings, progress=False, sinks=(sink,))
@@ -674,7 +683,7 @@ def main(argv: list[str] | None = None) -> int:
                  f"One IEKF frame update (all iterations, after propagation) vs one filterpy EKF predict+update "
                  f"({calls} calls per repetition; {configs[0][2]} [kinetic] tuning)",
                  update_table(update_rows), "",
-                 f"Rerun logging cost: {', '.join(ESTIMATOR_NAMES)} with {rerun_path.name}; (a) no sink, "
+                 f"Rerun logging cost: {', '.join(ESTIMATOR_NAMES)} with {rerun_path.name}; (a) no sink (replay + results table), "
                  f"(b) RerunRecording to an .rrd as `ridelog replay --rrd` (finish, flush, disconnect timed); "
                  f"share = (b - a) / b; a, b and a null sink interleaved, best of {REPEATS}",
                  rerun_table(rerun_rows), ""]

@@ -71,6 +71,12 @@ class _SampleBuffer:
         return times, values
 
 
+def _split(times: np.ndarray, values: np.ndarray, frame_ns: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Samples (times in ns) cut as successive `take_until(t)` calls at the frame times would."""
+    cuts = np.maximum.accumulate(np.searchsorted(times, frame_ns, side="right")).tolist()
+    return [(times[a:b], values[a:b]) for a, b in zip([0, *cuts[:-1]], cuts)]
+
+
 class _TruthBuffer:
     """Truth rows since the last frame processed; rows protobuf could not decode fail when used."""
 
@@ -376,27 +382,59 @@ class _Engine:
         frames, self.ready = self.ready, []
         if not self.started:
             self._start(0.0)
-        inputs = []  # per frame: (x_w times, x_w, accelerometer times, accelerations, wheel_rejected, truth)
-        for frame in frames:
-            t_ns = round(frame.t * 1e9)
-            inputs.append((*self._wheel_motion_until(t_ns), self.motion.rejected, self._truth_at(t_ns)))
+        inputs = self._frame_inputs(frames)
         steps = [(times, x_w, frame) for (times, x_w, *_), frame in zip(inputs, frames)]
         tracked = [e.track(steps) for e in self.estimators]
         truths, rejected = [i[5] for i in inputs], [i[4] for i in inputs]
         rows = [self._rows_of(e, reports, frames, truths, rejected) for e, reports in zip(self.estimators, tracked)]
-        for k, (frame, (times, x_w, accel_t, accel, wheel_rejected, truth)) in enumerate(zip(frames, inputs)):
+        for k, (frame, (times, x_w, accel_t, accel, _, truth, sink_samples)) in enumerate(zip(frames, inputs)):
             self.rows.extend(rows_of_e[k] for rows_of_e in rows)  # frame by frame, estimators in order
             reports = [(e.name, reports_of_e[k]) for e, reports_of_e in zip(self.estimators, tracked)
                        if not getattr(e, "offline", False)]
             if self.offline:
                 self.frames_seen.append((frame, truth))
             if self.sinks:
-                t_ns = round(frame.t * 1e9)
-                truth_t, truth_rows = self.truth_samples.take_until(t_ns)
-                road_t, road_rows = self.road_samples.take_until(t_ns)
+                (truth_t, truth_rows), (road_t, road_rows) = sink_samples
                 for sink in self.sinks:
                     sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
                     sink.frame(frame, truth, reports)
+
+    def _frame_inputs(self, frames: list[Observation]) -> list[tuple]:
+        """Per frame, what the sequential `_wheel_motion_until` + `_truth_at` per frame would give:
+        (x_w times [s], x_w, accelerometer times [s], accelerations, wheel_rejected so far, truth,
+        the sinks' (truth, road) samples), each buffer taken once and split at the frame times."""
+        frame_ns = [round(f.t * 1e9) for f in frames]
+        last = max(frame_ns)
+        if self.want_accel:
+            front_t, front = self.front.take_until(last)
+            rear_t, rear = self.rear.take_until(last)
+            front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
+            if rear_t.size and not np.array_equal(rear_t, front_t):
+                rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
+            elif not rear_t.size:
+                rear = np.zeros(front_t.size)
+            accel_parts = _split(front_t, np.column_stack((front, rear)), frame_ns)
+        else:
+            accel_parts = [(_NO_TIMES, _NO_ACCEL)] * len(frames)
+        if self.wheel_source == "accelerometer":
+            wheel_parts = accel_parts
+        else:
+            wheel_parts = _split(*self.states.take_until(last), frame_ns)
+        if self.sinks:
+            sink_parts = list(zip(_split(*self.truth_samples.take_until(last), frame_ns),
+                                  _split(*self.road_samples.take_until(last), frame_ns)))
+        else:
+            sink_parts = [None] * len(frames)
+        out = []
+        for t_ns, (times, values), (accel_t, accel), samples in zip(frame_ns, wheel_parts, accel_parts, sink_parts):
+            if not times.size:
+                x_w = np.empty((0, 4))
+            elif self.wheel_source == "accelerometer":
+                x_w = self.motion.process(values[:, 0], values[:, 1])
+            else:
+                x_w = self.motion.process(values)
+            out.append((times / 1e9, x_w, accel_t / 1e9, accel, self.motion.rejected, self._truth_at(t_ns), samples))
+        return out
 
     def _finish_offline(self) -> None:
         """Offline estimators (smoothers) revise every frame at the end: replace their rows."""
