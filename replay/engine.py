@@ -352,26 +352,29 @@ class _Engine:
         rate = float(ch.metadata.get("rate_hz", "0") or 0) if ch else 0.0
         return 1.0 / rate if rate > 0 else 1e-3
 
+    def _accelerations_until(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """(times [ns], front and rear accelerations (k, 2)) of the buffered samples up to t_ns."""
+        if not self.want_accel:
+            return _NO_TIMES, _NO_ACCEL
+        front_t, front = self.front.take_until(t_ns)
+        rear_t, rear = self.rear.take_until(t_ns)
+        front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
+        if rear_t.size and not np.array_equal(rear_t, front_t):
+            rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
+        elif not rear_t.size:
+            rear = np.zeros(front_t.size)
+        return front_t, np.column_stack((front, rear))
+
     def _wheel_motion_until(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(times [s], x_w (n, 4), accelerometer times [s], accelerations (k, 2)) up to t_ns."""
-        if self.want_accel:
-            front_t, front = self.front.take_until(t_ns)
-            rear_t, rear = self.rear.take_until(t_ns)
-            front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
-            if rear_t.size and not np.array_equal(rear_t, front_t):
-                rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
-            elif not rear_t.size:
-                rear = np.zeros(front_t.size)
-            accel = np.column_stack((front, rear))
-        else:
-            front_t, accel = _NO_TIMES, _NO_ACCEL
+        accel_t, accel = self._accelerations_until(t_ns)
         if self.wheel_source == "accelerometer":
-            times = front_t
-            x_w = self.motion.process(front, rear) if times.size else np.empty((0, 4))
+            times = accel_t
+            x_w = self.motion.process(accel[:, 0], accel[:, 1]) if times.size else np.empty((0, 4))
         else:
             times, states = self.states.take_until(t_ns)
             x_w = self.motion.process(np.array(states)) if times.size else np.empty((0, 4))
-        return times / 1e9, x_w, front_t / 1e9, accel
+        return times / 1e9, x_w, accel_t / 1e9, accel
 
     def process_ready(self) -> None:
         """Process the ready frames: each estimator tracks them all in one call (`Estimator.track`),
@@ -406,14 +409,7 @@ class _Engine:
         frame_ns = [round(f.t * 1e9) for f in frames]
         last = max(frame_ns)
         if self.want_accel:
-            front_t, front = self.front.take_until(last)
-            rear_t, rear = self.rear.take_until(last)
-            front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
-            if rear_t.size and not np.array_equal(rear_t, front_t):
-                rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
-            elif not rear_t.size:
-                rear = np.zeros(front_t.size)
-            accel_parts = _split(front_t, np.column_stack((front, rear)), frame_ns)
+            accel_parts = _split(*self._accelerations_until(last), frame_ns)
         else:
             accel_parts = [(_NO_TIMES, _NO_ACCEL)] * len(frames)
         if self.wheel_source == "accelerometer":
