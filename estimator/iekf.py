@@ -120,8 +120,9 @@ class CameraFilter(Estimator):
         bounds = equal_step_runs(self.t, times, 1e-12).tolist()
         for start, end in zip(bounds[:-1], bounds[1:]):
             dt = float(times[start] - (times[start - 1] if start else self.t))
-            self.x, self.P = self.plant.propagate(self.x, self.P, self.u_prev, x_w[start:end], dt)
-            self._moved(dt, end - start)
+            if dt > 1e-12:  # (a repeated time stamp, a step of 0, only moves the input)
+                self.x, self.P = self.plant.propagate(self.x, self.P, self.u_prev, x_w[start:end], dt)
+                self._moved(dt, end - start)
             self.u_prev = x_w[end - 1]
             self.t = float(times[end - 1])
 
@@ -179,6 +180,8 @@ class CameraFilter(Estimator):
         if sample_bounds[start + 1] == first:
             return start
         dt = float(times[first] - self.t)
+        if dt <= 1e-12:  # a sample at the state time only moves the input: frame by frame
+            return start
         largest = int(np.diff(sample_bounds[start:]).max())
         Phi, G0, G1, _ = self.plant.step(dt)
         powers, sums = self.plant.stacked_tables(dt, largest)

@@ -108,3 +108,35 @@ def test_the_batch_takes_most_frames_of_a_paper_log(rough_log, monkeypatch):
     monkeypatch.setattr(CameraFilter, "_track_batch", counting)
     df = _replay(rough_log, "rough-road", True)
     assert done["frames"] >= 0.9 * len(df)
+
+
+def test_batched_track_with_a_sample_at_the_state_time_and_duplicate_times(rough_log):
+    """Samples at the time the state is already at, and two samples with one time stamp (which only
+    move the input), are the frame-by-frame path's business; the batch hands them over and the
+    results stay equal and finite."""
+    from estimator.base import CameraModel, LandmarkMap, Observation
+    from vehicle.camera import CameraGeometry
+
+    settings = load_settings(settings_path_for("rough-road"))
+    table2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
+    landmarks = LandmarkMap(ids=tuple(int(i) for i in table2[:, 0]), positions=table2[:, 1:].copy())
+    camera = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
+    rng = np.random.default_rng(9)
+    steps = []
+    for k in range(1, 9):
+        times = (np.arange(50 * (k - 1) + 1, 50 * k + 1) / 1000.0).tolist()
+        if k == 3:
+            times = [times[0] - 0.001, *times]  # the previous frame's last sample time again
+        if k == 5:
+            times[10] = times[9]  # two samples at one time
+        times = np.array(times)
+        steps.append((times, 0.01 * rng.normal(size=(times.size, 4)),
+                      Observation(t=0.05 * k, ids=np.array([5, 6, 7, 8]), xy=0.01 * rng.normal(size=(4, 2)))))
+    for name in NAMES:
+        a, b = make_estimator(name, settings), make_estimator(name, settings)
+        b.batch_frames = False
+        for f in (a, b):
+            f.start(landmarks, camera, 0.0)
+        for x, y in zip(a.track(steps), b.track(steps)):
+            assert np.isfinite(x.x).all() and np.isfinite(x.P).all()  # a zero step is not a NaN discretisation
+            assert np.array_equal(x.x, y.x) and np.array_equal(x.P, y.P) and x.iterations == y.iterations
