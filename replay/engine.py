@@ -121,6 +121,9 @@ class ReplaySink(Protocol):
 
     def frame(self, frame: Observation, truth: np.ndarray | None, reports: list[tuple[str, FrameReport]]) -> None: ...
 
+    # Optional: `frames(items)` with items [(samples args, frame, truth, reports), ...] takes a run of
+    # frames at once, as `samples(*samples args)` then `frame(...)` for each would (RerunRecording).
+
 
 @dataclass
 class ReplayOutcome:
@@ -390,6 +393,7 @@ class _Engine:
         tracked = [e.track(steps) for e in self.estimators]
         truths, rejected = [i[5] for i in inputs], [i[4] for i in inputs]
         rows = [self._rows_of(e, reports, frames, truths, rejected) for e, reports in zip(self.estimators, tracked)]
+        to_sinks: list[tuple] = []  # per frame: (samples, frame, truth, reports) for the sinks
         for k, (frame, (times, x_w, accel_t, accel, _, truth, sink_samples)) in enumerate(zip(frames, inputs)):
             self.rows.extend(rows_of_e[k] for rows_of_e in rows)  # frame by frame, estimators in order
             reports = [(e.name, reports_of_e[k]) for e, reports_of_e in zip(self.estimators, tracked)
@@ -398,8 +402,14 @@ class _Engine:
                 self.frames_seen.append((frame, truth))
             if self.sinks:
                 (truth_t, truth_rows), (road_t, road_rows) = sink_samples
-                for sink in self.sinks:
-                    sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
+                samples = (accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
+                to_sinks.append((samples, frame, truth, reports))
+        for sink in self.sinks:
+            if hasattr(sink, "frames"):  # a sink that takes the run at once
+                sink.frames(to_sinks)
+            else:
+                for samples, frame, truth, reports in to_sinks:
+                    sink.samples(*samples)
                     sink.frame(frame, truth, reports)
 
     def _frame_inputs(self, frames: list[Observation]) -> list[tuple]:

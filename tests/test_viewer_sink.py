@@ -60,8 +60,9 @@ def _inputs(seed: int = 4) -> dict:
     return {"frames": frames}
 
 
-def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False) -> Path:
-    """Drive the sink as the engine does; with `offline`, the kinetic reports again at the end (a smoother)."""
+def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False, run: int = 0) -> Path:
+    """Drive the sink as the engine does; with `offline`, the kinetic reports again at the end (a
+    smoother); with `run`, through `frames` in runs of that many frames."""
     summary = LogSummary(path=Path("synthetic.mcap"), size=0, library="",
                          metadata={"ridelog.scenario": {"vehicle.W_A": str(W_A), "vehicle.W_B": str(W_B)}})
     camera = CameraModel(geometry=GEOMETRY, cg_height=H)
@@ -69,9 +70,14 @@ def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False) 
     stream = open_stream("synthetic", rrd=path)
     sink = RerunRecording(stream, flush_frames=flush_frames)
     sink.begin(summary, landmarks, camera, [_Estimator(n) for n in NAMES])
-    for samples, obs, truth, reports in inputs["frames"]:
-        sink.samples(*samples)
-        sink.frame(obs, truth, reports)
+    if run:
+        items = inputs["frames"]
+        for start in range(0, len(items), run):
+            sink.frames(items[start:start + run])
+    else:
+        for samples, obs, truth, reports in inputs["frames"]:
+            sink.samples(*samples)
+            sink.frame(obs, truth, reports)
     if offline:
         for _, obs, truth, reports in inputs["frames"]:
             sink.frame(obs, truth, [reports[0]])
@@ -245,3 +251,11 @@ def test_content_does_not_depend_on_batching(tmp_path):
             or key[0] in ("/nis/kinetic", "/nis/kinetic/chi2_lower", "/nis/kinetic/chi2_upper", "/iterations/kinetic",
                           "/camera/image/predicted/kinetic", "/world/kinetic/body")
         assert rows == (sorted(often[1][key] * 2) if twice else often[1][key]), key
+
+
+@pytest.mark.parametrize("run", [1, 4, 100])
+def test_runs_of_frames_give_the_same_recording(tmp_path, run):
+    """`frames` (the engine's runs of frames) sends what `samples` + `frame` per frame send."""
+    inputs = _inputs()
+    per_frame = _content(_record(inputs, tmp_path / "per-frame.rrd", flush_frames=5))
+    assert _content(_record(inputs, tmp_path / f"run{run}.rrd", flush_frames=5, run=run)) == per_frame

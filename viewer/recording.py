@@ -186,6 +186,68 @@ class RerunRecording:
         if self._frames % self.flush_frames == 0:
             self.flush()
 
+    def frames(self, items: list[tuple[tuple, Observation, np.ndarray | None, list[tuple[str, FrameReport]]]]) -> None:
+        """`samples(*samples)` then `frame(frame, truth, reports)` for each (samples, frame, truth,
+        reports) of a run of frames (the engine's batches), each buffer filled with one copy."""
+        if not items:
+            return
+        for buffer, t_at in ((self._accel, 0), (self._truth, 4), (self._roads, 6)):
+            parts = [(s[t_at], s[t_at + 1]) for s, *_ in items if len(s[t_at + 1])]
+            if parts:
+                t = np.concatenate([a for a, _ in parts])
+                block = buffer.reserve(len(t))
+                block[:, 0] = t
+                block[:, 1:] = np.concatenate([v for _, v in parts])
+        frames = [f for _, f, _, _ in items]
+        times = np.array([f.t for f in frames], dtype=float)
+        xys = [np.asarray(f.xy, dtype=float).reshape(-1, 2) for f in frames]
+        counts = self._frame_rows.reserve(len(frames))
+        counts[:, 0], counts[:, 1] = times, [len(xy) for xy in xys]
+        if any(len(xy) for xy in xys):
+            observed = np.concatenate(xys)
+            block = self._observed.reserve(len(observed))
+            block[:, :2] = observed
+            block[:, 2] = np.concatenate([f.ids for f in frames])
+        prefix = np.full((len(items), _PREFIX), np.nan)
+        prefix[:, _T], prefix[:, _HAS_TRUTH] = times, 0.0
+        with_truth = [k for k, (_, _, truth, _) in enumerate(items) if truth is not None]
+        if with_truth:
+            prefix[with_truth, _TRUTH] = np.array([items[k][2][TRUTH_BODY] for k in with_truth])
+            prefix[with_truth, _HAS_TRUTH] = 1.0
+        by_name: dict[str, list[tuple[int, FrameReport]]] = {}
+        for k, (_, _, _, reports) in enumerate(items):
+            for name, r in reports:
+                by_name.setdefault(name, []).append((k, r))
+        for name, entries in by_name.items():
+            est = self._estimators.get(name)
+            if est is None:  # a report from an estimator begin() was not told about
+                est = self._estimators[name] = _EstimatorBuffer(name, name in self.camera_names)
+            ks, reports = [k for k, _ in entries], [r for _, r in entries]
+            block = est.rows.reserve(len(reports))
+            block[:, :_PREFIX] = prefix[ks]
+            block[:, _X] = np.array([np.asarray(r.x)[:5] for r in reports])
+            block[:, _VAR] = np.array([r.P.diagonal()[:5] for r in reports])
+            block[:, _ITER] = [r.iterations for r in reports]
+            block[:, _NIS] = [r.nis for r in reports]
+            block[:, _DOF] = [r.dof for r in reports]
+            if est.camera:
+                predicted = [np.asarray(r.predicted_xy, dtype=float).reshape(-1, 2) for r in reports]
+                block[:, _NPRED] = [len(p) for p in predicted]
+                points = sum(len(p) for p in predicted)
+                if points:
+                    est.predicted.reserve(points)[:] = np.concatenate(predicted)
+            else:
+                block[:, _NPRED] = 0.0
+            for k, r in entries:
+                for param, (value, sigma) in r.parameters.items():  # self-calibrating estimators
+                    buffer = est.parameters.get(param)
+                    if buffer is None:
+                        buffer = est.parameters[param] = _Buffer(3, 64)
+                    buffer.row()[:] = (times[k], value, sigma)
+        before, self._frames = self._frames, self._frames + len(items)
+        if self._frames // self.flush_frames > before // self.flush_frames:
+            self.flush()
+
     # -- closing -------------------------------------------------------------------------------
     def finish(self, comparison_markdown: str) -> None:
         """Send what is buffered, the road profile and the comparison table."""
