@@ -121,7 +121,7 @@ class ReplaySink(Protocol):
 
     def frame(self, frame: Observation, truth: np.ndarray | None, reports: list[tuple[str, FrameReport]]) -> None: ...
 
-    # Optional: `frames(items)` with items [(samples args, frame, truth, reports), ...] takes a run of
+    # Optional: `frame_run(items)` with items [(samples args, frame, truth, reports), ...] takes a run of
     # frames at once, as `samples(*samples args)` then `frame(...)` for each would (RerunRecording).
 
 
@@ -405,8 +405,9 @@ class _Engine:
                 samples = (accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
                 to_sinks.append((samples, frame, truth, reports))
         for sink in self.sinks:
-            if hasattr(sink, "frames"):  # a sink that takes the run at once
-                sink.frames(to_sinks)
+            frame_run = getattr(sink, "frame_run", None)
+            if callable(frame_run):  # a sink that takes the run at once
+                frame_run(to_sinks)
             else:
                 for samples, frame, truth, reports in to_sinks:
                     sink.samples(*samples)

@@ -62,7 +62,7 @@ def _inputs(seed: int = 4) -> dict:
 
 def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False, run: int = 0) -> Path:
     """Drive the sink as the engine does; with `offline`, the kinetic reports again at the end (a
-    smoother); with `run`, through `frames` in runs of that many frames."""
+    smoother); with `run`, through `frame_run` in runs of that many frames."""
     summary = LogSummary(path=Path("synthetic.mcap"), size=0, library="",
                          metadata={"ridelog.scenario": {"vehicle.W_A": str(W_A), "vehicle.W_B": str(W_B)}})
     camera = CameraModel(geometry=GEOMETRY, cg_height=H)
@@ -73,7 +73,7 @@ def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False, 
     if run:
         items = inputs["frames"]
         for start in range(0, len(items), run):
-            sink.frames(items[start:start + run])
+            sink.frame_run(items[start:start + run])
     else:
         for samples, obs, truth, reports in inputs["frames"]:
             sink.samples(*samples)
@@ -255,7 +255,7 @@ def test_content_does_not_depend_on_batching(tmp_path):
 
 @pytest.mark.parametrize("run", [1, 4, 100])
 def test_runs_of_frames_give_the_same_recording(tmp_path, run):
-    """`frames` (the engine's runs of frames) sends what `samples` + `frame` per frame send."""
+    """`frame_run` (the engine's runs of frames) sends what `samples` + `frame` per frame send."""
     inputs = _inputs()
     per_frame = _content(_record(inputs, tmp_path / "per-frame.rrd", flush_frames=5))
     assert _content(_record(inputs, tmp_path / f"run{run}.rrd", flush_frames=5, run=run)) == per_frame

@@ -186,7 +186,7 @@ class RerunRecording:
         if self._frames % self.flush_frames == 0:
             self.flush()
 
-    def frames(self, items: list[tuple[tuple, Observation, np.ndarray | None, list[tuple[str, FrameReport]]]]) -> None:
+    def frame_run(self, items: list[tuple[tuple, Observation, np.ndarray | None, list[tuple[str, FrameReport]]]]) -> None:
         """`samples(*samples)` then `frame(frame, truth, reports)` for each (samples, frame, truth,
         reports) of a run of frames (the engine's batches), each buffer filled with one copy."""
         if not items:
