@@ -165,11 +165,11 @@ def test_nis_iterations_and_parameters(store):
 def test_image_points(store):
     frames = _inputs()["frames"]
     _, observed = _column(store, "/camera/image/observed", "Points2D:positions")
-    _, labels = _column(store, "/camera/image/observed", "Points2D:labels")
+    _, class_ids = _column(store, "/camera/image/observed", "Points2D:class_ids")
     assert len(observed) == FRAMES
-    for (_, obs, _, _), points, names in zip(frames, observed, labels):
+    for (_, obs, _, _), points, ids in zip(frames, observed, class_ids):
         np.testing.assert_allclose(np.array(points), _pixels(obs.xy), rtol=1e-6)  # f32 positions
-        assert names == [str(i) for i in obs.ids]
+        assert list(ids) == obs.ids.tolist()  # the landmark ids, named by the annotation context
     for j, name in enumerate(("kinetic", "kinematic")):
         _, predicted = _column(store, f"/camera/image/predicted/{name}", "Points2D:positions")
         assert len(predicted) == FRAMES
@@ -259,3 +259,10 @@ def test_runs_of_frames_give_the_same_recording(tmp_path, run):
     inputs = _inputs()
     per_frame = _content(_record(inputs, tmp_path / "per-frame.rrd", flush_frames=5))
     assert _content(_record(inputs, tmp_path / f"run{run}.rrd", flush_frames=5, run=run)) == per_frame
+
+
+def test_observed_points_are_named_by_the_map(tmp_path):
+    """The annotation context of /camera/image labels every landmark of the map by its id."""
+    static, _ = _content(_record(_inputs(), tmp_path / "labels.rrd", flush_frames=5))
+    (context,) = static[("/camera/image", "AnnotationContext:context")]  # one instance: the class list
+    assert [(c["class_id"], c["class_description"]["info"]["label"]) for c in context] == [(1, "1"), (2, "2")]

@@ -266,7 +266,7 @@ class RerunRecording:
         if len(frames):
             observed = self._observed.take()
             self._send_points("/camera/image/observed", _time_column(frames[:, 0]), self._pixels(observed[:, :2]),
-                              frames[:, 1].astype(np.int64), observed[:, 2].astype(np.int64).astype(str).tolist())
+                              frames[:, 1].astype(np.int64), observed[:, 2].astype(np.int64))
         for est in self._estimators.values():
             self._flush_estimator(est)
 
@@ -355,9 +355,10 @@ class RerunRecording:
         rr.send_columns(path, indexes=[times], columns=[column], recording=self.rec)
 
     def _send_points(self, path: str, times: rr.TimeColumn, positions: np.ndarray, lengths: np.ndarray,
-                     labels: list[str] | None) -> None:
-        """Variable-length point batches: row i holds the next lengths[i] positions (and labels)."""
-        kwargs = {"positions": positions} if labels is None else {"positions": positions, "labels": labels}
+                     class_ids: np.ndarray | None) -> None:
+        """Variable-length point batches: row i holds the next lengths[i] positions (and class ids:
+        the landmark ids, labelled by the annotation context of `begin`)."""
+        kwargs = {"positions": positions} if class_ids is None else {"positions": positions, "class_ids": class_ids}
         column = (rr.Points3D if positions.shape[1] == 3 else rr.Points2D).columns(**kwargs).partition(lengths)
         rr.send_columns(path, indexes=[times], columns=column, recording=self.rec)
 
@@ -406,6 +407,9 @@ class RerunRecording:
 
     def _static_scene(self, landmarks: LandmarkMap) -> None:
         log = lambda path, archetype: rr.log(path, archetype, static=True, recording=self.rec)  # noqa: E731
+        # observed points carry their landmark id as a class id; this names them (integers, not strings,
+        # per point: cheaper to log, labelled the same)
+        log("/camera/image", rr.AnnotationContext([(int(i), str(i)) for i in landmarks.ids]))
         log("/world/landmarks", rr.Points3D(landmarks.positions, radii=[0.4], colors=[(250, 200, 60)],
                                             labels=[str(i) for i in landmarks.ids], show_labels=True))
         half = np.array(BODY_SIZE) / 2
