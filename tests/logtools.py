@@ -23,12 +23,13 @@ def read_records(path: Path):
 def rewrite(
     src: Path, dst: Path, messages: Callable[[list], Iterable] | None = None,
     schema_name: Callable[[str], str] | None = None, drop_topics: tuple[str, ...] = (),
-    chunk_size: int = 1 << 20, flush_every: int | None = None,
+    chunk_size: int = 1 << 20, flush_every: int | None = None, payload: Callable[[str, object], bytes] | None = None,
 ) -> Path:
-    """Copy a log, letting the caller reorder/replace messages and rename schemas.
+    """Copy a log, letting the caller reorder/replace messages, change payloads and rename schemas.
 
     `messages` maps the list of mcap Message records (file order) to the records to write, in the
-    order to write them; `flush_every` closes a chunk after that many messages.
+    order to write them; `payload(topic, message)` gives the data to write for a message (changed
+    or its own); `flush_every` closes a chunk after that many messages.
     """
     schemas, channels, msgs, metadata, attachments = read_records(src)
     with open(dst, "wb") as f:
@@ -51,7 +52,8 @@ def rewrite(
         for i, m in enumerate(out):
             if m.channel_id not in channel_ids:
                 continue
-            w.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+            data = payload(channels[m.channel_id].topic, m) if payload else m.data
+            w.add_message(channel_ids[m.channel_id], m.log_time, data, m.publish_time, m.sequence)
             if flush_every and (i + 1) % flush_every == 0:
                 w.flush()
         w.finish()

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from estimator.base import CameraModel, LandmarkMap, Observation
 from estimator.config import load_settings, settings_path_for
 from estimator.iekf import CameraFilter
 from estimator.registry import make_estimator
@@ -16,6 +17,7 @@ from recorder.recorder import record
 from recorder.scenario import load_scenario
 from replay.engine import replay_log
 from replay.results import results_frame
+from vehicle.camera import CameraGeometry
 
 NAMES = ("kinetic", "kinematic", "direct")
 
@@ -57,17 +59,22 @@ def test_batched_equals_frame_by_frame_with_late_frames(odd_logs, frame_time):
                                   _replay(log, "rough-road", False, frame_time), check_exact=True)
 
 
-def test_batched_track_handles_rejected_and_empty_frames(rough_log):
-    """Frames with unknown ids, NaN coordinates and no landmarks at all, fed to `track` directly."""
-    from replay.engine import _Engine  # noqa: F401 - the engine is not needed: drive track by hand
-
+def _tracked_both_ways(name: str, steps: list) -> tuple[list, list]:
+    """`track(steps)` of one estimator batched and frame by frame, on the Table 2 map (rough-road
+    settings): the reports of each."""
     settings = load_settings(settings_path_for("rough-road"))
-    from estimator.base import CameraModel, LandmarkMap, Observation
-    from vehicle.camera import CameraGeometry
-
     table2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
     landmarks = LandmarkMap(ids=tuple(int(i) for i in table2[:, 0]), positions=table2[:, 1:].copy())
     camera = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
+    batched, single = make_estimator(name, settings), make_estimator(name, settings)
+    single.batch_frames = False
+    for f in (batched, single):
+        f.start(landmarks, camera, 0.0)
+    return batched.track(steps), single.track(steps)
+
+
+def test_batched_track_handles_rejected_and_empty_frames():
+    """Frames with unknown ids, NaN coordinates and no landmarks at all, fed to `track` directly."""
     rng = np.random.default_rng(4)
     steps = []
     t_prev = 0.0
@@ -82,11 +89,7 @@ def test_batched_track_handles_rejected_and_empty_frames(rough_log):
         steps.append((times, x_w, Observation(t=t, ids=ids, xy=xy)))
         t_prev = t
     for name in NAMES:
-        a, b = make_estimator(name, settings), make_estimator(name, settings)
-        b.batch_frames = False
-        for f in (a, b):
-            f.start(landmarks, camera, 0.0)
-        ra, rb = a.track(steps), b.track(steps)
+        ra, rb = _tracked_both_ways(name, steps)
         for x, y in zip(ra, rb):
             assert np.array_equal(x.x, y.x) and np.array_equal(x.P, y.P)
             assert (x.rejected, x.landmarks, x.iterations, x.dof, x.diverged) == (y.rejected, y.landmarks, y.iterations, y.dof, y.diverged)
@@ -110,17 +113,10 @@ def test_the_batch_takes_most_frames_of_a_paper_log(rough_log, monkeypatch):
     assert done["frames"] >= 0.9 * len(df)
 
 
-def test_batched_track_with_a_sample_at_the_state_time_and_duplicate_times(rough_log):
+def test_batched_track_with_a_sample_at_the_state_time_and_duplicate_times():
     """Samples at the time the state is already at, and two samples with one time stamp (which only
     move the input), are the frame-by-frame path's business; the batch hands them over and the
     results stay equal and finite."""
-    from estimator.base import CameraModel, LandmarkMap, Observation
-    from vehicle.camera import CameraGeometry
-
-    settings = load_settings(settings_path_for("rough-road"))
-    table2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
-    landmarks = LandmarkMap(ids=tuple(int(i) for i in table2[:, 0]), positions=table2[:, 1:].copy())
-    camera = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
     rng = np.random.default_rng(9)
     steps = []
     for k in range(1, 9):
@@ -133,10 +129,6 @@ def test_batched_track_with_a_sample_at_the_state_time_and_duplicate_times(rough
         steps.append((times, 0.01 * rng.normal(size=(times.size, 4)),
                       Observation(t=0.05 * k, ids=np.array([5, 6, 7, 8]), xy=0.01 * rng.normal(size=(4, 2)))))
     for name in NAMES:
-        a, b = make_estimator(name, settings), make_estimator(name, settings)
-        b.batch_frames = False
-        for f in (a, b):
-            f.start(landmarks, camera, 0.0)
-        for x, y in zip(a.track(steps), b.track(steps)):
+        for x, y in zip(*_tracked_both_ways(name, steps)):
             assert np.isfinite(x.x).all() and np.isfinite(x.P).all()  # a zero step is not a NaN discretisation
             assert np.array_equal(x.x, y.x) and np.array_equal(x.P, y.P) and x.iterations == y.iterations

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import zstandard
 from mcap.reader import make_reader
-from mcap.records import Chunk, Message
+from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
@@ -120,20 +120,12 @@ def _relayout(data: bytes, i: int) -> bytes:
 @pytest.fixture(scope="module")
 def mixed_log(rough_log, tmp_path_factory):
     """The rough-road log with every other all-double message in another layout (mixed lengths)."""
-    _, channels, _, _, _ = read_records(rough_log)
-    topic_of = {cid: c.topic for cid, c in channels.items()}
+    def mix(topic, m):
+        if topic in DOUBLE_CHANNELS and m.sequence % 2 == 0:
+            return _relayout(m.data, m.sequence // 2)
+        return m.data
 
-    def mix(msgs):
-        out = []
-        for m in msgs:
-            cls, data = DOUBLE_CHANNELS.get(topic_of[m.channel_id]), m.data
-            if cls is not None and m.sequence % 2 == 0:
-                data = _relayout(data, m.sequence // 2)
-            out.append(Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time,
-                               publish_time=m.publish_time, data=data))
-        return out
-
-    return rewrite(rough_log, tmp_path_factory.mktemp("mixed") / "mixed.mcap", messages=mix)
+    return rewrite(rough_log, tmp_path_factory.mktemp("mixed") / "mixed.mcap", payload=mix)
 
 
 @pytest.mark.parametrize("topic", sorted(DOUBLE_CHANNELS))
@@ -257,24 +249,17 @@ def test_topics_not_read_are_not_in_the_blocks(rough_log):
 
 
 def test_undecodable_sample_names_channel_and_time(rough_log, tmp_path):
-    _, channels, _, _, _ = read_records(rough_log)
-    topic_of = {cid: c.topic for cid, c in channels.items()}
-
     def damage(topic, seq):
-        def edit(msgs):
-            return [Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time, publish_time=m.publish_time,
-                            data=b"\x09\x01" if (topic_of[m.channel_id], m.sequence) == (topic, seq) else m.data)
-                    for m in msgs]
-        return edit
+        return lambda t, m: b"\x09\x01" if (t, m.sequence) == (topic, seq) else m.data
 
-    bad_state = rewrite(rough_log, tmp_path / "state.mcap", messages=damage(T.WHEEL_STATE.topic, 1234))
+    bad_state = rewrite(rough_log, tmp_path / "state.mcap", payload=damage(T.WHEEL_STATE.topic, 1234))
     with pytest.raises(LogError, match=r"state.mcap: undecodable /wheel/state message at t = 1.234000 s"):
         _replay(bad_state)
     # a truth message no frame uses (between frames) is never needed, as before; the one a frame uses fails
     settings = load_settings(settings_path_for("rough-road"))
-    between = rewrite(rough_log, tmp_path / "between.mcap", messages=damage(T.TRUTH_STATE.topic, 1234))
+    between = rewrite(rough_log, tmp_path / "between.mcap", payload=damage(T.TRUTH_STATE.topic, 1234))
     replay_log(between, [make_estimator("direct", settings)], settings, progress=False)
-    at_frame = rewrite(rough_log, tmp_path / "at.mcap", messages=damage(T.TRUTH_STATE.topic, 1250))
+    at_frame = rewrite(rough_log, tmp_path / "at.mcap", payload=damage(T.TRUTH_STATE.topic, 1250))
     with pytest.raises(LogError, match=r"undecodable /truth/state message at t = 1.250000 s"):
         replay_log(at_frame, [make_estimator("direct", settings)], settings, progress=False)
 

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from mcap.records import Message
 
 from estimator.config import load_settings, settings_path_for
 from estimator.registry import DEFAULT_ESTIMATORS, make_estimator
@@ -23,7 +22,7 @@ from recorder.scenario import load_scenario
 from replay.engine import replay_log
 from replay.results import comparison_table, digest, results_frame
 from ridelog.errors import LogError
-from tests.logtools import read_records, rewrite
+from tests.logtools import rewrite
 
 ROOT = Path(__file__).resolve().parents[1]
 BODY = ("x_c", "x_c_dot", "theta", "theta_dot")
@@ -180,27 +179,20 @@ def test_unknown_schema_is_named(rough_log, tmp_path):
 
 
 def test_nan_measurements_are_rejected_and_counted(rough_log, tmp_path):
-    schemas, channels, _, _, _ = read_records(rough_log)
-    topic_of = {cid: c.topic for cid, c in channels.items()}
     nan = struct.pack("<d", float("nan"))
 
-    def poison(msgs):
-        out = []
-        for m in msgs:
-            topic = topic_of[m.channel_id]
-            data = m.data
-            if topic == T.WHEEL_STATE.topic and m.sequence % 100 == 7:
-                data = pb.WheelState(x1=float("nan"), x1_dot=0.1, x2=0.0, x2_dot=float("inf")).SerializeToString()
-            elif topic == T.CAMERA_LANDMARKS.topic and m.sequence in (10, 20):
-                frame = pb.LandmarkFrame.FromString(data)
-                frame.observations[0].x = float("nan")
-                data = frame.SerializeToString()
-            elif topic == T.WHEEL_FRONT_ACCEL.topic and m.sequence == 5:
-                data = b"\x09" + nan
-            out.append(Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time, publish_time=m.publish_time, data=data))
-        return out
+    def poison(topic, m):
+        if topic == T.WHEEL_STATE.topic and m.sequence % 100 == 7:
+            return pb.WheelState(x1=float("nan"), x1_dot=0.1, x2=0.0, x2_dot=float("inf")).SerializeToString()
+        if topic == T.CAMERA_LANDMARKS.topic and m.sequence in (10, 20):
+            frame = pb.LandmarkFrame.FromString(m.data)
+            frame.observations[0].x = float("nan")
+            return frame.SerializeToString()
+        if topic == T.WHEEL_FRONT_ACCEL.topic and m.sequence == 5:
+            return b"\x09" + nan
+        return m.data
 
-    poisoned = rewrite(rough_log, tmp_path / "nan.mcap", messages=poison)
+    poisoned = rewrite(rough_log, tmp_path / "nan.mcap", payload=poison)
     df, outcome = run(poisoned, scenario="rough-road")
     assert outcome.wheel_rejected == 25  # 2500 wheel-state samples, every 100th
     kinetic = df[df["estimator"] == "kinetic"]
@@ -213,22 +205,16 @@ def test_nan_measurements_are_rejected_and_counted(rough_log, tmp_path):
 
 def test_diverging_filter_is_flagged_not_a_crash(rough_log, tmp_path):
     """Frames shifted by 50 pixels from frame 20 on: NIS explodes, the filter is flagged."""
-    schemas, channels, _, _, _ = read_records(rough_log)
-    topic_of = {cid: c.topic for cid, c in channels.items()}
 
-    def shift(msgs):
-        out = []
-        for m in msgs:
-            data = m.data
-            if topic_of[m.channel_id] == T.CAMERA_LANDMARKS.topic and m.sequence >= 20:
-                frame = pb.LandmarkFrame.FromString(data)
-                for o in frame.observations:
-                    o.x += 0.05
-                data = frame.SerializeToString()
-            out.append(Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time, publish_time=m.publish_time, data=data))
-        return out
+    def shift(topic, m):
+        if topic == T.CAMERA_LANDMARKS.topic and m.sequence >= 20:
+            frame = pb.LandmarkFrame.FromString(m.data)
+            for o in frame.observations:
+                o.x += 0.05
+            return frame.SerializeToString()
+        return m.data
 
-    shifted = rewrite(rough_log, tmp_path / "shifted.mcap", messages=shift)
+    shifted = rewrite(rough_log, tmp_path / "shifted.mcap", payload=shift)
     df, _ = run(shifted, ("kinetic",), scenario="rough-road")
     assert not df.loc[df["t"] < 0.95, "diverged"].any()
     assert df.loc[df["t"] > 1.2, "diverged"].all()
