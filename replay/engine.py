@@ -121,8 +121,51 @@ class ReplaySink(Protocol):
 
     def frame(self, frame: Observation, truth: np.ndarray | None, reports: list[tuple[str, FrameReport]]) -> None: ...
 
-    # Optional: `frame_run(items)` with items [(samples args, frame, truth, reports), ...] takes a run of
-    # frames at once, as `samples(*samples args)` then `frame(...)` for each would (RerunRecording).
+    # Optional: `frame_run(run: FrameRun)` takes a run of frames at once, as `samples(...)` then
+    # `frame(...)` for each frame would (RerunRecording): the samples concatenated over the run, the
+    # estimators' numbers stacked.
+
+
+@dataclass(frozen=True)
+class EstimatorRun:
+    """One estimator's reports on a run of frames, their numbers stacked (computed once, for the
+    results rows and the sinks alike)."""
+
+    name: str
+    reports: list[FrameReport]
+    x: np.ndarray  # (k, 5) body state
+    P: np.ndarray  # (k, 5, 5) its covariance
+    nis: np.ndarray  # (k,)
+    dof: np.ndarray  # (k,) int
+    iterations: np.ndarray  # (k,) int
+
+    @classmethod
+    def of(cls, name: str, reports: list[FrameReport]) -> EstimatorRun:
+        n = len(BODY_STATE)
+        x = np.array([np.asarray(r.x, dtype=float)[:n] for r in reports], dtype=float).reshape(-1, n)
+        P = np.array([np.asarray(r.P, dtype=float)[:n, :n] for r in reports], dtype=float).reshape(-1, n, n)
+        nis = np.array([r.nis for r in reports], dtype=float)
+        dof = np.array([r.dof for r in reports], dtype=np.int64)
+        iterations = np.array([r.iterations for r in reports], dtype=np.int64)
+        return cls(name, reports, x, P, nis, dof, iterations)
+
+
+@dataclass(frozen=True)
+class FrameRun:
+    """A run of frames the engine processed together, for a sink's `frame_run`: what `samples` and
+    `frame` per frame would have been given, the samples concatenated (times in s)."""
+
+    frames: list[Observation]
+    truths: list[np.ndarray | None]  # the truth at each frame (TruthState fields), None where none
+    accel_t: np.ndarray
+    accel: np.ndarray  # (n, 2) measured accelerations
+    wheel_t: np.ndarray
+    x_w: np.ndarray  # (m, 4) wheel motion
+    truth_t: np.ndarray
+    truth: np.ndarray  # (p, 14) decimated truth
+    road_t: np.ndarray
+    road: np.ndarray  # (q, 3) decimated road
+    estimators: list[EstimatorRun]  # the online estimators, in order
 
 
 @dataclass
@@ -381,8 +424,9 @@ class _Engine:
 
     def process_ready(self) -> None:
         """Process the ready frames: each estimator tracks them all in one call (`Estimator.track`),
-        then rows and sinks follow frame by frame, as if each frame had been processed on its own
-        (the samples of a frame are the same, the buffers being filled only at a block's start)."""
+        its reports stacked once (`EstimatorRun`); then the rows, frame by frame, and the sinks (a
+        `FrameRun` at once, or samples + frame per frame), as if each frame had been processed on its
+        own (the samples of a frame are the same, the buffers being filled only at a block's start)."""
         if not self.ready:
             return
         frames, self.ready = self.ready, []
@@ -390,28 +434,35 @@ class _Engine:
             self._start(0.0)
         inputs = self._frame_inputs(frames)
         steps = [(times, x_w, frame) for (times, x_w, *_), frame in zip(inputs, frames)]
-        tracked = [e.track(steps) for e in self.estimators]
+        tracked = [EstimatorRun.of(e.name, e.track(steps)) for e in self.estimators]
         truths, rejected = [i[5] for i in inputs], [i[4] for i in inputs]
-        rows = [self._rows_of(e, reports, frames, truths, rejected) for e, reports in zip(self.estimators, tracked)]
-        to_sinks: list[tuple] = []  # per frame: (samples, frame, truth, reports) for the sinks
-        for k, (frame, (times, x_w, accel_t, accel, _, truth, sink_samples)) in enumerate(zip(frames, inputs)):
+        rows = [self._rows_of(e, run, frames, truths, rejected) for e, run in zip(self.estimators, tracked)]
+        for k in range(len(frames)):
             self.rows.extend(rows_of_e[k] for rows_of_e in rows)  # frame by frame, estimators in order
-            reports = [(e.name, reports_of_e[k]) for e, reports_of_e in zip(self.estimators, tracked)
-                       if not getattr(e, "offline", False)]
-            if self.offline:
-                self.frames_seen.append((frame, truth))
-            if self.sinks:
-                (truth_t, truth_rows), (road_t, road_rows) = sink_samples
-                samples = (accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
-                to_sinks.append((samples, frame, truth, reports))
+        if self.offline:
+            self.frames_seen.extend(zip(frames, truths))
+        if not self.sinks:
+            return
+        online = [run for e, run in zip(self.estimators, tracked) if not getattr(e, "offline", False)]
+        whole: FrameRun | None = None
         for sink in self.sinks:
             frame_run = getattr(sink, "frame_run", None)
             if callable(frame_run):  # a sink that takes the run at once
-                frame_run(to_sinks)
-            else:
-                for samples, frame, truth, reports in to_sinks:
-                    sink.samples(*samples)
-                    sink.frame(frame, truth, reports)
+                if whole is None:
+                    whole = self._frame_run(frames, truths, steps, online)
+                frame_run(whole)
+                continue
+            for k, (frame, (times, x_w, accel_t, accel, _, truth, sink_samples)) in enumerate(zip(frames, inputs)):
+                (truth_t, truth_rows), (road_t, road_rows) = sink_samples
+                sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
+                sink.frame(frame, truth, [(run.name, run.reports[k]) for run in online])
+
+    def _frame_run(self, frames: list[Observation], truths: list, steps: list[tuple], online: list[EstimatorRun]) -> FrameRun:
+        (accel_t, accel), (truth_t, truth), (road_t, road) = self.run_samples
+        wheel_t = np.concatenate([np.asarray(t, dtype=float) for t, _, _ in steps])
+        x_w = np.concatenate([np.asarray(u, dtype=float).reshape(-1, 4) for _, u, _ in steps])
+        return FrameRun(frames=frames, truths=truths, accel_t=accel_t / 1e9, accel=accel, wheel_t=wheel_t, x_w=x_w,
+                        truth_t=truth_t / 1e9, truth=truth, road_t=road_t / 1e9, road=road, estimators=online)
 
     def _frame_inputs(self, frames: list[Observation]) -> list[tuple]:
         """Per frame, what the sequential `_wheel_motion_until` + `_truth_at` per frame would give:
@@ -420,16 +471,20 @@ class _Engine:
         frame_ns = [round(f.t * 1e9) for f in frames]
         last = max(frame_ns)
         if self.want_accel:
-            accel_parts = _split(*self._accelerations_until(last), frame_ns)
+            accel_all = self._accelerations_until(last)
+            accel_parts = _split(*accel_all, frame_ns)
         else:
-            accel_parts = [(_NO_TIMES, _NO_ACCEL)] * len(frames)
+            accel_all = (_NO_TIMES, _NO_ACCEL)
+            accel_parts = [accel_all] * len(frames)
         if self.wheel_source == "accelerometer":
             wheel_parts = accel_parts
         else:
             wheel_parts = _split(*self.states.take_until(last), frame_ns)
+        self.run_samples = None
         if self.sinks:
-            sink_parts = list(zip(_split(*self.truth_samples.take_until(last), frame_ns),
-                                  _split(*self.road_samples.take_until(last), frame_ns)))
+            truth_all, road_all = self.truth_samples.take_until(last), self.road_samples.take_until(last)
+            self.run_samples = (accel_all, truth_all, road_all)  # the run's sink samples, not split
+            sink_parts = list(zip(_split(*truth_all, frame_ns), _split(*road_all, frame_ns)))
         else:
             sink_parts = [None] * len(frames)
         out = []
@@ -449,7 +504,7 @@ class _Engine:
             reports = e.finish()
             final = self.motion.rejected if self.motion else 0
             seen = self.frames_seen[: len(reports)]
-            rows = iter(self._rows_of(e, reports, [f for f, _ in seen], [t for _, t in seen], [final] * len(reports)))
+            rows = iter(self._rows_of(e, EstimatorRun.of(e.name, reports), [f for f, _ in seen], [t for _, t in seen], [final] * len(reports)))
             self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
             for sink in self.sinks:
                 for report, (frame, truth) in zip(reports, self.frames_seen):
@@ -477,13 +532,12 @@ class _Engine:
             raise LogError(f"{self.path}: undecodable {T.TRUTH_STATE.topic} message at t = {log_time / 1e9:.6f} s ({truth})")
         return truth
 
-    def _rows_of(self, e: Estimator, reports: list[FrameReport], frames: list[Observation],
+    def _rows_of(self, e: Estimator, run: EstimatorRun, frames: list[Observation],
                  truths: list[np.ndarray | None], wheel_rejected: list[int]) -> list[dict]:
         """The results rows of one estimator's reports on these frames (errors and NEES where there
         is truth), the numbers computed for all frames at once."""
-        n = len(BODY_STATE)
-        X = np.array([np.asarray(r.x, dtype=float)[:n] for r in reports]).reshape(-1, n)
-        SD = np.sqrt(np.maximum(np.array([np.diagonal(r.P)[:n] for r in reports]).reshape(-1, n), 0.0))
+        reports, X = run.reports, run.x
+        SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
         rows = [
             dict(zip(_ROW_KEYS, (r.t, e.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids),
                                  r.rejected, r.diverged, w)))
@@ -497,7 +551,7 @@ class _Engine:
             true = np.array([truths[k][_TRUTH_COLUMNS] for k in known])
             errors = X[known] - true
             # normalised estimation error squared (NaN where P is not positive definite)
-            nees = normalized_squared_errors(errors, np.array([r.P[:n, :n] for r in (reports[k] for k in known)], dtype=float))
+            nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P[known]))
             for k, t_row, e_row, value in zip(known, true.tolist(), errors.tolist(), nees.tolist()):
                 row = rows[k]
                 for true_name, err_name, t_value, error in zip(_TRUE_NAMES, _ERR_NAMES, t_row, e_row):

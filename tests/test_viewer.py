@@ -57,10 +57,9 @@ def test_every_entity_exists(store):
     for s in BODY_STATE:
         expected.add(f"/truth/{s}")
         for e in ESTIMATORS:
-            expected |= {f"/estimate/{e}/{s}", f"/estimate/{e}/{s}/upper", f"/estimate/{e}/{s}/lower",
-                         f"/error/{e}/{s}", f"/error/{e}/{s}/upper", f"/error/{e}/{s}/lower"}
+            expected |= {f"/estimate/{e}/{s}", f"/estimate/{e}/{s}/band", f"/error/{e}/{s}", f"/error/{e}/{s}/band"}
     for e in ("kinetic", "kinematic"):
-        expected |= {f"/nis/{e}", f"/nis/{e}/chi2_lower", f"/nis/{e}/chi2_upper", f"/iterations/{e}", f"/camera/image/predicted/{e}"}
+        expected |= {f"/nis/{e}", f"/nis/{e}/chi2_band", f"/iterations/{e}", f"/camera/image/predicted/{e}"}
     missing = expected - entities
     assert not missing, sorted(missing)
 
@@ -73,8 +72,10 @@ def test_logged_values_equal_the_results_table(store, recording):
             times, values = column(store, f"/estimate/{e}/{s}", "Scalars:scalars")
             np.testing.assert_allclose(times, rows["t"].to_numpy(), atol=1e-9)
             np.testing.assert_array_equal(np.array(values).ravel(), rows[s].to_numpy())
-            _, upper = column(store, f"/estimate/{e}/{s}/upper", "Scalars:scalars")
-            np.testing.assert_allclose(np.array(upper).ravel(), rows[s] + 2 * rows[f"sd_{s}"], rtol=1e-12)
+            _, band = column(store, f"/estimate/{e}/{s}/band", "Scalars:scalars")  # (+2σ, −2σ) a row
+            band = np.array(band)
+            np.testing.assert_allclose(band[:, 0], rows[s] + 2 * rows[f"sd_{s}"], rtol=1e-12)
+            np.testing.assert_allclose(band[:, 1], rows[s] - 2 * rows[f"sd_{s}"], rtol=1e-12)
             _, err = column(store, f"/error/{e}/{s}", "Scalars:scalars")
             np.testing.assert_allclose(np.array(err).ravel(), rows[f"err_{s}"], rtol=1e-12, atol=1e-15)
     kinetic = df[df["estimator"] == "kinetic"]

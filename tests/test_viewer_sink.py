@@ -12,6 +12,7 @@ import pytest
 import rerun.chunk as rc
 
 from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
+from replay.engine import EstimatorRun, FrameRun
 from replay.logfile import LogSummary
 from vehicle.camera import CameraGeometry
 from vehicle.halfcar import BODY_STATE
@@ -60,6 +61,15 @@ def _inputs(seed: int = 4) -> dict:
     return {"frames": frames}
 
 
+def _frame_run(items: list[tuple]) -> FrameRun:
+    """The engine's FrameRun of per-frame (samples, frame, truth, reports) items: samples
+    concatenated, each estimator's reports stacked."""
+    joined = [np.concatenate([samples[i] for samples, *_ in items]) for i in range(8)]
+    names = [name for name, _ in items[0][3]]
+    runs = [EstimatorRun.of(name, [dict(reports)[name] for *_, reports in items]) for name in names]
+    return FrameRun([f for _, f, _, _ in items], [t for _, _, t, _ in items], *joined, estimators=runs)
+
+
 def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False, run: int = 0) -> Path:
     """Drive the sink as the engine does; with `offline`, the kinetic reports again at the end (a
     smoother); with `run`, through `frame_run` in runs of that many frames."""
@@ -73,7 +83,7 @@ def _record(inputs: dict, path: Path, flush_frames: int, offline: bool = False, 
     if run:
         items = inputs["frames"]
         for start in range(0, len(items), run):
-            sink.frame_run(items[start:start + run])
+            sink.frame_run(_frame_run(items[start:start + run]))
     else:
         for samples, obs, truth, reports in inputs["frames"]:
             sink.samples(*samples)
@@ -106,6 +116,14 @@ def _scalars(store, entity: str) -> tuple[np.ndarray, np.ndarray]:
     return times, np.array(values).ravel()
 
 
+def _band(store, entity: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Times and the two sides of a band entity (two scalars a row)."""
+    times, values = _column(store, entity, "Scalars:scalars")
+    assert all(len(v) == 2 for v in values), entity
+    values = np.array(values).reshape(-1, 2)
+    return times, values[:, 0], values[:, 1]
+
+
 def _pixels(xy: np.ndarray) -> np.ndarray:
     u = (xy[:, 1] / GEOMETRY.image_width + 0.5) * GEOMETRY.columns
     v = (0.5 - xy[:, 0] / GEOMETRY.image_height) * GEOMETRY.rows
@@ -124,15 +142,19 @@ def test_estimates_bands_and_errors(store):
             times, values = _scalars(store, f"/estimate/{name}/{state}")
             np.testing.assert_allclose(times, t, atol=1e-9)
             np.testing.assert_array_equal(values, x[:, i])
-            np.testing.assert_array_equal(_scalars(store, f"/estimate/{name}/{state}/upper")[1], x[:, i] + 2 * sd[:, i])
-            np.testing.assert_array_equal(_scalars(store, f"/estimate/{name}/{state}/lower")[1], x[:, i] - 2 * sd[:, i])
+            band_t, upper, lower = _band(store, f"/estimate/{name}/{state}/band")
+            np.testing.assert_allclose(band_t, t, atol=1e-9)
+            np.testing.assert_array_equal(upper, x[:, i] + 2 * sd[:, i])
+            np.testing.assert_array_equal(lower, x[:, i] - 2 * sd[:, i])
             times, error = _scalars(store, f"/error/{name}/{state}")  # only the frames with truth
             np.testing.assert_allclose(times, t[with_truth], atol=1e-9)
             np.testing.assert_array_equal(error, x[with_truth, i] - truth[:, TRUTH_FIELDS.index(state) - 4])
-            np.testing.assert_array_equal(_scalars(store, f"/error/{name}/{state}/upper")[1], 2 * sd[with_truth, i])
-            np.testing.assert_array_equal(_scalars(store, f"/error/{name}/{state}/lower")[1], -2 * sd[with_truth, i])
+            band_t, upper, lower = _band(store, f"/error/{name}/{state}/band")
+            np.testing.assert_allclose(band_t, t[with_truth], atol=1e-9)
+            np.testing.assert_array_equal(upper, 2 * sd[with_truth, i])
+            np.testing.assert_array_equal(lower, -2 * sd[with_truth, i])
     k = NAMES.index("kinematic")
-    np.testing.assert_array_equal(_scalars(store, "/estimate/kinematic/x_c_dot/upper")[1][5], frames[5][3][k][1].x[1])
+    np.testing.assert_array_equal(_band(store, "/estimate/kinematic/x_c_dot/band")[1][5], frames[5][3][k][1].x[1])
 
 
 def test_nis_iterations_and_parameters(store):
@@ -150,16 +172,19 @@ def test_nis_iterations_and_parameters(store):
         np.testing.assert_array_equal(nis, [r.nis for r in reports if r.dof])
         bands = np.array([nis_band(r.dof) for r in reports if r.dof])
         assert len(np.unique(bands[:, 0])) == 4  # the band follows each frame's degrees of freedom
-        np.testing.assert_array_equal(_scalars(store, f"/nis/{name}/chi2_lower")[1], bands[:, 0])
-        np.testing.assert_array_equal(_scalars(store, f"/nis/{name}/chi2_upper")[1], bands[:, 1])
+        band_t, lower, upper = _band(store, f"/nis/{name}/chi2_band")
+        np.testing.assert_allclose(band_t, t[used], atol=1e-9)
+        np.testing.assert_array_equal(lower, bands[:, 0])
+        np.testing.assert_array_equal(upper, bands[:, 1])
     reports = [f[3][NAMES.index("adaptive")][1] for f in frames]
     value = np.array([r.parameters["W_A"][0] for r in reports])
     sigma = np.array([r.parameters["W_A"][1] for r in reports])
     times, logged = _scalars(store, "/parameters/adaptive/W_A")
     np.testing.assert_allclose(times, t, atol=1e-9)
     np.testing.assert_array_equal(logged, value)
-    np.testing.assert_array_equal(_scalars(store, "/parameters/adaptive/W_A/upper")[1], value + 2 * sigma)
-    np.testing.assert_array_equal(_scalars(store, "/parameters/adaptive/W_A/lower")[1], value - 2 * sigma)
+    _, upper, lower = _band(store, "/parameters/adaptive/W_A/band")
+    np.testing.assert_array_equal(upper, value + 2 * sigma)
+    np.testing.assert_array_equal(lower, value - 2 * sigma)
 
 
 def test_image_points(store):
@@ -248,7 +273,7 @@ def test_content_does_not_depend_on_batching(tmp_path):
     assert static == often[0]
     for key, rows in temporal.items():
         twice = key[0] == "/camera/image/observed" or key[0].startswith(("/estimate/kinetic/", "/error/kinetic/")) \
-            or key[0] in ("/nis/kinetic", "/nis/kinetic/chi2_lower", "/nis/kinetic/chi2_upper", "/iterations/kinetic",
+            or key[0] in ("/nis/kinetic", "/nis/kinetic/chi2_band", "/iterations/kinetic",
                           "/camera/image/predicted/kinetic", "/world/kinetic/body")
         assert rows == (sorted(often[1][key] * 2) if twice else often[1][key]), key
 
@@ -266,3 +291,35 @@ def test_observed_points_are_named_by_the_map(tmp_path):
     static, _ = _content(_record(_inputs(), tmp_path / "labels.rrd", flush_frames=5))
     (context,) = static[("/camera/image", "AnnotationContext:context")]  # one instance: the class list
     assert [(c["class_id"], c["class_description"]["info"]["label"]) for c in context] == [(1, "1"), (2, "2")]
+
+
+class _FrameByFrame(RerunRecording):
+    """The sink without `frame_run`: the engine gives it samples + frame, frame by frame."""
+
+    frame_run = None
+
+
+def test_engine_runs_of_frames_give_the_same_recording(rough_log, tmp_path):
+    """A real replay, two sinks at once: the engine's FrameRun (samples concatenated, reports stacked)
+    makes the same recording as its frame-by-frame calls."""
+    from estimator.config import load_settings, settings_path_for
+    from estimator.registry import make_estimator
+    from replay.engine import replay_log
+
+    settings = load_settings(settings_path_for("rough-road"))
+    paths = {kind: tmp_path / f"{kind}.rrd" for kind in ("run", "frame")}
+    streams = {kind: open_stream(f"engine-{kind}", rrd=path) for kind, path in paths.items()}
+    sinks = (RerunRecording(streams["run"], flush_frames=7), _FrameByFrame(streams["frame"], flush_frames=7))
+    estimators = [make_estimator(n, settings) for n in ("kinetic", "kinematic", "direct")]
+    replay_log(rough_log, estimators, settings, progress=False, sinks=sinks)
+    for sink, stream in zip(sinks, streams.values()):
+        sink.finish("# comparison")
+        stream.flush()
+        stream.disconnect()
+    static = {kind: _content(path)[0] for kind, path in paths.items()}
+    temporal = {kind: _content(path)[1] for kind, path in paths.items()}
+    for key in ("run", "frame"):  # the scenario document names the recording's own id: drop it
+        static[key].pop(("/__properties", "RecordingInfo:name"), None)
+    assert temporal["run"] == temporal["frame"]
+    assert static["run"].keys() == static["frame"].keys()
+    assert len(temporal["run"][next(k for k in temporal["run"] if k[0] == "/estimate/kinetic/x_c")]) == 50

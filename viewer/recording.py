@@ -4,8 +4,8 @@ Per-frame values are copied into preallocated numpy buffers (a row per frame and
 `flush_frames` frames the derived series are computed over the batch in numpy and each entity goes to
 Rerun as one column (`rr.send_columns`), never one call per sample. Entity paths (docs/viewer.md):
 
-    /truth/<state>                    truth, 100 Hz           /estimate/<name>/<state>[/upper|/lower]
-    /error/<name>/<state>[/upper|/lower]                      /nis/<name>[/chi2_lower|/chi2_upper]
+    /truth/<state>                    truth, 100 Hz           /estimate/<name>/<state>[/band]
+    /error/<name>/<state>[/band]      (band: 2 scalars a row)  /nis/<name>[/chi2_band]
     /iterations/<name>                /wheel/{front,rear}/accel   /road/{front,rear}
     /camera/image/{observed,predicted/<name>}                 /world/... 3-D scene
     /scenario, /comparison            markdown documents
@@ -22,6 +22,7 @@ from scipy.stats import chi2
 
 from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from logformat import topics as T
+from replay.engine import FrameRun
 from replay.logfile import LogSummary
 from vehicle.halfcar import BODY_STATE
 from viewer.blueprint import build_blueprint
@@ -186,65 +187,60 @@ class RerunRecording:
         if self._frames % self.flush_frames == 0:
             self.flush()
 
-    def frame_run(self, items: list[tuple[tuple, Observation, np.ndarray | None, list[tuple[str, FrameReport]]]]) -> None:
-        """`samples(*samples)` then `frame(frame, truth, reports)` for each (samples, frame, truth,
-        reports) of a run of frames (the engine's batches), each buffer filled with one copy."""
-        if not items:
+    def frame_run(self, run: FrameRun) -> None:
+        """A run of frames the engine processed together, as `samples` then `frame` for each frame
+        would buffer it: its samples arrive concatenated, its estimators' numbers stacked."""
+        frames = run.frames
+        if not frames:
             return
-        for buffer, t_at in ((self._accel, 0), (self._truth, 4), (self._roads, 6)):
-            parts = [(s[t_at], s[t_at + 1]) for s, *_ in items if len(s[t_at + 1])]
-            if parts:
-                t = np.concatenate([a for a, _ in parts])
+        for buffer, t, values in ((self._accel, run.accel_t, run.accel), (self._truth, run.truth_t, run.truth),
+                                  (self._roads, run.road_t, run.road)):
+            if len(t):
                 block = buffer.reserve(len(t))
                 block[:, 0] = t
-                block[:, 1:] = np.concatenate([v for _, v in parts])
-        frames = [f for _, f, _, _ in items]
+                block[:, 1:] = values
         times = np.array([f.t for f in frames], dtype=float)
-        xys = [np.asarray(f.xy, dtype=float).reshape(-1, 2) for f in frames]
         counts = self._frame_rows.reserve(len(frames))
-        counts[:, 0], counts[:, 1] = times, [len(xy) for xy in xys]
-        if any(len(xy) for xy in xys):
-            observed = np.concatenate(xys)
-            block = self._observed.reserve(len(observed))
-            block[:, :2] = observed
+        counts[:, 0] = times
+        xys = [np.asarray(f.xy, dtype=float).reshape(-1, 2) for f in frames]
+        counts[:, 1] = [len(xy) for xy in xys]
+        points = int(counts[:, 1].sum())
+        if points:
+            block = self._observed.reserve(points)
+            block[:, :2] = np.concatenate(xys)
             block[:, 2] = np.concatenate([f.ids for f in frames])
-        prefix = np.full((len(items), _PREFIX), np.nan)
+        prefix = np.full((len(frames), _PREFIX), np.nan)
         prefix[:, _T], prefix[:, _HAS_TRUTH] = times, 0.0
-        with_truth = [k for k, (_, _, truth, _) in enumerate(items) if truth is not None]
+        with_truth = [k for k, truth in enumerate(run.truths) if truth is not None]
         if with_truth:
-            prefix[with_truth, _TRUTH] = np.array([items[k][2][TRUTH_BODY] for k in with_truth])
+            prefix[with_truth, _TRUTH] = np.array([run.truths[k][TRUTH_BODY] for k in with_truth])
             prefix[with_truth, _HAS_TRUTH] = 1.0
-        by_name: dict[str, list[tuple[int, FrameReport]]] = {}
-        for k, (_, _, _, reports) in enumerate(items):
-            for name, r in reports:
-                by_name.setdefault(name, []).append((k, r))
-        for name, entries in by_name.items():
-            est = self._estimators.get(name)
+        for er in run.estimators:
+            est = self._estimators.get(er.name)
             if est is None:  # a report from an estimator begin() was not told about
-                est = self._estimators[name] = _EstimatorBuffer(name, name in self.camera_names)
-            ks, reports = [k for k, _ in entries], [r for _, r in entries]
-            block = est.rows.reserve(len(reports))
-            block[:, :_PREFIX] = prefix[ks]
-            block[:, _X] = np.array([np.asarray(r.x)[:5] for r in reports])
-            block[:, _VAR] = np.array([r.P.diagonal()[:5] for r in reports])
-            block[:, _ITER] = [r.iterations for r in reports]
-            block[:, _NIS] = [r.nis for r in reports]
-            block[:, _DOF] = [r.dof for r in reports]
+                est = self._estimators[er.name] = _EstimatorBuffer(er.name, er.name in self.camera_names)
+            block = est.rows.reserve(len(frames))
+            block[:, :_PREFIX] = prefix
+            block[:, _X] = er.x
+            block[:, _VAR] = np.diagonal(er.P, axis1=1, axis2=2)
+            block[:, _ITER] = er.iterations
+            block[:, _NIS] = er.nis
+            block[:, _DOF] = er.dof
             if est.camera:
-                predicted = [np.asarray(r.predicted_xy, dtype=float).reshape(-1, 2) for r in reports]
-                block[:, _NPRED] = [len(p) for p in predicted]
-                points = sum(len(p) for p in predicted)
-                if points:
-                    est.predicted.reserve(points)[:] = np.concatenate(predicted)
+                predicted = [np.asarray(r.predicted_xy, dtype=float).reshape(-1, 2) for r in er.reports]
+                lengths = [len(p) for p in predicted]
+                block[:, _NPRED] = lengths
+                if sum(lengths):
+                    est.predicted.reserve(sum(lengths))[:] = np.concatenate(predicted)
             else:
                 block[:, _NPRED] = 0.0
-            for k, r in entries:
+            for t, r in zip(times, er.reports):
                 for param, (value, sigma) in r.parameters.items():  # self-calibrating estimators
                     buffer = est.parameters.get(param)
                     if buffer is None:
                         buffer = est.parameters[param] = _Buffer(3, 64)
-                    buffer.row()[:] = (times[k], value, sigma)
-        before, self._frames = self._frames, self._frames + len(items)
+                    buffer.row()[:] = (t, value, sigma)
+        before, self._frames = self._frames, self._frames + len(frames)
         if self._frames // self.flush_frames > before // self.flush_frames:
             self.flush()
 
@@ -317,13 +313,11 @@ class RerunRecording:
             for i, state in enumerate(BODY_STATE):
                 base = f"/estimate/{name}/{state}"
                 self._send_scalars(base, times, x[:, i])
-                self._send_scalars(f"{base}/upper", times, upper[:, i])
-                self._send_scalars(f"{base}/lower", times, lower[:, i])
+                self._send_scalars(f"{base}/band", times, np.column_stack((upper[:, i], lower[:, i])))
                 if any_truth:
                     base = f"/error/{name}/{state}"
                     self._send_scalars(base, error_times, error[:, i])
-                    self._send_scalars(f"{base}/upper", error_times, error_sd[:, i])
-                    self._send_scalars(f"{base}/lower", error_times, -error_sd[:, i])
+                    self._send_scalars(f"{base}/band", error_times, np.column_stack((error_sd[:, i], -error_sd[:, i])))
             if est.camera:
                 self._send_scalars(f"/iterations/{name}", times, rows[:, _ITER])
                 dof = rows[:, _DOF]
@@ -333,8 +327,7 @@ class RerunRecording:
                     dofs, which = np.unique(dof[used].astype(np.int64), return_inverse=True)
                     bands = np.array([nis_band(int(d)) for d in dofs]).reshape(-1, 2)[which]
                     self._send_scalars(f"/nis/{name}", nis_times, rows[used, _NIS])
-                    self._send_scalars(f"/nis/{name}/chi2_lower", nis_times, bands[:, 0])
-                    self._send_scalars(f"/nis/{name}/chi2_upper", nis_times, bands[:, 1])
+                    self._send_scalars(f"/nis/{name}/chi2_band", nis_times, bands)
                 self._send_points(f"/camera/image/predicted/{name}", times, self._pixels(est.predicted.take()),
                                   rows[:, _NPRED].astype(np.int64), None)
             if name == "kinetic":
@@ -346,12 +339,16 @@ class RerunRecording:
                 times = _time_column(block[:, 0])
                 value, two_sigma = block[:, 1], 2 * block[:, 2]
                 self._send_scalars(base, times, value)
-                self._send_scalars(f"{base}/upper", times, value + two_sigma)
-                self._send_scalars(f"{base}/lower", times, value - two_sigma)
+                self._send_scalars(f"{base}/band", times, np.column_stack((value + two_sigma, value - two_sigma)))
 
     def _send_scalars(self, path: str, times: rr.TimeColumn, values: np.ndarray) -> None:
-        """One scalar a row (the column is a fresh contiguous copy: Rerun may keep the memory)."""
-        column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(np.array(values, dtype=float)))
+        """One scalar a row, or with (n, k) values k scalars a row, i.e. k lines of one entity (the
+        bands: one row for both sides costs the SDK half the rows). The column is a fresh contiguous
+        copy: Rerun may keep the memory."""
+        values = np.array(values, dtype=float)
+        column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(values.reshape(-1)))
+        if values.ndim == 2:
+            column = column.partition(np.full(len(values), values.shape[1]))
         rr.send_columns(path, indexes=[times], columns=[column], recording=self.rec)
 
     def _send_points(self, path: str, times: rr.TimeColumn, positions: np.ndarray, lengths: np.ndarray,
@@ -389,14 +386,13 @@ class RerunRecording:
             for state in BODY_STATE:
                 log(f"/estimate/{name}/{state}", rr.SeriesLines(colors=[c], names=[name], widths=[1.5]))
                 log(f"/error/{name}/{state}", rr.SeriesLines(colors=[c], names=[f"{name} error"], widths=[1.5]))
-                for side in ("upper", "lower"):  # same name as the estimate: one legend entry per estimator
-                    log(f"/estimate/{name}/{state}/{side}", rr.SeriesLines(colors=[faded(c)], names=[name], widths=[0.7]))
-                    log(f"/error/{name}/{state}/{side}", rr.SeriesLines(colors=[faded(c)], names=[f"{name} error"], widths=[0.7]))
+                # the band's two lines (+2σ, −2σ) carry the estimate's name: one legend entry per estimator
+                log(f"/estimate/{name}/{state}/band", rr.SeriesLines(colors=[faded(c)] * 2, names=[name] * 2, widths=[0.7] * 2))
+                log(f"/error/{name}/{state}/band", rr.SeriesLines(colors=[faded(c)] * 2, names=[f"{name} error"] * 2, widths=[0.7] * 2))
             if name in self.camera_names:
                 log(f"/nis/{name}", rr.SeriesPoints(colors=[c], names=[f"{name} NIS"], marker_sizes=[2.0]))
                 log(f"/iterations/{name}", rr.SeriesPoints(colors=[c], names=[name], marker_sizes=[2.0]))
-                for side in ("chi2_lower", "chi2_upper"):
-                    log(f"/nis/{name}/{side}", rr.SeriesLines(colors=[(160, 160, 160)], names=["95 % χ² band"], widths=[1.0]))
+                log(f"/nis/{name}/chi2_band", rr.SeriesLines(colors=[(160, 160, 160)] * 2, names=["95 % χ² band"] * 2, widths=[1.0] * 2))
                 log(f"/camera/image/predicted/{name}", rr.Points2D.from_fields(colors=[c], radii=[6.0]))
         for side, c in (("front", (220, 80, 80)), ("rear", (80, 160, 220))):
             log(f"/wheel/{side}/accel", rr.SeriesLines(colors=[c], names=[f"{side} wheel accelerometer"], widths=[0.8]))
