@@ -53,7 +53,9 @@ replay with a sink that does nothing but asks for the same samples (the null sin
 work for a sink, so b − null, its own column, is RerunRecording, the Rerun SDK and the comparison
 document) and the results table alone.
 The Rerun SDK encodes and writes on its own threads, so part of its work can overlap the replay
-(an informational column gives the process CPU time of (b), all threads).
+(informational columns give the process CPU time of (a) and (b), all threads, and the share of
+CPU time, which another job on the machine disturbs less than the wall-clock share).
+`--rerun-only` measures the Rerun logging cost alone (its two logs, a few minutes).
 
 Goals (reported as PASS/FAIL; the script always exits 0: benchmarks report, they do not gate):
 
@@ -298,6 +300,7 @@ class RerunRow:
     plain_s: float  # (a) replay, no sink
     rerun_s: float  # (b) replay with the RerunRecording sink, .rrd written and closed
     rerun_cpu_s: float  # (info) process CPU time of that (b) repetition, all threads (Rerun's own included)
+    plain_cpu_s: float  # (info) process CPU time of the best (a) repetition
     null_sink_s: float  # (info) replay with a sink that does nothing: the engine's own work for a sink
     share: float  # (b - a) / b
     table_s: float  # (info) results_frame + comparison_table + comparison_markdown, inside (b)
@@ -374,15 +377,17 @@ def measure_rerun(log: LogInfo, settings: EstimatorSettings, settings_text: str,
     if NullSink.truth_decimation != RerunRecording.truth_decimation:
         raise RuntimeError("NullSink.truth_decimation no longer matches RerunRecording's")
     rrd = tmp / f"{log.label}.rrd"
-    plain = with_sink = cpu = null = float("inf")
+    plain = with_sink = cpu = plain_cpu = null = float("inf")
     outcome = None
     for _ in range(REPEATS):
         start = time.perf_counter()
         null_sink_pass(log.path, settings)
         null = min(null, time.perf_counter() - start)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         rerun_pass(log.path, settings, settings_text, None)
-        plain = min(plain, time.perf_counter() - start)
+        wall = time.perf_counter() - start
+        if wall < plain:
+            plain, plain_cpu = wall, time.process_time() - start_cpu
         rrd.unlink(missing_ok=True)
         start, start_cpu = time.perf_counter(), time.process_time()
         outcome = rerun_pass(log.path, settings, settings_text, rrd)
@@ -396,7 +401,7 @@ def measure_rerun(log: LogInfo, settings: EstimatorSettings, settings_text: str,
     rrd.unlink()
     kinetic = [r for r in outcome.rows if r["estimator"] == "kinetic"]
     return RerunRow(log=log.label, messages=log.messages, frames=len(kinetic),
-                    updates=sum(1 for r in kinetic if r["landmarks"] > 0), plain_s=plain, rerun_s=with_sink, rerun_cpu_s=cpu, null_sink_s=null,
+                    updates=sum(1 for r in kinetic if r["landmarks"] > 0), plain_s=plain, rerun_s=with_sink, rerun_cpu_s=cpu, plain_cpu_s=plain_cpu, null_sink_s=null,
                     share=(with_sink - plain) / with_sink, table_s=table_s, rrd_mb=rrd_mb)
 
 
@@ -565,10 +570,11 @@ def update_table(rows: list[UpdateRow]) -> str:
 
 def rerun_table(rows: list[RerunRow]) -> str:
     headers = ["log", "frames", "cam updates", "(a) no sink s", "(b) Rerun .rrd s", "b - a s", "share",
-               "(info) b CPU s", "(info) null sink s", "(info) b - null s", "(info) table s", ".rrd MB"]
+               "(info) a CPU s", "(info) b CPU s", "(info) CPU share", "(info) null sink s", "(info) b - null s", "(info) table s", ".rrd MB"]
     return format_table(headers, [
         [r.log, f"{r.frames:,}", f"{r.updates:,}", f"{r.plain_s:.2f}", f"{r.rerun_s:.2f}",
-         f"{r.rerun_s - r.plain_s:.2f}", f"{100 * r.share:.1f} %", f"{r.rerun_cpu_s:.2f}", f"{r.null_sink_s:.2f}",
+         f"{r.rerun_s - r.plain_s:.2f}", f"{100 * r.share:.1f} %", f"{r.plain_cpu_s:.2f}", f"{r.rerun_cpu_s:.2f}",
+         f"{100 * (r.rerun_cpu_s - r.plain_cpu_s) / r.rerun_cpu_s:.1f} %", f"{r.null_sink_s:.2f}",
          f"{r.rerun_s - r.null_sink_s:.2f}", f"{r.table_s:.2f}", f"{r.rrd_mb:.1f}"]
         for r in rows
     ])
@@ -644,6 +650,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, help=f"log duration (default {DEFAULT_SECONDS:g} s)")
     parser.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
     parser.add_argument("--profile", action="store_true", help="cProfile each failing path once")
+    parser.add_argument("--rerun-only", action="store_true",
+                        help="only the Rerun logging cost (its two logs; a few minutes instead of ~15)")
     args = parser.parse_args(argv)
     os.chdir(ROOT)
 
@@ -654,14 +662,18 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="ridelog-bench-") as tmp:
         logs: dict[str, LogInfo] = {}
         for label, overrides in LOGS.items():
+            if args.rerun_only and label not in RERUN_LOGS:
+                continue
             print(f"... recording {label} ({seconds:g} s)", file=sys.stderr, flush=True)
             logs[label] = record_log(label, overrides, seconds, Path(tmp))
         replay_rows: list[ReplayRow] = []
-        for log in logs.values():
-            print(f"... replaying {log.label}", file=sys.stderr, flush=True)
-            replay_rows += measure_log(log, configs)
-        print("... IEKF update vs filterpy", file=sys.stderr, flush=True)
-        update_rows, profile_inputs = measure_updates(main_settings, calls)
+        update_rows, profile_inputs = [], None
+        if not args.rerun_only:
+            for log in logs.values():
+                print(f"... replaying {log.label}", file=sys.stderr, flush=True)
+                replay_rows += measure_log(log, configs)
+            print("... IEKF update vs filterpy", file=sys.stderr, flush=True)
+            update_rows, profile_inputs = measure_updates(main_settings, calls)
         rerun_path, rr_settings, rr_text = rerun_settings()
         rerun_logs = {label: logs[label] for label in RERUN_LOGS if label in logs}
         for label, overrides in RERUN_LOGS.items():
@@ -672,18 +684,19 @@ def main(argv: list[str] | None = None) -> int:
         for log in rerun_logs.values():
             print(f"... Rerun logging cost: {log.label}", file=sys.stderr, flush=True)
             rerun_rows.append(measure_rerun(log, rr_settings, rr_text, Path(tmp)))
-        goals = evaluate(replay_rows, update_rows)
+        goals = evaluate(replay_rows, update_rows) if not args.rerun_only else {}
         goals.update(rerun_goals(rerun_rows))
 
         all_logs = {**logs, **rerun_logs}
         lines = [f"Replay benchmark, scenario {SCENARIO}; best of {REPEATS} per timing; {settings_note}",
-                 logs_table(list(all_logs.values())), "",
-                 "Replay throughput (messages in the log / wall s; x floor = ratio to the floor on the same log)",
-                 replay_table(replay_rows), "",
-                 f"One IEKF frame update (all iterations, after propagation) vs one filterpy EKF predict+update "
-                 f"({calls} calls per repetition; {configs[0][2]} [kinetic] tuning)",
-                 update_table(update_rows), "",
-                 f"Rerun logging cost: {', '.join(ESTIMATOR_NAMES)} with {rerun_path.name}; (a) no sink (replay + results table), "
+                 logs_table(list(all_logs.values())), ""]
+        if not args.rerun_only:
+            lines += ["Replay throughput (messages in the log / wall s; x floor = ratio to the floor on the same log)",
+                      replay_table(replay_rows), "",
+                      f"One IEKF frame update (all iterations, after propagation) vs one filterpy EKF predict+update "
+                      f"({calls} calls per repetition; {configs[0][2]} [kinetic] tuning)",
+                      update_table(update_rows), ""]
+        lines += [f"Rerun logging cost: {', '.join(ESTIMATOR_NAMES)} with {rerun_path.name}; (a) no sink (replay + results table), "
                  f"(b) RerunRecording to an .rrd as `ridelog replay --rrd` (finish, flush, disconnect timed); "
                  f"share = (b - a) / b; a, b and a null sink interleaved, best of {REPEATS}",
                  rerun_table(rerun_rows), ""]
