@@ -27,19 +27,27 @@ state and into an overconfident Σ_p: on the tuning seeds it was worse than the 
 filter (docs/estimators.md). The filter-error objective uses the
 exact dynamics at each p, with no linearisation in p at all.
 
+The parameters over time (`calibration_history`): the same calibration repeated on an expanding
+window, the frames up to each checkpoint (every `checkpoint_every` frames with landmarks, the spacing
+growing by `checkpoint_growth` later on, and the last frame with landmarks), each warm-started from
+the previous checkpoint's p̂ (the first from the grid), with its own Gauss-Newton Σ_p. A frame reports
+the latest checkpoint at or before it, what the data up to then say (before the first: the prior);
+the last checkpoint is the whole-log calibration, which the states use.
+
 The online pass (what `update` reports while the log is read) is the kinetic IEKF at the nominal
 parameters; the engine replaces those rows with `finish()`'s (an `offline` estimator).
 """
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 
 from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
 from estimator.config import FilterConfig
@@ -69,6 +77,37 @@ class CalibrationSettings:
     grid_frames: int = 100  # the grid and those optimisations use the first frames with landmarks, so many
     calibration_frames: int = 400  # the final optimisation uses the first frames with landmarks, so many
     consider: bool = True  # the final pass a consider filter over Σ_p (else the plain filter at p̂)
+    checkpoint_every: int = 10  # the parameters over time: a calibration every so many frames with landmarks,
+    checkpoint_growth: float = 1.25  # or, later, when the window has grown by this factor (whichever is later)
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """The calibration on the frames up to one checkpoint (the expanding window of `calibration_history`)."""
+
+    end: int  # the window is the frames [0, end); frame end − 1 (a frame with landmarks) and later report it
+    measured: int  # frames with landmarks in the window
+    log_scale: np.ndarray  # p̂
+    log_scale_cov: np.ndarray  # Σ_p = (JᵀJ)⁻¹ at p̂ (Gauss-Newton)
+    evaluations: int  # filter runs it took
+
+
+def checkpoint_schedule(measured: int, every: int, growth: float, limit: int) -> list[int]:
+    """How many frames with landmarks each checkpoint's window holds: every `every`, the spacing growing
+    to (growth − 1) × the window once that is larger (n_{j+1} = max(n_j + every, ⌈growth · n_j⌉)),
+    and the last frame with landmarks, all up to `limit` (`calibration_frames`; after it the estimate stays).
+
+    With growing spacing the windows' sizes sum to about growth / (growth − 1) times the last one, so
+    the history costs a bounded multiple of one calibration on a long log."""
+    last = min(measured, limit)
+    out: list[int] = []
+    n = every
+    while n < last:
+        out.append(n)
+        n = max(n + every, math.ceil(growth * n))
+    if last > 0:
+        out.append(last)
+    return out
 
 
 @dataclass(frozen=True)
@@ -118,6 +157,8 @@ class KineticAdaptive(KineticIEKF):
         self._frames: list[_Frame] = []
         self.log_scale = np.zeros(len(self.parameters))
         self.log_scale_cov = np.eye(len(self.parameters)) * self.calibration.prior_sigma**2
+        self.history: list[Checkpoint] = []
+        self._evaluations = 0  # filter runs of the calibration under way
 
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
         times = np.asarray(times, dtype=float)
@@ -262,44 +303,104 @@ class KineticAdaptive(KineticIEKF):
             out.append(report)
         return _Run(residuals=np.concatenate(residuals) if residuals else np.empty(0), reports=out)
 
-    def calibrate(self) -> None:
-        """p̂ and Σ_p: MAP of the filter's innovations (the filter-error method) with the prior N(0, σ_p²).
+    # -- the calibration: MAP of the filter's innovations ------------------------------------------
+    def _residuals(self, p: np.ndarray, frames: int) -> np.ndarray:
+        """L_k⁻¹ ν_k(p) of the frames [0, frames), stacked, and the prior's p / σ_p (the MAP cost's residuals)."""
+        cal = self.calibration
+        self._evaluations += 1
+        try:
+            r = self._run(p, cal.tolerance, frames=frames).residuals
+        except np.linalg.LinAlgError:  # a model so wrong that S is not positive definite
+            r = np.full(self._measurement_count(frames), 1e3)
+        return np.concatenate((r, p / cal.prior_sigma))
 
-        The grid and its optimisations run on the first `grid_frames` frames with landmarks, the last
-        optimisation (from their best solution) on the first `calibration_frames`: a long log costs a
-        bounded number of frames per filter run, and the paper's logs (50-60 frames) are used whole."""
+    def _optimise(self, start: np.ndarray, frames: int) -> OptimizeResult:
+        """Trust-region Gauss-Newton (scipy's `least_squares`, Jacobian by differences) from `start` on
+        the frames [0, frames)."""
+        cal = self.calibration
+        lower, upper = self._bounds()
+        return least_squares(self._residuals, np.clip(start, lower, upper), args=(frames,), bounds=(lower, upper),
+                             method="trf", diff_step=cal.diff_step, x_scale=cal.prior_sigma,
+                             max_nfev=cal.max_evaluations, xtol=cal.step_tolerance, ftol=cal.cost_tolerance)
+
+    def _from_grid(self, measured: int) -> list[OptimizeResult]:
+        """The calibration on the first `measured` frames with landmarks from the start grid: the best
+        solutions, best first.
+
+        The cost has local minima (a wrong W_A traded against M_B, I_yy): the grid p_i ∈ {−σ_p, 0, σ_p}
+        on the first min(measured, `grid_frames`) frames with landmarks, `starts` optimisations from its
+        best points there, and, if the window is longer, one more optimisation on it from the best."""
         cal = self.calibration
         k = len(self.parameters)
         lower, upper = self._bounds()
-
-        def residuals(p: np.ndarray, frames: int) -> np.ndarray:
-            try:
-                r = self._run(p, cal.tolerance, frames=frames).residuals
-            except np.linalg.LinAlgError:  # a model so wrong that S is not positive definite
-                r = np.full(self._measurement_count(frames), 1e3)
-            return np.concatenate((r, p / cal.prior_sigma))
-
-        def optimise(start: np.ndarray, frames: int):
-            return least_squares(residuals, start, args=(frames,), bounds=(lower, upper), method="trf",
-                                 diff_step=cal.diff_step, x_scale=cal.prior_sigma, max_nfev=cal.max_evaluations,
-                                 xtol=cal.step_tolerance, ftol=cal.cost_tolerance)
-
-        # the cost has local minima (a wrong W_A traded against M_B, I_yy): start from the best points of a
-        # coarse grid, p_i ∈ {−σ_p, 0, σ_p}, and keep the best solution
-        coarse, window = self._window(cal.grid_frames), self._window(cal.calibration_frames)
+        coarse, window = self._window(min(measured, cal.grid_frames)), self._window(measured)
         grid = np.clip(np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=k))) * cal.prior_sigma, lower, upper)
-        costs = [float(np.sum(residuals(g, coarse) ** 2)) for g in grid]
-        solution = None
-        for start in grid[np.argsort(costs)[: cal.starts]]:
-            candidate = optimise(start, coarse)
-            if solution is None or candidate.cost < solution.cost:
-                solution = candidate
+        costs = [float(np.sum(self._residuals(g, coarse) ** 2)) for g in grid]
+        solutions = sorted((self._optimise(start, coarse) for start in grid[np.argsort(costs)[: cal.starts]]),
+                           key=lambda r: r.cost)
         if window > coarse:
-            solution = optimise(solution.x, window)
-        J = solution.jac
-        self.log_scale = solution.x
-        self.log_scale_cov = np.linalg.pinv(J.T @ J)
-        self.calibration_result = solution
+            solutions = [self._optimise(solutions[0].x, window)]
+        return solutions
+
+    def _checkpoint(self, solutions: list[OptimizeResult], measured: int, evaluations: int) -> Checkpoint:
+        best = solutions[0]
+        return Checkpoint(end=self._window(measured), measured=measured, log_scale=best.x,
+                          log_scale_cov=np.linalg.pinv(best.jac.T @ best.jac), evaluations=evaluations)
+
+    def calibrate(self, measured: int | None = None) -> Checkpoint:
+        """p̂ and Σ_p on the first `measured` frames with landmarks (default: all, up to `calibration_frames`)
+        from the grid, directly: MAP of the filter's innovations (the filter-error method) with the
+        prior N(0, σ_p²); Σ_p = (JᵀJ)⁻¹ at p̂. Sets `log_scale`, `log_scale_cov` and returns them.
+
+        A long log costs a bounded number of frames per filter run (`grid_frames`, `calibration_frames`);
+        the paper's logs (50-60 frames) are used whole. `finish` uses `calibration_history` instead,
+        whose last checkpoint is this calibration reached through the earlier ones."""
+        cal = self.calibration
+        measured = min(self._measured_frames() if measured is None else measured, cal.calibration_frames)
+        self._evaluations = 0
+        solutions = self._from_grid(measured)
+        checkpoint = self._checkpoint(solutions, measured, self._evaluations)
+        self.log_scale, self.log_scale_cov = checkpoint.log_scale, checkpoint.log_scale_cov
+        self.calibration_result = solutions[0]
+        return checkpoint
+
+    def calibration_history(self) -> list[Checkpoint]:
+        """The calibration repeated on an expanding window: the first n frames with landmarks for each n
+        of `checkpoint_schedule` (the last: all of them, up to `calibration_frames`).
+
+        The first checkpoint is calibrated from the grid (`_from_grid`), each later one warm-started
+        from the previous solutions: while the window holds at most `grid_frames` frames with
+        landmarks, the `starts` solutions of the grid are each followed (the basins they are in may
+        swap as data come in; solutions that met are merged), after it the best alone. Each
+        checkpoint's Σ_p is the Gauss-Newton (JᵀJ)⁻¹ at its p̂. Sets `log_scale`, `log_scale_cov`
+        to the last checkpoint's (the whole-log calibration) and keeps the list in `history`."""
+        cal = self.calibration
+        schedule = checkpoint_schedule(self._measured_frames(), cal.checkpoint_every, cal.checkpoint_growth,
+                                       cal.calibration_frames)
+        history: list[Checkpoint] = []
+        solutions: list[OptimizeResult] = []
+        for measured in schedule:
+            self._evaluations = 0
+            if not solutions:
+                solutions = self._from_grid(measured)
+            else:
+                end = self._window(measured)
+                follow = solutions[: cal.starts if measured <= cal.grid_frames else 1]
+                solutions = sorted((self._optimise(s.x, end) for s in follow), key=lambda r: r.cost)
+            checkpoint = self._checkpoint(solutions, measured, self._evaluations)
+            sd = np.sqrt(np.diag(checkpoint.log_scale_cov))
+            solutions = solutions[:1] + [r for r in solutions[1:]  # merge solutions that met (within σ/10)
+                                         if not (np.abs(r.x - solutions[0].x) <= 0.1 * sd).all()]
+            history.append(checkpoint)
+        self.history = history
+        if history:
+            self.log_scale, self.log_scale_cov = history[-1].log_scale, history[-1].log_scale_cov
+            self.calibration_result = solutions[0]
+        return history
+
+    def _measured_frames(self) -> int:
+        """Frames with landmarks in the buffered log."""
+        return sum(1 for fr in self._frames if len(fr.z))
 
     def _window(self, measured: int | None) -> int:
         """Frames up to and including the `measured`-th frame with landmarks (None: the last one)."""
@@ -316,22 +417,30 @@ class KineticAdaptive(KineticIEKF):
     def _measurement_count(self, frames: int | None = None) -> int:
         return int(sum(len(fr.z) for fr in self._frames[: frames or self._window(None)]))
 
+    def parameter_estimates(self, checkpoint: Checkpoint | None) -> dict[str, tuple[float, float]]:
+        """{name: (λ̂, σ_λ = λ̂ σ_p)} at a checkpoint (None: the prior, the nominal value and λ σ_p)."""
+        if checkpoint is None:
+            p, sd = np.zeros(len(self.parameters)), np.full(len(self.parameters), self.calibration.prior_sigma)
+        else:
+            p, sd = checkpoint.log_scale, np.sqrt(np.diag(checkpoint.log_scale_cov))
+        params = self.vehicle(p)
+        return {name: (float(getattr(params, name)), float(getattr(params, name) * sd[i]))
+                for i, name in enumerate(self.parameters)}
+
     def finish(self) -> list[FrameReport]:
-        """Calibrate, then the kinetic IEKF at λ(p̂) as a consider filter over Σ_p."""
+        """The parameters over time (`calibration_history`), then the kinetic IEKF at λ(p̂) of the whole
+        log as a consider filter over its Σ_p; each frame reports the latest checkpoint at or before it."""
         if not self._frames:
             return []
-        if self._measurement_count():
-            self.calibrate()
+        history = self.calibration_history() if self._measurement_count() else []
         final = self._run(self.log_scale, self.config.tolerance, reports=True,
                           consider=self.log_scale_cov if self.calibration.consider else None).reports
-        params = self.vehicle()
-        sd = np.sqrt(np.diag(self.log_scale_cov))
-        parameters = {name: (float(getattr(params, name)), float(getattr(params, name) * sd[i]))  # σ_λ = λ σ_p
-                      for i, name in enumerate(self.parameters)}
-        for report in final:
-            report.parameters = parameters
+        estimates = [self.parameter_estimates(None), *(self.parameter_estimates(c) for c in history)]
+        first_frames = [c.end - 1 for c in history]
+        for i, report in enumerate(final):
+            report.parameters = estimates[bisect.bisect_right(first_frames, i)]
         self.x, self.P = final[-1].x, final[-1].P
         return final
 
 
-__all__ = ["CalibrationSettings", "KineticAdaptive"]
+__all__ = ["CalibrationSettings", "Checkpoint", "KineticAdaptive", "checkpoint_schedule"]

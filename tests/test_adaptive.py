@@ -10,12 +10,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from estimator.adaptive import KineticAdaptive
+from estimator.adaptive import KineticAdaptive, checkpoint_schedule
 from estimator.config import load_settings
 from estimator.registry import make_estimator
 from replay.engine import replay_log
 from replay.results import results_frame
 from studies.consistency import steady_window
+from tests.logtools import rewrite
 from vehicle import HalfCarModel, VehicleParameters
 from vehicle.derivatives import PARAMETERS, matrix_derivatives
 
@@ -34,9 +35,10 @@ def test_complex_step_derivatives_match_finite_differences():
         np.testing.assert_allclose(dB[i], (up[1] - down[1]) / (2 * h), rtol=1e-6, atol=1e-9)
 
 
-def _mismatch_replay(log: Path, settings_file: str) -> pd.DataFrame:
+def _mismatch_replay(log: Path, settings_file: str) -> tuple[pd.DataFrame, dict[str, KineticAdaptive]]:
     """One pass: the correct kinetic filter, and the plain and adaptive filters with W_A, M_B, I_yy at −50 %
-    (the truth nominal), and the adaptive filter at the nominal values."""
+    (the truth nominal), and the adaptive filter at the nominal values; the results and the adaptive
+    estimators by name."""
     settings = load_settings(ROOT / "data/estimators" / settings_file)
     estimators = [make_estimator("kinetic", settings), make_estimator("kinetic-adaptive", settings)]
     estimators[1].name = "adaptive nominal"
@@ -47,7 +49,8 @@ def _mismatch_replay(log: Path, settings_file: str) -> pd.DataFrame:
             e = make_estimator(name, wrong)
             e.name = f"{name} {param}"
             estimators.append(e)
-    return results_frame(replay_log(log, estimators, settings, progress=False).rows)
+    rows = results_frame(replay_log(log, estimators, settings, progress=False).rows)
+    return rows, {e.name: e for e in estimators if isinstance(e, KineticAdaptive)}
 
 
 def _steady_rmse(df: pd.DataFrame) -> pd.DataFrame:
@@ -58,13 +61,23 @@ def _steady_rmse(df: pd.DataFrame) -> pd.DataFrame:
 
 
 @pytest.fixture(scope="module")
-def rough_mismatch(rough_log) -> pd.DataFrame:
+def rough_mismatch_run(rough_log) -> tuple[pd.DataFrame, dict[str, KineticAdaptive]]:
     return _mismatch_replay(rough_log, "rough-road.toml")
 
 
 @pytest.fixture(scope="module")
-def bump_mismatch(bump_log) -> pd.DataFrame:
+def bump_mismatch_run(bump_log) -> tuple[pd.DataFrame, dict[str, KineticAdaptive]]:
     return _mismatch_replay(bump_log, "bump.toml")
+
+
+@pytest.fixture(scope="module")
+def rough_mismatch(rough_mismatch_run) -> pd.DataFrame:
+    return rough_mismatch_run[0]
+
+
+@pytest.fixture(scope="module")
+def bump_mismatch(bump_mismatch_run) -> pd.DataFrame:
+    return bump_mismatch_run[0]
 
 
 @pytest.mark.parametrize("case", ["rough", "bump"])
@@ -137,3 +150,103 @@ def test_recovers_parameters_mismatched_the_other_way(rough_log):
     for param in ("W_A", "M_B", "I_yy"):
         row = last.loc[param]
         assert abs(row[f"param_{param}"] - getattr(TRUTH, param)) <= 2 * row[f"sd_param_{param}"], (param, row[f"param_{param}"])
+
+
+# -- the parameters over time (the calibration on an expanding window) -----------------------------
+
+def _history(df: pd.DataFrame, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(values, σ) per frame of one estimator's parameters, W_A, M_B, I_yy in columns."""
+    rows = df[df["estimator"] == name]
+    return (rows[[f"param_{p}" for p in PARAMS]].to_numpy(), rows[[f"sd_param_{p}" for p in PARAMS]].to_numpy())
+
+
+PARAMS = ("W_A", "M_B", "I_yy")
+
+
+def test_checkpoint_schedule():
+    """Every 10 frames with landmarks, the spacing growing by 25 % later; the last frame always; capped."""
+    assert checkpoint_schedule(50, 10, 1.25, 400) == [10, 20, 30, 40, 50]
+    assert checkpoint_schedule(58, 10, 1.25, 400) == [10, 20, 30, 40, 50, 58]
+    assert checkpoint_schedule(7, 10, 1.25, 400) == [7]
+    assert checkpoint_schedule(0, 10, 1.25, 400) == []
+    long = checkpoint_schedule(10_000, 10, 1.25, 400)
+    assert long[:6] == [10, 20, 30, 40, 50, 63] and long[-1] == 400 and len(long) == 15
+    assert sum(long) < 6 * 400  # the history costs a bounded multiple of one calibration on the window
+
+
+@pytest.mark.parametrize("case", ["rough", "bump"])
+def test_parameter_history_starts_at_the_prior_and_sharpens(case, request):
+    """Each frame reports the latest checkpoint at or before it: the prior (the filter's nominal value,
+    σ = λ σ_p) before the first, a step at every checkpoint. σ is below the prior's at every
+    checkpoint and the last is the smallest, a tenth of the prior's or less; it does
+    not shrink monotonically (on the rough road σ(W_A) grows from 20 to 30 frames: the Gauss-Newton
+    σ is local, at a p̂ that moves)."""
+    df, adaptive = request.getfixturevalue(f"{case}_mismatch_run")
+    sigma_p = KineticAdaptive.calibration.prior_sigma
+    for name, e in adaptive.items():
+        values, sds = _history(df, name)
+        nominal = np.array([getattr(e.nominal, p) for p in PARAMS])
+        first = e.history[0].end - 1
+        assert first == KineticAdaptive.calibration.checkpoint_every - 1  # every frame of these logs has landmarks
+        np.testing.assert_array_equal(values[:first], np.tile(nominal, (first, 1)))
+        np.testing.assert_array_equal(sds[:first], np.tile(nominal * sigma_p, (first, 1)))
+        ends = [c.end - 1 for c in e.history]
+        assert ends[-1] == len(values) - 1
+        for c, start, stop in zip(e.history, ends, [*ends[1:], len(values)]):
+            expected = np.array([e.parameter_estimates(c)[p] for p in PARAMS])  # (value, σ) per parameter
+            np.testing.assert_array_equal(values[start:stop], np.tile(expected[:, 0], (stop - start, 1)))
+            np.testing.assert_array_equal(sds[start:stop], np.tile(expected[:, 1], (stop - start, 1)))
+        relative = np.array([sds[c.end - 1] / values[c.end - 1] for c in e.history])  # σ_λ / λ = σ_p
+        assert (relative < sigma_p).all(), (name, relative.round(3))
+        assert (relative[-1] == relative.min(axis=0)).all(), (name, relative.round(3))
+        assert (relative[-1] < sigma_p / 10).all(), (name, relative.round(3))
+        if case == "rough":
+            assert relative[2, 0] > relative[1, 0], (name, relative.round(3))  # σ(W_A): 30 frames against 20
+
+
+@pytest.mark.parametrize("case", ["rough", "bump"])
+def test_last_value_is_the_whole_log_calibration(case, request):
+    """The history's last value is the calibration from the grid on the whole log (`calibrate`, an
+    independent path: no warm start), to within the optimiser's tolerance, and the states' value."""
+    df, adaptive = request.getfixturevalue(f"{case}_mismatch_run")
+    for name in ("adaptive nominal", "kinetic-adaptive M_B"):
+        e = adaptive[name]
+        last = e.history[-1]
+        np.testing.assert_array_equal(e.log_scale, last.log_scale)  # the consider pass used it
+        direct = e.calibrate()
+        sd = np.sqrt(np.diag(last.log_scale_cov))
+        assert (np.abs(direct.log_scale - last.log_scale) < 0.02 * sd).all(), (name, (direct.log_scale - last.log_scale) / sd)
+        np.testing.assert_allclose(np.sqrt(np.diag(direct.log_scale_cov)), sd, rtol=0.01)
+        values, sds = _history(df, name)
+        expected = np.array([e.parameter_estimates(last)[p] for p in PARAMS])
+        np.testing.assert_array_equal(values[-1], expected[:, 0])
+
+
+def test_a_checkpoint_equals_a_calibration_on_that_prefix_of_the_log(rough_mismatch_run, rough_log, tmp_path):
+    """Independent check of a middle checkpoint (30 frames with landmarks, M_B −50 %): the log cut after
+    that frame and replayed, calibrated from the grid once at its end, gives the value and σ the whole
+    log's history reports from that frame on (to within the optimiser's tolerance)."""
+    df, adaptive = rough_mismatch_run
+    e = adaptive["kinetic-adaptive M_B"]
+    checkpoint = next(c for c in e.history if c.measured == 30)
+    t_ns = round(e._frames[checkpoint.end - 1].t * 1e9)
+
+    def cut(messages):  # everything logged up to the arrival of that frame
+        arrival = max(m.log_time for m in messages if m.publish_time == t_ns)
+        return [m for m in messages if m.log_time <= arrival]
+
+    prefix = rewrite(rough_log, tmp_path / "prefix.mcap", messages=cut)
+    settings = load_settings(ROOT / "data/estimators/rough-road.toml")
+    kinetic = dataclasses.replace(settings.kinetic, vehicle=settings.kinetic.vehicle.scaled(M_B=0.5))
+    again = make_estimator("kinetic-adaptive", dataclasses.replace(settings, kinetic=kinetic))
+    again.calibration = dataclasses.replace(again.calibration, checkpoint_every=10**6)  # one checkpoint: at the end
+    rows = results_frame(replay_log(prefix, [again], settings, progress=False).rows)
+    assert len(rows) == checkpoint.end and len(again.history) == 1 and again.history[0].measured == 30
+    direct = again.history[0]
+    sd = np.sqrt(np.diag(checkpoint.log_scale_cov))
+    assert (np.abs(direct.log_scale - checkpoint.log_scale) < 0.02 * sd).all(), (direct.log_scale - checkpoint.log_scale) / sd
+    np.testing.assert_allclose(np.sqrt(np.diag(direct.log_scale_cov)), sd, rtol=0.01)
+    values, sds = _history(df, "kinetic-adaptive M_B")
+    for i, p in enumerate(PARAMS):
+        np.testing.assert_allclose(rows[f"param_{p}"].iloc[-1], values[checkpoint.end - 1, i], rtol=0.02 * sd[i])
+        np.testing.assert_allclose(rows[f"sd_param_{p}"].iloc[-1], sds[checkpoint.end - 1, i], rtol=0.01)
