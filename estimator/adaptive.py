@@ -50,7 +50,7 @@ from scipy.linalg import solve_triangular
 from scipy.optimize import OptimizeResult, least_squares
 
 from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
-from estimator.config import FilterConfig
+from estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
 from estimator.iekf import KineticIEKF, divergence_threshold, iterated_update
 from estimator.measurement import measurement_function
 from estimator.plant import LinearPlant
@@ -60,25 +60,6 @@ from vehicle.parameters import VehicleParameters
 
 _EPS_T = 1e-12
 _DIVERGENCE_FRAMES = 3
-
-
-@dataclass(frozen=True)
-class CalibrationSettings:
-    """How the parameters are calibrated (docs/estimators.md, "Self-calibration")."""
-
-    prior_sigma: float = 0.5  # σ_p of each log scale factor's prior N(0, σ_p²): λ within ×/÷ e^(2σ_p) ≈ 2.7 at 2σ
-    bound: float = 3.0  # |p| ≤ bound (λ within ×/÷ 20)
-    diff_step: float = 1e-3  # finite-difference step of the Jacobian, in p
-    tolerance: float = 1e-8  # iterated-update tolerance of the calibration runs (smooth residuals)
-    max_evaluations: int = 200  # filter runs of each optimisation, at most
-    step_tolerance: float = 1e-4  # stop when p moves by less (relative; σ_p̂ is 10⁻² or more)
-    cost_tolerance: float = 1e-6  # or when the cost falls by less (relative)
-    starts: int = 2  # optimisations, from the best points of the start grid
-    grid_frames: int = 100  # the grid and those optimisations use the first frames with landmarks, so many
-    calibration_frames: int = 400  # the final optimisation uses the first frames with landmarks, so many
-    consider: bool = True  # the final pass a consider filter over Σ_p (else the plain filter at p̂)
-    checkpoint_every: int = 10  # the parameters over time: a calibration every so many frames with landmarks,
-    checkpoint_growth: float = 1.25  # or, later, when the window has grown by this factor (whichever is later)
 
 
 @dataclass(frozen=True)
@@ -136,12 +117,20 @@ class KineticAdaptive(KineticIEKF):
 
     name = "kinetic-adaptive"
     offline = True
-    parameters: tuple[str, ...] = ("W_A", "M_B", "I_yy")
-    calibration = CalibrationSettings()
+    #: The default calibration settings (the settings file's `[calibration]` table replaces them).
+    calibration: CalibrationSettings = CalibrationSettings()
 
-    def __init__(self, config: FilterConfig) -> None:
+    def __init__(self, config: FilterConfig, calibration: CalibrationSettings | None = None) -> None:
         super().__init__(config)
         self.nominal: VehicleParameters = config.vehicle
+        if calibration is not None:
+            self.calibration = calibration
+        self.parameters: tuple[str, ...] = tuple(self.calibration.parameters)  # the order of p
+
+    @classmethod
+    def from_settings(cls, settings: EstimatorSettings) -> "KineticAdaptive":
+        """The filter of the `[kinetic]` table, calibrating as the `[calibration]` table says."""
+        return cls(settings.kinetic, settings.calibration)
 
     # -- online: the nominal kinetic filter, and the log buffered ------------------------------
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:

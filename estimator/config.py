@@ -1,8 +1,9 @@
 """Estimator settings (data/estimators/*.toml): Q, R, P0, the initial estimate, iterations.
 
 One file per scenario (chosen by the log's scenario name, `default.toml` otherwise); each has a
-`[wheel_motion]` table shared by all estimators and one table per estimator. The paper gives no
-Q, R or P0: docs/estimators.md says how the values were chosen.
+`[wheel_motion]` table shared by all estimators, one table per estimator and `[calibration]`, how
+`kinetic-adaptive` calibrates its parameters (it filters with `[kinetic]`'s tuning). The paper gives
+no Q, R or P0: docs/estimators.md says how the values were chosen.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 import pydantic
-from pydantic import ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 from pydantic.dataclasses import dataclass
 
 from ridelog.errors import ConfigError
@@ -63,6 +64,46 @@ class FilterConfig:
         return self
 
 
+#: The parameters `kinetic-adaptive` can calibrate: those the paper's Section 5 found the filter most
+#: sensitive to (a grid of 3^k starts per calibration keeps k small).
+CALIBRATED_PARAMETERS = ("W_A", "M_B", "I_yy")
+
+
+@dataclass(frozen=True, config=_STRICT)
+class CalibrationSettings:
+    """How `kinetic-adaptive` calibrates its parameters (the `[calibration]` table; docs/estimators.md,
+    "Self-calibration"): log scale factors p, λ = λ_nominal e^p, with the prior N(0, σ_p²), by the
+    filter-error method on the kinetic IEKF of eqs (21)-(24), (28)."""
+
+    parameters: tuple[str, ...] = Field(CALIBRATED_PARAMETERS, description="which of W_A, M_B, I_yy to calibrate")
+    prior_sigma: float = Field(0.5, gt=0.0, description="σ_p of each log scale factor's prior: λ within ×/÷ e^(2σ_p) ≈ 2.7 at 2σ")
+    bound: float = Field(3.0, gt=0.0, description="|p| ≤ bound (λ within ×/÷ 20)")
+    diff_step: float = Field(1e-3, gt=0.0, description="finite-difference step of the Jacobian, in p")
+    tolerance: float = Field(1e-8, gt=0.0, description="iterated-update tolerance of the calibration runs (smooth residuals)")
+    max_evaluations: int = Field(200, ge=1, description="filter runs of each optimisation, at most")
+    step_tolerance: float = Field(1e-4, gt=0.0, description="stop when p moves by less (relative; σ_p̂ is 10⁻² or more)")
+    cost_tolerance: float = Field(1e-6, gt=0.0, description="or when the cost falls by less (relative)")
+    starts: int = Field(2, ge=1, description="optimisations, from the best points of the start grid")
+    grid_frames: int = Field(100, ge=1, description="the grid, its optimisations and the solutions followed use the first frames with landmarks, so many")
+    calibration_frames: int = Field(400, ge=1, description="the last calibration uses the first frames with landmarks, so many; after it the estimate stays")
+    consider: bool = Field(True, strict=True, description="the final pass a consider filter over Σ_p (else the plain filter at p̂)")
+    checkpoint_every: int = Field(10, ge=1, description="the parameters over time: a calibration every so many frames with landmarks")
+    checkpoint_growth: float = Field(1.25, ge=1.0, description="or, later, when the window has grown by this factor (whichever is later)")
+
+    @field_validator("parameters")
+    @classmethod
+    def _known(cls, names: tuple[str, ...]) -> tuple[str, ...]:
+        known = ", ".join(CALIBRATED_PARAMETERS)
+        for name in names:
+            if name not in CALIBRATED_PARAMETERS:
+                raise ValueError(f"unknown parameter {name!r} (known: {known})")
+        if not names:
+            raise ValueError(f"no parameter to calibrate (choose from {known})")
+        if len(set(names)) != len(names):
+            raise ValueError(f"a parameter named twice in {list(names)}")
+        return names
+
+
 @dataclass(frozen=True, config=_STRICT)
 class EstimatorSettings:
     wheel_motion: WheelMotionConfig = WheelMotionConfig()
@@ -70,6 +111,7 @@ class EstimatorSettings:
     kinetic: FilterConfig = FilterConfig()
     kinematic: FilterConfig = FilterConfig()
     direct: FilterConfig = FilterConfig()
+    calibration: CalibrationSettings = CalibrationSettings()
     description: str = ""
 
 

@@ -61,11 +61,15 @@ def resolve(name: str) -> type:
 def make_estimator(name: str, settings: EstimatorSettings) -> Estimator:
     """An estimator configured from the settings.
 
-    Built-in estimators take their table of the settings (`kinetic-ukf` shares `kinetic`'s). A plug-in class is built with
-    `Class.from_settings(settings)` if it has that classmethod, else with `Class()`.
+    Built-in estimators take their table of the settings (`kinetic-ukf` shares `kinetic`'s), or, if they have
+    it, build themselves with `Class.from_settings(settings)` (`kinetic-adaptive`: `[kinetic]` and
+    `[calibration]`). A plug-in class is built with `Class.from_settings(settings)` if it has that
+    classmethod, else with `Class()`.
     """
     cls = resolve(name)
     if name in ESTIMATORS:
+        if hasattr(cls, "from_settings"):
+            return cls.from_settings(settings)
         return cls(getattr(settings, SETTINGS_TABLE[name]))
     estimator = cls.from_settings(settings) if hasattr(cls, "from_settings") else cls()
     if not isinstance(estimator, Estimator):

@@ -238,8 +238,8 @@ def test_a_checkpoint_equals_a_calibration_on_that_prefix_of_the_log(rough_misma
     prefix = rewrite(rough_log, tmp_path / "prefix.mcap", messages=cut)
     settings = load_settings(ROOT / "data/estimators/rough-road.toml")
     kinetic = dataclasses.replace(settings.kinetic, vehicle=settings.kinetic.vehicle.scaled(M_B=0.5))
-    again = make_estimator("kinetic-adaptive", dataclasses.replace(settings, kinetic=kinetic))
-    again.calibration = dataclasses.replace(again.calibration, checkpoint_every=10**6)  # one checkpoint: at the end
+    once = dataclasses.replace(settings.calibration, checkpoint_every=10**6)  # one checkpoint: at the end
+    again = make_estimator("kinetic-adaptive", dataclasses.replace(settings, kinetic=kinetic, calibration=once))
     rows = results_frame(replay_log(prefix, [again], settings, progress=False).rows)
     assert len(rows) == checkpoint.end and len(again.history) == 1 and again.history[0].measured == 30
     direct = again.history[0]
@@ -250,3 +250,21 @@ def test_a_checkpoint_equals_a_calibration_on_that_prefix_of_the_log(rough_misma
     for i, p in enumerate(PARAMS):
         np.testing.assert_allclose(rows[f"param_{p}"].iloc[-1], values[checkpoint.end - 1, i], rtol=0.02 * sd[i])
         np.testing.assert_allclose(rows[f"sd_param_{p}"].iloc[-1], sds[checkpoint.end - 1, i], rtol=0.01)
+
+
+def test_calibrates_only_the_parameters_the_settings_select(rough_log, tmp_path):
+    """`[calibration] parameters = ["M_B"]`: M_B alone is calibrated (a grid of 3 starts), recovered within
+    2σ from −50 %, and the results carry no other parameter columns."""
+    text = (ROOT / "data/estimators/rough-road.toml").read_text()
+    text = text.replace('parameters = ["W_A", "M_B", "I_yy"]', 'parameters = ["M_B"]')
+    path = tmp_path / "m_b.toml"
+    path.write_text(text)
+    settings = load_settings(path)
+    kinetic = dataclasses.replace(settings.kinetic, vehicle=settings.kinetic.vehicle.scaled(M_B=0.5))
+    e = make_estimator("kinetic-adaptive", dataclasses.replace(settings, kinetic=kinetic))
+    assert e.parameters == ("M_B",) and e.calibration == settings.calibration
+    df = results_frame(replay_log(rough_log, [e], settings, progress=False).rows)
+    assert not [c for c in df.columns if c.startswith("param_") and c != "param_M_B"]
+    last = df.iloc[-1]
+    assert abs(last["param_M_B"] - TRUTH.M_B) <= 2 * last["sd_param_M_B"], (last["param_M_B"], last["sd_param_M_B"])
+    assert df["param_M_B"].iloc[0] == 0.5 * TRUTH.M_B and len(e.history) == 5

@@ -1,0 +1,81 @@
+"""Estimator settings files (estimator/config.py): the shipped files load, and bad values are rejected
+with one line naming the file and the key; here the `[calibration]` table of `kinetic-adaptive`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from estimator.adaptive import KineticAdaptive
+from estimator.config import CalibrationSettings, load_settings
+from estimator.registry import make_estimator
+from ridelog.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted((ROOT / "data/estimators").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_files_load_with_the_default_calibration(path):
+    settings = load_settings(path)
+    assert settings.calibration == CalibrationSettings() == KineticAdaptive.calibration
+    e = make_estimator("kinetic-adaptive", settings)
+    assert e.calibration == settings.calibration and e.parameters == ("W_A", "M_B", "I_yy")
+    assert e.config == settings.kinetic
+
+
+def test_a_calibration_table_configures_the_adaptive_filter(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text("""
+[calibration]
+parameters = ["I_yy", "W_A"]
+prior_sigma = 0.3
+checkpoint_every = 5
+checkpoint_growth = 1.0
+consider = false
+""")
+    settings = load_settings(path)
+    cal = settings.calibration
+    assert (cal.parameters, cal.prior_sigma, cal.checkpoint_every, cal.checkpoint_growth, cal.consider) == (
+        ("I_yy", "W_A"), 0.3, 5, 1.0, False)
+    assert cal.grid_frames == CalibrationSettings().grid_frames  # the keys not given keep their defaults
+    e = make_estimator("kinetic-adaptive", settings)
+    assert e.parameters == ("I_yy", "W_A") and e.calibration is cal
+    assert KineticAdaptive.calibration == CalibrationSettings()  # the class default is untouched
+
+
+@pytest.mark.parametrize(
+    ("table", "expected"),
+    [
+        ('parameters = ["W_A", "K_f"]', "calibration.parameters: unknown parameter 'K_f' (known: W_A, M_B, I_yy)"),
+        ("parameters = []", "calibration.parameters: no parameter to calibrate (choose from W_A, M_B, I_yy)"),
+        ('parameters = ["M_B", "M_B"]', "calibration.parameters: a parameter named twice in ['M_B', 'M_B']"),
+        ('parameters = "W_A"', "calibration.parameters: Input should be a valid tuple (got 'W_A')"),
+        ("prior_sigma = -0.5", "calibration.prior_sigma: Input should be greater than 0 (got -0.5)"),
+        ("prior_sigma = 0.0", "calibration.prior_sigma: Input should be greater than 0 (got 0.0)"),
+        ("prior_sigma = nan", "calibration.prior_sigma: Input should be a finite number (got nan)"),
+        ("bound = -1.0", "calibration.bound: Input should be greater than 0 (got -1.0)"),
+        ("priorsigma = 0.5", "calibration.priorsigma: unknown key"),
+        ("starts = 0", "calibration.starts: Input should be greater than or equal to 1 (got 0)"),
+        ("starts = 1.5", "calibration.starts: Input should be a valid integer, got a number with a fractional part (got 1.5)"),
+        ("checkpoint_every = 0", "calibration.checkpoint_every: Input should be greater than or equal to 1 (got 0)"),
+        ("checkpoint_growth = 0.5", "calibration.checkpoint_growth: Input should be greater than or equal to 1 (got 0.5)"),
+        ('consider = "yes"', "calibration.consider: Input should be a valid boolean (got 'yes')"),
+    ],
+)
+def test_bad_calibration_values_name_the_key_and_file(tmp_path, table, expected):
+    path = tmp_path / "bad.toml"
+    path.write_text(f"[calibration]\n{table}\n")
+    with pytest.raises(ConfigError) as info:
+        load_settings(path)
+    message = str(info.value)
+    assert message == f"{path}: {expected}"
+    assert "\n" not in message
+
+
+def test_an_unknown_table_is_named(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[kinetic-adaptive]\nprior_sigma = 0.5\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: kinetic-adaptive: unknown key$"):
+        load_settings(path)
