@@ -323,3 +323,15 @@ def test_engine_runs_of_frames_give_the_same_recording(rough_log, tmp_path):
     assert temporal["run"] == temporal["frame"]
     assert static["run"].keys() == static["frame"].keys()
     assert len(temporal["run"][next(k for k in temporal["run"] if k[0] == "/estimate/kinetic/x_c")]) == 50
+
+
+def test_bands_are_styled_as_their_estimator(tmp_path):
+    """Each band is two lines named after its estimator (one legend entry), faded in its colour; a
+    self-calibrating estimator's parameters get the same treatment when they first appear."""
+    static, _ = _content(_record(_inputs(), tmp_path / "styles.rrd", flush_frames=5))
+    for entity, name in (("/estimate/kinetic/x_c/band", "kinetic"), ("/error/direct/v/band", "direct error"),
+                         ("/parameters/adaptive/W_A/band", "adaptive W_A")):
+        assert static[(entity, "SeriesLines:names")] == [name, name], entity
+        assert len(static[(entity, "SeriesLines:colors")]) == 2, entity
+    assert static[("/parameters/adaptive/W_A", "SeriesLines:names")] == ["adaptive W_A"]
+    assert static[("/nis/kinetic/chi2_band", "SeriesLines:names")] == ["95 % χ² band"] * 2

@@ -112,6 +112,7 @@ class RerunRecording:
         self._no_truth[_HAS_TRUTH] = 0.0
         self._prefix = np.empty(_PREFIX)
         self._frames = 0
+        self._styled: set[str] = set()  # parameter entities whose SeriesLines are logged
 
     # -- ReplaySink ----------------------------------------------------------------------------
     def begin(self, summary: LogSummary, landmarks: LandmarkMap, camera: CameraModel, estimators: list[Estimator]) -> None:
@@ -336,6 +337,13 @@ class RerunRecording:
             block = buffer.take()
             if len(block):
                 base = f"/parameters/{est.name}/{param}"
+                if base not in self._styled:  # parameters appear with the first report that has them
+                    self._styled.add(base)
+                    c = color(est.name, self.names.index(est.name) if est.name in self.names else 0)
+                    label = f"{est.name} {param}"
+                    rr.log(base, rr.SeriesLines(colors=[c], names=[label], widths=[1.5]), static=True, recording=self.rec)
+                    rr.log(f"{base}/band", rr.SeriesLines(colors=[faded(c)] * 2, names=[label] * 2, widths=[0.7] * 2),
+                           static=True, recording=self.rec)
                 times = _time_column(block[:, 0])
                 value, two_sigma = block[:, 1], 2 * block[:, 2]
                 self._send_scalars(base, times, value)
