@@ -335,3 +335,25 @@ def test_bands_are_styled_as_their_estimator(tmp_path):
         assert len(static[(entity, "SeriesLines:colors")]) == 2, entity
     assert static[("/parameters/adaptive/W_A", "SeriesLines:names")] == ["adaptive W_A"]
     assert static[("/nis/kinetic/chi2_band", "SeriesLines:names")] == ["95 % χ² band"] * 2
+
+
+def _views(container) -> list:
+    """Every view of a blueprint container, depth first."""
+    if type(container).__name__.endswith("View"):
+        return [container]
+    return [v for sub in getattr(container, "contents", []) for v in _views(sub)]
+
+
+def test_blueprint_plots_each_estimated_parameter_on_its_own():
+    """Parameters of different scales (W_A ~1 m, I_yy ~10³ kg m²) get a plot each, in eq (34)'s order;
+    without a self-calibrating estimator there is no parameter plot."""
+    from viewer.blueprint import build_blueprint
+
+    names = ["kinetic", "kinetic-adaptive"]
+    views = _views(build_blueprint(names, names, (2000, 2000), {"kinetic-adaptive": ("I_yy", "W_A", "M_B")}).root_container)
+    plots = [(v.name, v.contents) for v in views if str(v.name).startswith(("W_A", "M_B", "I_yy"))]
+    assert plots == [("W_A [m] ±2σ", ["/parameters/kinetic-adaptive/W_A/**"]),
+                     ("M_B [kg] ±2σ", ["/parameters/kinetic-adaptive/M_B/**"]),
+                     ("I_yy [kg m²] ±2σ", ["/parameters/kinetic-adaptive/I_yy/**"])]
+    plain = _views(build_blueprint(["kinetic"], ["kinetic"], (2000, 2000)).root_container)
+    assert not [v for v in plain if any("/parameters/" in c for c in (v.contents or []) if isinstance(c, str))]

@@ -5,13 +5,21 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 
 from vehicle.halfcar import BODY_STATE
-from viewer.style import STATE_LABELS
+from viewer.style import PARAMETER_LABELS, STATE_LABELS
 
 
-def build_blueprint(estimators: list[str], camera_estimators: list[str], image_size: tuple[int, int]) -> rrb.Blueprint:
+def _parameter_order(name: str) -> tuple[int, str]:
+    """Eq (34)'s order (W_A, M_B, I_yy first), any other name after them."""
+    order = list(PARAMETER_LABELS)
+    return (order.index(name) if name in order else len(order), name)
+
+
+def build_blueprint(estimators: list[str], camera_estimators: list[str], image_size: tuple[int, int],
+                    parameters: dict[str, tuple[str, ...]] | None = None) -> rrb.Blueprint:
     """Left: the five states, truth and estimates with ±2σ bands. Middle: errors against their own
-    ±2σ, NIS against its 95 % χ² band, iterations. Right: the 3-D scene, the camera's image plane,
-    wheel inputs, and the scenario and comparison documents."""
+    ±2σ (and, for self-calibrating estimators, each estimated parameter with its ±2σ, `parameters`:
+    estimator → parameter names), NIS against its 95 % χ² band, iterations. Right: the 3-D scene,
+    the camera's image plane, wheel inputs, and the scenario and comparison documents."""
     legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop)
     state_views = [
         rrb.TimeSeriesView(
@@ -25,7 +33,12 @@ def build_blueprint(estimators: list[str], camera_estimators: list[str], image_s
         rrb.TimeSeriesView(name=f"error {s}", contents=[f"/error/{e}/{s}/**" for e in estimators], plot_legend=legend)
         for s in BODY_STATE
     ]
-    parameters = rrb.TimeSeriesView(name="estimated parameters ±2σ", contents=["/parameters/**"], plot_legend=legend)
+    names = sorted({p for ps in (parameters or {}).values() for p in ps}, key=_parameter_order)
+    parameter_views = [  # one plot a parameter: their scales differ by 10³
+        rrb.TimeSeriesView(name=f"{PARAMETER_LABELS.get(p, p)} ±2σ",
+                           contents=[f"/parameters/{e}/{p}/**" for e, ps in parameters.items() if p in ps], plot_legend=legend)
+        for p in names
+    ]
     nis = rrb.TimeSeriesView(name="NIS vs 95 % χ² band", contents=[f"/nis/{e}/**" for e in camera_estimators], plot_legend=legend)
     iterations = rrb.TimeSeriesView(name="IEKF iterations", contents=[f"/iterations/{e}" for e in camera_estimators], plot_legend=legend)
     wheels = rrb.TimeSeriesView(name="wheel accelerations [m/s²]", contents=["/wheel/**"], plot_legend=legend)
@@ -47,7 +60,7 @@ def build_blueprint(estimators: list[str], camera_estimators: list[str], image_s
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(*state_views, name="states"),
-            rrb.Vertical(rrb.Tabs(*error_views, parameters, name="errors"), nis, iterations, name="errors and consistency"),
+            rrb.Vertical(rrb.Tabs(*error_views, *parameter_views, name="errors"), nis, iterations, name="errors and consistency"),
             rrb.Vertical(scene, rrb.Horizontal(image, docs), rrb.Tabs(wheels, road), name="scene"),
             column_shares=[2, 2, 3],
         ),

@@ -130,7 +130,9 @@ class RerunRecording:
         self._styles()
         self._static_scene(landmarks)
         rr.log("/scenario", rr.TextDocument(self._scenario_markdown(), media_type="text/markdown"), static=True, recording=self.rec)
-        self.blueprint = build_blueprint(self.names, self.camera_names, self.image_size)
+        parameters = {e.name: tuple(e.parameters) for e in estimators
+                      if isinstance(getattr(e, "parameters", None), (tuple, list)) and e.parameters}
+        self.blueprint = build_blueprint(self.names, self.camera_names, self.image_size, parameters)
         send_blueprint(self.rec, self.blueprint)
 
     def samples(self, accel_t: np.ndarray, accel: np.ndarray, wheel_t: np.ndarray, x_w: np.ndarray,

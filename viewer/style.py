@@ -18,6 +18,17 @@ STATE_LABELS = {
     "v": "forward speed v [m/s]",
 }
 
+#: Parameters a self-calibrating estimator may estimate (eq 34), with units.
+PARAMETER_LABELS = {
+    "W_A": "W_A [m]",
+    "M_B": "M_B [kg]",
+    "I_yy": "I_yy [kg m²]",
+    "K_f": "K_f [N/m]",
+    "K_r": "K_r [N/m]",
+    "C_f": "C_f [N s/m]",
+    "C_r": "C_r [N s/m]",
+}
+
 
 def color(name: str, index: int = 0) -> tuple[int, int, int]:
     """The estimator's colour: fixed for the built-in ones, from a palette for the others."""
