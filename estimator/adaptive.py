@@ -34,6 +34,10 @@ the previous checkpoint's p̂ (the first from the grid), with its own Gauss-Newt
 the latest checkpoint at or before it, what the data up to then say (before the first: the prior);
 the last checkpoint is the whole-log calibration, which the states use.
 
+The calibration's filter runs go through a compiled kernel (`compiled_residuals`,
+estimator/calibration_kernels.py) on a plan of the log laid out once; `_run` is the Python reference
+(the same residuals to ~1e-12) and the final, consider pass.
+
 The online pass (what `update` reports while the log is read) is the kinetic IEKF at the nominal
 parameters; the engine replaces those rows with `finish()`'s (an `offline` estimator).
 """
@@ -50,6 +54,7 @@ from scipy.linalg import solve_triangular
 from scipy.optimize import OptimizeResult, least_squares
 
 from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
+from estimator.calibration_kernels import CAMERA_UPDATE, FOH_RUN, HELD_STEP, calibration_residuals
 from estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
 from estimator.iekf import KineticIEKF, divergence_threshold, iterated_update
 from estimator.measurement import measurement_function
@@ -112,8 +117,35 @@ class _Run:
     reports: list[FrameReport]
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """The calibration runs' structure over the buffered log, which does not depend on the parameters:
+    the operations of `calibration_residuals` (estimator/calibration_kernels.py), the same steps in
+    the same order as `_run` takes them."""
+
+    kinds: np.ndarray  # (ops,) FOH_RUN, HELD_STEP, CAMERA_UPDATE
+    op_step: np.ndarray  # (ops,) index into step_ns
+    op_transition: np.ndarray  # (ops,) index into transitions (FOH runs)
+    op_first: np.ndarray  # (ops,) first input row of an FOH run; the frame of an update
+    op_last: np.ndarray  # (ops,) past the last input row of an FOH run
+    op_input: np.ndarray  # (ops,) the input before an FOH run, or the held input
+    inputs: np.ndarray  # (rows, 4) x_w rows the operations refer to
+    step_ns: tuple[int, ...]  # the distinct step lengths [ns] (the plant's cache key: `LinearPlant.step`)
+    transitions: tuple[tuple[int, int], ...]  # the distinct (step index, steps) of the FOH runs
+    frame_t: np.ndarray  # (frames,)
+    z: np.ndarray  # (measurements,) every frame's z, stacked
+    r_diag: np.ndarray  # (measurements,)
+    rows: np.ndarray  # (measurements / 2, 3) the landmarks, (X0 − h, Y0, Z0)
+    measurement_bounds: np.ndarray  # (frames + 1,) frame k's measurements are [b[k], b[k + 1])
+    op_end: np.ndarray  # (frames + 1,) the operations of the frames [0, k) are [0, op_end[k])
+
+
 class KineticAdaptive(KineticIEKF):
     """Offline self-calibration of W_A, M_B, I_yy (selectable) and the kinetic IEKF at the calibrated values."""
+
+    #: Calibration runs in one compiled call each (`calibration_residuals`; same residuals to ~1e-12);
+    #: False: the Python path, `_run`, frame by frame.
+    compiled_calibration: bool = True
 
     name = "kinetic-adaptive"
     offline = True
@@ -298,10 +330,123 @@ class KineticAdaptive(KineticIEKF):
         cal = self.calibration
         self._evaluations += 1
         try:
-            r = self._run(p, cal.tolerance, frames=frames).residuals
+            if self.compiled_calibration:
+                r = self.compiled_residuals(p, frames)
+            else:
+                r = self._run(p, cal.tolerance, frames=frames).residuals
         except np.linalg.LinAlgError:  # a model so wrong that S is not positive definite
             r = np.full(self._measurement_count(frames), 1e3)
         return np.concatenate((r, p / cal.prior_sigma))
+
+    def compiled_residuals(self, p: np.ndarray, frames: int | None = None) -> np.ndarray:
+        """`_run(p, tolerance, frames=frames).residuals` (the kinetic IEKF of eqs 21-24, 28 at λ(p) over the
+        frames [0, frames), default: up to the last with landmarks) in one compiled call: the plant's
+        one-step matrices and n-step tables at λ(p) for the plan's step lengths, then
+        `calibration_residuals` (estimator/calibration_kernels.py) through the plan. LinAlgError where
+        the Python path fails (S not positive definite)."""
+        plan = self._plan()
+        frames = frames or self._window(None)
+        A, B = HalfCarModel(self.vehicle(p)).body_matrices
+        plant = LinearPlant(A, B, np.diag(self.config.process_noise))
+        steps = [plant.step(ns / 1e9) for ns in plan.step_ns] or [(np.eye(5), np.zeros((5, 4)), np.zeros((5, 4)), np.zeros((5, 5)))]
+        Phi, G0, G1, Qd = (np.ascontiguousarray(np.stack(m)) for m in zip(*steps))
+        tables = [plant.transition(plan.step_ns[i] / 1e9, n) for i, n in plan.transitions] or [(np.eye(5), np.zeros((5, 5)))]
+        Phi_n, Q_n = (np.ascontiguousarray(np.stack(m)) for m in zip(*tables))
+        ops = int(plan.op_end[frames])
+        out = np.empty(int(plan.measurement_bounds[frames]))
+        g = self._cal_camera.geometry
+        try:
+            ok, _, _ = calibration_residuals(
+                np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
+                plan.kinds[:ops], plan.op_step, plan.op_transition, plan.op_first, plan.op_last, plan.op_input,
+                plan.inputs, Phi, G0, G1, Qd, Phi_n, Q_n, plan.frame_t, plan.z, plan.r_diag, plan.rows,
+                plan.measurement_bounds, g.focal_length, g.d0, g.l, self.config.max_iterations,
+                self.calibration.tolerance, out)
+        except (ValueError, ZeroDivisionError):  # a failed update (its matrices not positive definite)
+            ok = False
+        if not ok:
+            raise np.linalg.LinAlgError("the filter failed at this parameter vector")
+        return out
+
+    def _plan(self) -> _Plan:
+        """The plan of the calibration runs over the buffered frames up to the last with landmarks (built
+        once; no calibration run goes further): `_run`'s loop with the steps recorded instead of taken."""
+        frames = self._frames[: self._window(None)]
+        cached = getattr(self, "_cached_plan", None)
+        if cached is not None and len(cached.frame_t) == len(frames):
+            return cached
+        kinds: list[int] = []
+        op_step: list[int] = []
+        op_transition: list[int] = []
+        op_first: list[int] = []
+        op_last: list[int] = []
+        op_input: list[int] = []
+        inputs: list[np.ndarray] = [np.zeros((1, 4))]  # row 0: the input before any sample, zero
+        rows_used = 1
+        step_index: dict[int, int] = {}
+        transition_index: dict[tuple[int, int], int] = {}
+
+        def add_input(u: np.ndarray) -> int:
+            nonlocal rows_used
+            inputs.append(np.asarray(u, dtype=float).reshape(-1, 4))
+            rows_used += len(inputs[-1])
+            return rows_used - len(inputs[-1])
+
+        def step(dt: float) -> int:
+            return step_index.setdefault(round(dt * 1e9), len(step_index))
+
+        def op(kind: int, s: int = 0, transition: int = 0, first: int = 0, last: int = 0, before: int = 0) -> None:
+            kinds.append(kind)
+            op_step.append(s)
+            op_transition.append(transition)
+            op_first.append(first)
+            op_last.append(last)
+            op_input.append(before)
+
+        t, u_prev = self._t0, None  # u_prev: the input row
+        op_end = [0]
+        for k, fr in enumerate(frames):
+            times, u = fr.times, fr.x_w
+            if len(times):
+                if u_prev is None:
+                    if times[0] > t + _EPS_T:
+                        op(HELD_STEP, step(times[0] - t), before=add_input(u[0]))
+                        t = float(times[0])
+                    u_prev = add_input(u[0])
+                later = times > t + _EPS_T
+                if (~later).any():
+                    u_prev = add_input(u[~later][-1])
+                times, u = times[later], u[later]
+                if len(times):
+                    steps = np.diff(times, prepend=t)
+                    bounds = [0, *(np.flatnonzero(np.abs(np.diff(steps)) >= _EPS_T) + 1).tolist(), len(times)]
+                    for a, b in zip(bounds[:-1], bounds[1:]):  # runs of equal steps
+                        s = step(float(steps[a]))
+                        j = transition_index.setdefault((s, b - a), len(transition_index))
+                        first = add_input(u[a:b])
+                        op(FOH_RUN, s, j, first, first + (b - a), u_prev)
+                        u_prev = first + (b - a) - 1
+                    t = float(times[-1])
+            if fr.t > t + _EPS_T:  # a frame between samples: hold the input
+                op(HELD_STEP, step(fr.t - t), before=u_prev if u_prev is not None else 0)
+                t = fr.t
+            if len(fr.z):
+                op(CAMERA_UPDATE, first=k)
+            op_end.append(len(kinds))
+        cg = np.array([self._cal_camera.cg_height, 0.0, 0.0])
+        as_int = lambda v: np.array(v, dtype=np.int64)  # noqa: E731
+        self._cached_plan = _Plan(
+            kinds=as_int(kinds), op_step=as_int(op_step), op_transition=as_int(op_transition),
+            op_first=as_int(op_first), op_last=as_int(op_last), op_input=as_int(op_input),
+            inputs=np.ascontiguousarray(np.concatenate(inputs)),
+            step_ns=tuple(step_index), transitions=tuple(transition_index),
+            frame_t=np.array([fr.t for fr in frames], dtype=float),
+            z=np.concatenate([fr.z for fr in frames]).astype(float),
+            r_diag=np.concatenate([np.tile(self._r_pair, len(fr.positions)) for fr in frames]),
+            rows=np.ascontiguousarray(np.concatenate([fr.positions.reshape(-1, 3) - cg for fr in frames])),
+            measurement_bounds=as_int(np.cumsum([0, *(len(fr.z) for fr in frames)])),
+            op_end=as_int(op_end))
+        return self._cached_plan
 
     def _optimise(self, start: np.ndarray, frames: int) -> OptimizeResult:
         """Trust-region Gauss-Newton (scipy's `least_squares`, Jacobian by differences) from `start` on
@@ -389,22 +534,29 @@ class KineticAdaptive(KineticIEKF):
 
     def _measured_frames(self) -> int:
         """Frames with landmarks in the buffered log."""
-        return sum(1 for fr in self._frames if len(fr.z))
+        return len(self._index_of_frames()[0])
+
+    def _index_of_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """(indices of the frames with landmarks, measurements in the frames [0, k) for each k), kept
+        while no frame is added (a long log's calibration asks for windows hundreds of times)."""
+        cached = getattr(self, "_cached_index", None)
+        if cached is None or cached[0] != len(self._frames):
+            sizes = np.array([len(fr.z) for fr in self._frames], dtype=np.int64)
+            cached = self._cached_index = (len(self._frames), np.flatnonzero(sizes), np.concatenate(([0], np.cumsum(sizes))))
+        return cached[1], cached[2]
 
     def _window(self, measured: int | None) -> int:
         """Frames up to and including the `measured`-th frame with landmarks (None: the last one)."""
-        seen = 0
-        end = 0
-        for i, fr in enumerate(self._frames):
-            if len(fr.z):
-                seen += 1
-                end = i + 1
-                if measured is not None and seen >= measured:
-                    break
-        return end
+        measured_frames = self._index_of_frames()[0]
+        if not len(measured_frames):
+            return 0
+        if measured is None or measured > len(measured_frames):
+            measured = len(measured_frames)
+        return int(measured_frames[max(measured, 1) - 1]) + 1
 
     def _measurement_count(self, frames: int | None = None) -> int:
-        return int(sum(len(fr.z) for fr in self._frames[: frames or self._window(None)]))
+        """Measurements in the frames [0, frames) (default: up to the last with landmarks)."""
+        return int(self._index_of_frames()[1][frames or self._window(None)])
 
     def parameter_estimates(self, checkpoint: Checkpoint | None) -> dict[str, tuple[float, float]]:
         """{name: (λ̂, σ_λ = λ̂ σ_p)} at a checkpoint (None: the prior, the nominal value and λ σ_p)."""

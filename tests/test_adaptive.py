@@ -268,3 +268,73 @@ def test_calibrates_only_the_parameters_the_settings_select(rough_log, tmp_path)
     last = df.iloc[-1]
     assert abs(last["param_M_B"] - TRUTH.M_B) <= 2 * last["sd_param_M_B"], (last["param_M_B"], last["sd_param_M_B"])
     assert df["param_M_B"].iloc[0] == 0.5 * TRUTH.M_B and len(e.history) == 5
+
+
+# -- the compiled calibration runs (estimator/calibration_kernels.py) -------------------------------
+
+@pytest.fixture(scope="module")
+def late_log(tmp_path_factory) -> Path:
+    """Late, jittered frames: replayed at their arrival times they fall between wheel samples (held steps)."""
+    from recorder.recorder import record
+    from recorder.scenario import load_scenario
+    scenario = load_scenario("rough-road", ["camera.latency=0.05", "camera.latency_jitter=0.02"], seed=21)
+    return record(scenario, tmp_path_factory.mktemp("late") / "late.mcap", progress=False).path
+
+
+def _buffered(log: Path, settings) -> KineticAdaptive:
+    """A kinetic-adaptive filter that has read the log (its frames buffered), not yet calibrated."""
+    e = make_estimator("kinetic-adaptive", settings)
+    e.offline = False  # the engine does not call finish(): no calibration
+    replay_log(log, [e], settings, progress=False)
+    return e
+
+
+@pytest.mark.parametrize("case", ["rough", "rough accelerometers", "bump", "late arrival"])
+def test_compiled_calibration_runs_equal_the_python_path(case, request):
+    """The calibration's filter runs in one compiled call (`compiled_residuals`) give the whitened
+    innovations of the Python path (`_run`) to 1e-9 (measured: ~1e-12), at the nominal values, at grid
+    points and far off, on windows of 10, 30 frames and the whole log; and they fail where it fails."""
+    log = request.getfixturevalue({"rough": "rough_log", "rough accelerometers": "rough_log", "bump": "bump_log",
+                                   "late arrival": "late_log"}[case])
+    settings = load_settings(ROOT / "data/estimators" / {"rough": "rough-road.toml", "rough accelerometers": "accelerometer.toml",
+                                                        "bump": "bump.toml", "late arrival": "rough-road.toml"}[case])
+    if case == "late arrival":
+        settings = dataclasses.replace(settings, replay=dataclasses.replace(settings.replay, frame_time="arrival"))
+    e = _buffered(log, settings)
+    plan = e._plan()
+    if case == "late arrival":  # frames between samples, and runs of unequal steps: every operation is used
+        from estimator.calibration_kernels import HELD_STEP
+        assert (plan.kinds == HELD_STEP).sum() > 10 and len(plan.step_ns) > 10
+    lower, upper = e._bounds()
+    points = [np.zeros(3), np.array([0.5, -0.5, 0.5]), np.array([-0.5, 0.5, -0.5]), np.array([0.6, 0.0, -0.3]),
+              np.clip(np.array([-1.5, 1.2, 2.0]), lower, upper), np.array([-3.0, -3.0, -3.0])]
+    compared = 0
+    for p in points:
+        for frames in (e._window(10), e._window(30), None):
+            try:
+                python = e._run(p, e.calibration.tolerance, frames=frames).residuals
+            except np.linalg.LinAlgError:
+                with pytest.raises(np.linalg.LinAlgError):
+                    e.compiled_residuals(p, frames)
+                continue
+            compiled = e.compiled_residuals(p, frames)
+            assert compiled.shape == python.shape == (e._measurement_count(frames),)
+            np.testing.assert_allclose(compiled, python, rtol=0, atol=1e-9, err_msg=f"{case} p={p} frames={frames}")
+            compared += 1
+    assert compared >= 12
+
+
+def test_compiled_calibration_gives_the_python_paths_history(rough_log):
+    """The whole history (M_B −50 %) through the compiled runs and through the Python path: the same
+    checkpoints, p̂ and σ to 10⁻⁶ σ (the residuals differ by ~1e-12, the optimiser follows)."""
+    settings = load_settings(ROOT / "data/estimators/rough-road.toml")
+    kinetic = dataclasses.replace(settings.kinetic, vehicle=settings.kinetic.vehicle.scaled(M_B=0.5))
+    e = _buffered(rough_log, dataclasses.replace(settings, kinetic=kinetic))
+    compiled = e.calibration_history()
+    e.compiled_calibration = False
+    python = e.calibration_history()
+    assert [(c.end, c.measured) for c in compiled] == [(c.end, c.measured) for c in python]
+    for a, b in zip(compiled, python):
+        sd = np.sqrt(np.diag(b.log_scale_cov))
+        assert (np.abs(a.log_scale - b.log_scale) < 1e-6 * sd).all(), ((a.log_scale - b.log_scale) / sd, a.measured)
+        np.testing.assert_allclose(np.sqrt(np.diag(a.log_scale_cov)), sd, rtol=1e-6)
