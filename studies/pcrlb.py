@@ -8,15 +8,26 @@ For the linear plant x[k+1] = F x[k] + G u + w (w ~ N(0, Q)) and the nonlinear c
 with H = ∂h/∂x at the true state, the expectation taken as the average over the Monte Carlo runs.
 F and Q are those of a whole frame interval (the plant's Φⁿ and noise sum). √diag(J⁻¹) bounds the
 RMSE of any unbiased estimator; RMSE / √PCRLB near 1 means an efficient filter.
+
+`pcrlb_with_parameters` is the same bound with the state augmented by constant parameters p, the
+log scale factors of vehicle parameters (λ = λ_nominal e^p) with a prior N(0, Σ_p): the cross term
+∂x[k+1]/∂p over each frame interval comes from the sensitivity system of eq (38)
+(`ParameterSensitivity`), the camera informs x only. Its x block bounds any estimator of x that
+does not know p (causal: the frames up to k; smoothed: the whole log), its p block the parameters;
+docs/estimators.md ("What the information bound allows") uses it for kinetic-adaptive.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from estimator.plant import LinearPlant
+from vehicle.derivatives import sensitivity_system
+from vehicle.discretize import foh_discretize
+from vehicle.parameters import VehicleParameters
 
 
 def pcrlb(
@@ -61,3 +72,167 @@ def camera_information(
             weights = r_inv * np.repeat(seen, 2)  # R⁻¹ on the landmarks in view, 0 elsewhere
             info += H.T @ (weights[:, None] * H)
     return info / len(true_states)
+
+
+# -- the bound when vehicle parameters are unknown (issue 6, "Self-calibration") ------------------
+
+
+class ParameterSensitivity:
+    """∂x/∂p of the kinetic plant over a frame interval, p the log scale factors of `names`
+    (λ = λ_nominal e^p; W_B = L − W_A).
+
+    The sensitivity system of eq (38) beside eq (35) (`vehicle.derivatives.sensitivity_system`,
+    relative: ∂/∂log λ = λ ∂/∂λ), z = [x; ∂x/∂p_1; …], discretised exactly with the plant's own
+    first-order hold on the wheel samples (`vehicle.discretize.foh_discretize`). Started at
+    z = [x_k; 0] at a frame and stepped through the interval's samples, its sensitivity part is the
+    Jacobian ∂x_{k+1}/∂p of the plant's frame transition x_{k+1} = Φⁿ(p) x_k + Σ_j Φ^(n−j)(Γ0 u_{j−1} + Γ1 u_j)
+    at (x_k, p = 0): the FOH discretisation is the exact solution of eq (35) for the piecewise-linear
+    input, so its derivative is the exact solution of eq (38) for the same input (no further
+    approximation; a finer discretisation would differentiate a different plant than the filter's).
+    """
+
+    def __init__(self, params: VehicleParameters, names: tuple[str, ...], dt: float) -> None:
+        self.params, self.names, self.dt = params, tuple(names), float(dt)
+        A_aug, B_aug = sensitivity_system(params, self.names, relative=True)
+        self.Phi, self.G0, self.G1 = foh_discretize(A_aug, B_aug, self.dt)
+
+    def interval(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """∂x/∂p (5, len(names)) after len(u) − 1 steps from x0, u the wheel samples x_w (eq 22)
+        at the interval's start (u[0], the input the state was propagated to) and at each step."""
+        u = np.asarray(u, dtype=float)
+        m = len(self.names)
+        z = np.zeros(5 * (m + 1))
+        z[:5] = x0
+        drive = u[:-1] @ self.G0.T + u[1:] @ self.G1.T  # Γ0 u_{j−1} + Γ1 u_j of each step
+        for w in drive:
+            z = self.Phi @ z + w
+        return z[5:].reshape(m, 5).T
+
+    def frames(self, frame_times: np.ndarray, truth: np.ndarray, wheel_t: np.ndarray, x_w: np.ndarray) -> np.ndarray:
+        """∂x/∂p over each frame interval (frames, 5, m), the first frame's zero (the bound starts at
+        it, t0 = frame_times[0]): each from the true
+        state at the interval's start (truth (frames, 5)) through the wheel samples x_w at wheel_t the
+        filter propagated through (those after the previous frame up to this one, the previous
+        frame's last sample as the input at the start, as `CameraFilter.propagate`)."""
+        out = np.zeros((len(frame_times), 5, len(self.names)))
+        tol = 1e-6 * self.dt
+        for k in range(1, len(frame_times)):
+            start = int(np.searchsorted(wheel_t, frame_times[k - 1] + tol, side="right")) - 1
+            end = int(np.searchsorted(wheel_t, frame_times[k] + tol, side="right"))
+            if start < 0:
+                raise ValueError(f"no wheel sample at or before the frame at t = {frame_times[k - 1]:g} s")
+            steps = round((frame_times[k] - frame_times[k - 1]) / self.dt)
+            if end - start - 1 != steps:
+                raise ValueError(f"{end - start - 1} wheel samples between frames at {frame_times[k - 1]:g} s and "
+                                 f"{frame_times[k]:g} s, {steps} steps of {self.dt:g} s expected")
+            out[k] = self.interval(truth[k - 1], x_w[start:end])
+        return out
+
+
+@dataclass(frozen=True)
+class ParameterBound:
+    """The bound on the augmented state (x, p) after each frame.
+
+    x (frames, n, n), p (frames, m, m), xp (frames, n, m): blocks of the bound covariance with the
+    data up to each frame (causal). smoothed_x, smoothed_p: the same with every frame of the log
+    (fixed-interval), when asked for (else None). p is constant, so smoothed_p is the same at every
+    frame and equals p[-1].
+    """
+
+    x: np.ndarray
+    p: np.ndarray
+    xp: np.ndarray
+    smoothed_x: np.ndarray | None = None
+    smoothed_p: np.ndarray | None = None
+
+
+def _information_update(P: np.ndarray, information: np.ndarray) -> np.ndarray:
+    """(P⁻¹ + blockdiag(I, 0))⁻¹ without inverting P: the information I = L Lᵀ of the first
+    I.shape[0] components as the measurement H̃ = [Lᵀ 0] with unit noise (Kalman form, Joseph)."""
+    w, V = np.linalg.eigh(0.5 * (information + information.T))
+    keep = w > w.max(initial=0.0) * 1e-15
+    if not keep.any():
+        return P
+    H = np.zeros((int(keep.sum()), P.shape[0]))
+    H[:, : information.shape[0]] = (V[:, keep] * np.sqrt(w[keep])).T
+    PHt = P @ H.T
+    K = np.linalg.solve(H @ PHt + np.eye(H.shape[0]), PHt.T).T
+    I_KH = np.eye(P.shape[0]) - K @ H
+    P = I_KH @ P @ I_KH.T + K @ K.T
+    return 0.5 * (P + P.T)
+
+
+def _solve_scaled(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A⁻¹ B for a positive definite A whose diagonal spans many decades (equilibrated)."""
+    d = 1.0 / np.sqrt(np.diag(A))
+    return d[:, None] * np.linalg.solve(d[:, None] * A * d[None, :], d[:, None] * B)
+
+
+def pcrlb_with_parameters(
+    frame_times: np.ndarray, P0: np.ndarray, plant: LinearPlant, wheel_dt: float,
+    fisher_information: Callable[[int], np.ndarray], parameter_jacobian: Callable[[int], np.ndarray],
+    prior: np.ndarray, t0: float = 0.0, smoothed: bool = False,
+    process_noise: Callable[[int], np.ndarray] | None = None,
+) -> ParameterBound:
+    """The bound of `pcrlb` with the state augmented by constant parameters p ~ N(p_true, prior).
+
+    The augmented state y = (x, p) moves over each frame interval (n wheel samples) by
+
+        y[k+1] = [[Φⁿ, S_k], [0, I]] y[k] + (w, 0),    w ~ N(0, Σ_{i<n} Φⁱ Q_d Φⁱᵀ)
+
+    (Φⁿ and the noise sum of the plant, as `pcrlb`; S_k = ∂x[k+1]/∂p = parameter_jacobian(k) at the
+    true state, eq 38, `ParameterSensitivity`; p has no process noise), and the camera informs the x
+    block only: J[k] += blockdiag(E[Hᵀ R⁻¹ H], 0) (fisher_information(k), as `pcrlb`). The recursion
+    runs in covariance form (Riccati), P⁻ = F P Fᵀ + Q, P = (P⁻⁻¹ + blockdiag(I, 0))⁻¹, which needs no
+    inverse of the singular Q; it is the information recursion of `pcrlb` for the augmented state,
+    and with prior → 0 its x block is `pcrlb`'s (a test). For a linear-Gaussian model with a known
+    S_k it is the Kalman filter's covariance, the exact posterior covariance (so attained).
+
+    fisher_information and parameter_jacobian at one run's truth give that run's bound (the
+    information of its log); the bound over Monte Carlo runs is then the runs' average covariance,
+    as the squared errors are averaged for the RMSE. (An S_k averaged over the runs of a random road
+    would be near zero, ∂x/∂p being proportional to the motion: it is not averaged.)
+
+    parameter_jacobian(k) (n, m) is called for each frame k whose interval has at least one step
+    (from the previous frame, or t0). With `smoothed` the fixed-interval (Rauch-Tung-Striebel)
+    covariances too: the bound for an estimator that uses the whole log. `process_noise(k)`, if
+    given, replaces the plant's noise sum over the interval ending at frame k (a noise model other
+    than the filter's, e.g. that of the data). `smoothed` needs a positive definite prior.
+    """
+    n_x, prior = P0.shape[0], np.atleast_2d(np.asarray(prior, dtype=float))
+    m = prior.shape[0]
+    if smoothed and np.linalg.eigvalsh(prior).min() <= 0.0:
+        raise ValueError("the smoothed bound needs a positive definite prior on p")
+    N = n_x + m
+    P = np.zeros((N, N))
+    P[:n_x, :n_x], P[n_x:, n_x:] = P0, prior
+    filtered, predicted, transitions = [], [], []
+    t_prev = t0
+    for k, t in enumerate(frame_times):
+        n = round((t - t_prev) / wheel_dt)
+        F = np.eye(N)
+        if n > 0:
+            Phi, Q = plant.transition(wheel_dt, n)
+            F[:n_x, :n_x] = Phi
+            F[:n_x, n_x:] = parameter_jacobian(k)
+            P = F @ P @ F.T
+            P[:n_x, :n_x] += Q if process_noise is None else process_noise(k)
+            P = 0.5 * (P + P.T)
+        predicted.append(P)
+        transitions.append(F)
+        P = _information_update(P, fisher_information(k))
+        filtered.append(P)
+        t_prev = t
+    Y = np.array(filtered)
+    smooth_x = smooth_p = None
+    if smoothed:
+        Ps = [Y[-1]] * len(Y)
+        for k in range(len(Y) - 2, -1, -1):
+            F, P_next = transitions[k + 1], predicted[k + 1]
+            G = _solve_scaled(P_next, F @ Y[k]).T  # P_k Fᵀ (P⁻_{k+1})⁻¹
+            Pk = Y[k] + G @ (Ps[k + 1] - P_next) @ G.T
+            Ps[k] = 0.5 * (Pk + Pk.T)
+        Ps = np.array(Ps)
+        smooth_x, smooth_p = Ps[:, :n_x, :n_x], Ps[:, n_x:, n_x:]
+    return ParameterBound(x=Y[:, :n_x, :n_x], p=Y[:, n_x:, n_x:], xp=Y[:, :n_x, n_x:],
+                          smoothed_x=smooth_x, smoothed_p=smooth_p)
