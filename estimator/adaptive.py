@@ -506,14 +506,16 @@ class KineticAdaptive(KineticIEKF):
         from the previous solutions: while the window holds at most `grid_frames` frames with
         landmarks, the `starts` solutions of the grid are each followed (the basins they are in may
         swap as data come in; solutions that met are merged), after it the best alone. Each
-        checkpoint's Σ_p is the Gauss-Newton (JᵀJ)⁻¹ at its p̂. Sets `log_scale`, `log_scale_cov`
-        to the last checkpoint's (the whole-log calibration) and keeps the list in `history`."""
+        checkpoint's Σ_p is the Gauss-Newton (JᵀJ)⁻¹ at its p̂. The last checkpoint (the whole-log
+        calibration) is the better, by cost, of that warm start and `calibrate`'s direct grid
+        calibration. Sets `log_scale`, `log_scale_cov` to the last checkpoint's and keeps the list in
+        `history`."""
         cal = self.calibration
         schedule = checkpoint_schedule(self._measured_frames(), cal.checkpoint_every, cal.checkpoint_growth,
                                        cal.calibration_frames)
         history: list[Checkpoint] = []
         solutions: list[OptimizeResult] = []
-        for measured in schedule:
+        for n, measured in enumerate(schedule):
             self._evaluations = 0
             if not solutions:
                 solutions = self._from_grid(measured)
@@ -521,6 +523,11 @@ class KineticAdaptive(KineticIEKF):
                 end = self._window(measured)
                 follow = solutions[: cal.starts if measured <= cal.grid_frames else 1]
                 solutions = sorted((self._optimise(s.x, end) for s in follow), key=lambda r: r.cost)
+                if n == len(schedule) - 1:
+                    # the last checkpoint is the whole-log calibration the states use: also calibrate
+                    # directly from the grid and keep the better, so the states never depend on the
+                    # basin the early, poorly determined checkpoints led into
+                    solutions = sorted(solutions + self._from_grid(measured), key=lambda r: r.cost)
             checkpoint = self._checkpoint(solutions, measured, self._evaluations)
             sd = np.sqrt(np.diag(checkpoint.log_scale_cov))
             solutions = solutions[:1] + [r for r in solutions[1:]  # merge solutions that met (within σ/10)

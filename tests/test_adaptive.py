@@ -338,3 +338,22 @@ def test_compiled_calibration_gives_the_python_paths_history(rough_log):
         sd = np.sqrt(np.diag(b.log_scale_cov))
         assert (np.abs(a.log_scale - b.log_scale) < 1e-6 * sd).all(), ((a.log_scale - b.log_scale) / sd, a.measured)
         np.testing.assert_allclose(np.sqrt(np.diag(a.log_scale_cov)), sd, rtol=1e-6)
+
+
+def test_whole_log_calibration_does_not_depend_on_the_checkpoints_path(tmp_path):
+    """On this seed of the mismatch study the warm start through the early checkpoints ends in a wrong
+    basin (M_B at e^-0.97, a local minimum where W_A is traded against M_B); the last checkpoint, which
+    the states use, is still the direct whole-log calibration's solution, and near the truth."""
+    from recorder.recorder import record
+    from recorder.scenario import load_scenario
+
+    log = tmp_path / "seed.mcap"
+    record(load_scenario("rough-road", [], seed=4118645239), log, progress=False)
+    settings = load_settings(ROOT / "data/estimators/rough-road.toml")
+    adaptive = make_estimator("kinetic-adaptive", settings)
+    replay_log(log, [adaptive], settings, progress=False)
+    last = adaptive.history[-1]
+    sd = np.sqrt(np.diag(last.log_scale_cov))
+    assert (np.abs(last.log_scale) < 3 * sd).all(), (last.log_scale, sd)  # the truth is nominal: p = 0
+    direct = adaptive.calibrate()
+    np.testing.assert_allclose(last.log_scale, direct.log_scale, atol=0.02 * sd.min())
