@@ -432,7 +432,7 @@ class _Engine:
         frames, self.ready = self.ready, []
         if not self.started:
             self._start(0.0)
-        inputs = self._frame_inputs(frames)
+        inputs, run_samples = self._frame_inputs(frames)
         steps = [(times, x_w, frame) for (times, x_w, *_), frame in zip(inputs, frames)]
         tracked = [EstimatorRun.of(e.name, e.track(steps)) for e in self.estimators]
         truths, rejected = [i[5] for i in inputs], [i[4] for i in inputs]
@@ -449,7 +449,7 @@ class _Engine:
             frame_run = getattr(sink, "frame_run", None)
             if callable(frame_run):  # a sink that takes the run at once
                 if whole is None:
-                    whole = self._frame_run(frames, truths, steps, online)
+                    whole = self._frame_run(frames, truths, steps, online, run_samples)
                 frame_run(whole)
                 continue
             for k, (frame, (times, x_w, accel_t, accel, _, truth, sink_samples)) in enumerate(zip(frames, inputs)):
@@ -457,17 +457,20 @@ class _Engine:
                 sink.samples(accel_t, accel, times, x_w, truth_t / 1e9, truth_rows, road_t / 1e9, road_rows)
                 sink.frame(frame, truth, [(run.name, run.reports[k]) for run in online])
 
-    def _frame_run(self, frames: list[Observation], truths: list, steps: list[tuple], online: list[EstimatorRun]) -> FrameRun:
-        (accel_t, accel), (truth_t, truth), (road_t, road) = self.run_samples
+    def _frame_run(self, frames: list[Observation], truths: list, steps: list[tuple], online: list[EstimatorRun],
+                   run_samples: tuple) -> FrameRun:
+        (accel_t, accel), (truth_t, truth), (road_t, road) = run_samples
         wheel_t = np.concatenate([np.asarray(t, dtype=float) for t, _, _ in steps])
         x_w = np.concatenate([np.asarray(u, dtype=float).reshape(-1, 4) for _, u, _ in steps])
         return FrameRun(frames=frames, truths=truths, accel_t=accel_t / 1e9, accel=accel, wheel_t=wheel_t, x_w=x_w,
                         truth_t=truth_t / 1e9, truth=truth, road_t=road_t / 1e9, road=road, estimators=online)
 
-    def _frame_inputs(self, frames: list[Observation]) -> list[tuple]:
+    def _frame_inputs(self, frames: list[Observation]) -> tuple[list[tuple], tuple | None]:
         """Per frame, what the sequential `_wheel_motion_until` + `_truth_at` per frame would give:
         (x_w times [s], x_w, accelerometer times [s], accelerations, wheel_rejected so far, truth,
-        the sinks' (truth, road) samples), each buffer taken once and split at the frame times."""
+        the sinks' (truth, road) samples), each buffer taken once and split at the frame times; and
+        the run's sink samples unsplit ((accelerometer), (truth), (road) as (times [ns], rows)), None
+        without sinks."""
         frame_ns = [round(f.t * 1e9) for f in frames]
         last = max(frame_ns)
         if self.want_accel:
@@ -480,10 +483,10 @@ class _Engine:
             wheel_parts = accel_parts
         else:
             wheel_parts = _split(*self.states.take_until(last), frame_ns)
-        self.run_samples = None
+        run_samples = None
         if self.sinks:
             truth_all, road_all = self.truth_samples.take_until(last), self.road_samples.take_until(last)
-            self.run_samples = (accel_all, truth_all, road_all)  # the run's sink samples, not split
+            run_samples = (accel_all, truth_all, road_all)
             sink_parts = list(zip(_split(*truth_all, frame_ns), _split(*road_all, frame_ns)))
         else:
             sink_parts = [None] * len(frames)
@@ -496,7 +499,7 @@ class _Engine:
             else:
                 x_w = self.motion.process(values)
             out.append((times / 1e9, x_w, accel_t / 1e9, accel, self.motion.rejected, self._truth_at(t_ns), samples))
-        return out
+        return out, run_samples
 
     def _finish_offline(self) -> None:
         """Offline estimators (smoothers) revise every frame at the end: replace their rows."""
