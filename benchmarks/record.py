@@ -55,15 +55,16 @@ def import_everything() -> None:
     """The same imports in every child, so that their baselines are comparable."""
     import mcap.reader  # noqa: F401
     import mcap.writer  # noqa: F401
-    import recorder.recorder  # noqa: F401
-    import recorder.scenario  # noqa: F401
+
+    import ridelog.recorder.recorder  # noqa: F401
+    import ridelog.recorder.scenario  # noqa: F401
 
 
 def child_recorder(minutes: float, out: Path) -> dict[str, Any]:
     """Record `minutes` of the scenario to `out`: wall time, messages, size, memory."""
     import_everything()
-    from recorder.recorder import record
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
 
     baseline = max_rss_mb()
     scenario = load_scenario(SCENARIO, [], duration=minutes * 60.0)
@@ -292,7 +293,7 @@ def evaluate(rows: list[Row]) -> dict[str, dict[str, Any]]:
 
 def report(rows: list[Row], goals: dict[str, dict[str, Any]]) -> str:
     lines = [f"Recorder, scenario {SCENARIO} (each run in a fresh subprocess)", runs_table(rows), "",
-             f"Recorder vs floor (bare mcap Writer, same bytes, zstd, same chunk size, flush per sim-second)",
+             "Recorder vs floor (bare mcap Writer, same bytes, zstd, same chunk size, flush per sim-second)",
              summary_table(rows), ""]
     for name, g in goals.items():
         lines.append(f"{'PASS' if g['pass'] else 'FAIL'}  {name}: {g['value']:.2f} (goal {g['limit']})")

@@ -82,9 +82,10 @@ import pstats
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -92,8 +93,8 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation  # noqa: E402
-from estimator.config import ESTIMATOR_DIR, EstimatorSettings, load_settings, settings_path_for  # noqa: E402
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation  # noqa: E402
+from ridelog.estimator.config import ESTIMATOR_DIR, EstimatorSettings, load_settings, settings_path_for  # noqa: E402
 
 SCENARIO = "rough-road"
 DEFAULT_SECONDS = 600.0
@@ -149,12 +150,12 @@ class LogInfo:
 
 
 def record_log(label: str, overrides: list[str], seconds: float, tmp: Path) -> LogInfo:
-    from recorder.recorder import record
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
 
     path = tmp / f"{label}.mcap"
     start = time.perf_counter()
-    summary = record(load_scenario(SCENARIO, overrides, duration=seconds), path, progress=False)
+    record(load_scenario(SCENARIO, overrides, duration=seconds), path, progress=False)
     wall = time.perf_counter() - start
     return LogInfo(label=label, path=str(path), overrides=list(overrides), duration_s=seconds,
                    messages=count_messages(path), file_mb=path.stat().st_size / 1e6, record_wall_s=wall)
@@ -173,7 +174,7 @@ def decode_floor(path: str) -> int:
     """Read every message in log-time order, CRCs checked, and decode it. Returns the count."""
     from mcap.reader import make_reader
 
-    from logformat import messages as pb
+    from ridelog.logformat import messages as pb
 
     classes: dict[int, Any] = {}
     n = 0
@@ -189,8 +190,8 @@ def decode_floor(path: str) -> int:
 
 
 def replay_pass(path: str, names: tuple[str, ...], settings: EstimatorSettings) -> Any:
-    from estimator.registry import make_estimator
-    from replay.engine import replay_log
+    from ridelog.estimator.registry import make_estimator
+    from ridelog.replay.engine import replay_log
 
     estimators = [NoOpEstimator() if n == "noop" else make_estimator(n, settings) for n in names]
     return replay_log(path, estimators, settings, progress=False)
@@ -324,10 +325,9 @@ class NullSink:
 
 
 def null_sink_pass(path: str, settings: EstimatorSettings) -> Any:
-    from estimator.registry import make_estimator
-    from replay.engine import replay_log
-
-    from replay.results import comparison_table, results_frame
+    from ridelog.estimator.registry import make_estimator
+    from ridelog.replay.engine import replay_log
+    from ridelog.replay.results import comparison_table, results_frame
 
     estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
     outcome = replay_log(path, estimators, settings, progress=False, sinks=(NullSink(),))
@@ -339,10 +339,10 @@ def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: 
     """What `ridelog replay` does with the three default estimators: the replay and its results
     table and comparison (printed by the CLI either way); with an .rrd path, also the recording
     (the comparison goes into it, as the CLI does)."""
-    from estimator.registry import make_estimator
-    from replay.engine import replay_log
-    from replay.results import comparison_table, results_frame
-    from viewer.recording import RerunRecording, comparison_markdown, open_stream
+    from ridelog.estimator.registry import make_estimator
+    from ridelog.replay.engine import replay_log
+    from ridelog.replay.results import comparison_table, results_frame
+    from ridelog.viewer.recording import RerunRecording, comparison_markdown, open_stream
 
     estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
     if rrd is None:
@@ -359,8 +359,8 @@ def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: 
 
 
 def comparison_document(rows: list[dict]) -> str:
-    from replay.results import comparison_table, results_frame
-    from viewer.recording import comparison_markdown
+    from ridelog.replay.results import comparison_table, results_frame
+    from ridelog.viewer.recording import comparison_markdown
 
     return comparison_markdown(comparison_table(results_frame(rows)))
 
@@ -372,7 +372,7 @@ def rerun_settings() -> tuple[Path, EstimatorSettings, str]:
 
 def measure_rerun(log: LogInfo, settings: EstimatorSettings, settings_text: str, tmp: Path) -> RerunRow:
     """(a), (b) and the null-sink pass, interleaved, best of REPEATS each."""
-    from viewer.recording import RerunRecording
+    from ridelog.viewer.recording import RerunRecording
 
     if NullSink.truth_decimation != RerunRecording.truth_decimation:
         raise RuntimeError("NullSink.truth_decimation no longer matches RerunRecording's")
@@ -401,7 +401,8 @@ def measure_rerun(log: LogInfo, settings: EstimatorSettings, settings_text: str,
     rrd.unlink()
     kinetic = [r for r in outcome.rows if r["estimator"] == "kinetic"]
     return RerunRow(log=log.label, messages=log.messages, frames=len(kinetic),
-                    updates=sum(1 for r in kinetic if r["landmarks"] > 0), plain_s=plain, rerun_s=with_sink, rerun_cpu_s=cpu, plain_cpu_s=plain_cpu, null_sink_s=null,
+                    updates=sum(1 for r in kinetic if r["landmarks"] > 0), plain_s=plain, rerun_s=with_sink,
+                    rerun_cpu_s=cpu, plain_cpu_s=plain_cpu, null_sink_s=null,
                     share=(with_sink - plain) / with_sink, table_s=table_s, rrd_mb=rrd_mb)
 
 
@@ -443,9 +444,9 @@ class UpdateRow:
 
 def update_setup(settings: EstimatorSettings):
     """The data of test_single_iteration_equals_filterpy_ekf, with the filter tuned by `settings`."""
-    from estimator.measurement import landmark_measurement
+    from ridelog.estimator.measurement import landmark_measurement
     from ridelog.paths import DATA_DIR
-    from vehicle.camera import CameraGeometry
+    from ridelog.vehicle.camera import CameraGeometry
 
     table2 = np.loadtxt(DATA_DIR / "paper" / "table2_landmarks.csv", delimiter=",", skiprows=1)
     camera = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
@@ -477,8 +478,8 @@ def iekf_copies(f: Any, n: int) -> list[Any]:
 def measure_updates(settings: EstimatorSettings, calls: int) -> tuple[list[UpdateRow], dict[str, Any]]:
     from filterpy.kalman import ExtendedKalmanFilter
 
-    from estimator.iekf import KineticIEKF
-    from estimator.measurement import landmark_measurement
+    from ridelog.estimator.iekf import KineticIEKF
+    from ridelog.estimator.measurement import landmark_measurement
 
     cfg, camera, landmarks, frames, wheel_t, x_w = update_setup(settings)
     ours = KineticIEKF(cfg)
@@ -570,7 +571,8 @@ def update_table(rows: list[UpdateRow]) -> str:
 
 def rerun_table(rows: list[RerunRow]) -> str:
     headers = ["log", "frames", "cam updates", "(a) no sink s", "(b) Rerun .rrd s", "b - a s", "share",
-               "(info) a CPU s", "(info) b CPU s", "(info) CPU share", "(info) null sink s", "(info) b - null s", "(info) table s", ".rrd MB"]
+               "(info) a CPU s", "(info) b CPU s", "(info) CPU share", "(info) null sink s", "(info) b - null s",
+               "(info) table s", ".rrd MB"]
     return format_table(headers, [
         [r.log, f"{r.frames:,}", f"{r.updates:,}", f"{r.plain_s:.2f}", f"{r.rerun_s:.2f}",
          f"{r.rerun_s - r.plain_s:.2f}", f"{100 * r.share:.1f} %", f"{r.plain_cpu_s:.2f}", f"{r.rerun_cpu_s:.2f}",

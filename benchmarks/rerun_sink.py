@@ -49,11 +49,11 @@ class CaptureSink:
 
 def capture(log: Path) -> tuple[list[tuple[str, tuple]], str, str]:
     """The sink calls of one replay, the settings text and the comparison document."""
-    from estimator.config import load_settings, settings_path_for
-    from estimator.registry import make_estimator
-    from replay.engine import replay_log
-    from replay.results import comparison_table, results_frame
-    from viewer.recording import RerunRecording, comparison_markdown
+    from ridelog.estimator.config import load_settings, settings_path_for
+    from ridelog.estimator.registry import make_estimator
+    from ridelog.replay.engine import replay_log
+    from ridelog.replay.results import comparison_table, results_frame
+    from ridelog.viewer.recording import RerunRecording, comparison_markdown
 
     path = settings_path_for("rough-road")
     settings = load_settings(path)
@@ -64,7 +64,7 @@ def capture(log: Path) -> tuple[list[tuple[str, tuple]], str, str]:
 
 def feed(calls: list[tuple[str, tuple]], settings_text: str, document: str, rrd: Path) -> dict[str, float]:
     """One sink run on the captured calls; wall seconds per phase."""
-    from viewer.recording import RerunRecording, open_stream
+    from ridelog.viewer.recording import RerunRecording, open_stream
 
     phases = dict.fromkeys(("begin", "samples", "frame", "close"), 0.0)
     start = time.perf_counter()
@@ -88,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, help="log duration (default 600 s)")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
-    from recorder.recorder import record
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
 
     seconds = args.seconds or (60.0 if args.quick else 600.0)
     lines = [f"RerunRecording fed the captured calls of a {seconds:g} s replay ({', '.join(ESTIMATORS)}), "

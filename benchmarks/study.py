@@ -25,7 +25,8 @@ by side in one run, best of 3 repetitions each (1 and 2 jobs interleaved), it ti
 
 Runs/s is N over the wall time. CPU s (information) is the CPU time of this process, all its
 threads, plus that of the pool's worker processes; CPU s / wall s is how many cores were busy
-(more than 1 for one process means library threads, e.g. a BLAS thread pool). The study's runs/s include recording each log; rows 3 and 4 start
+(more than 1 for one process means library threads, e.g. a BLAS thread pool). The study's runs/s include recording each log;
+rows 3 and 4 start
 from pre-recorded logs, so the 10x goal compares those two (the study-with-recording ratio is shown
 for information). Informational rows: rows 1 and 2 again in a child process with
 OPENBLAS_NUM_THREADS=1 (one process of the study otherwise keeps a second core busy in OpenBLAS
@@ -50,17 +51,18 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import subprocess
 import io
 import json
 import os
 import pstats
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -98,21 +100,21 @@ def best_of(fn: Callable[[], Any], repeats: int = REPEATS) -> tuple[float, float
 
 
 def settings_path() -> str:
-    from estimator.config import settings_path_for
+    from ridelog.estimator.config import settings_path_for
 
     return str(settings_path_for(SCENARIO))
 
 
 # -- 1, 2: the study ------------------------------------------------------------------------------
 def study(runs: int, jobs: int) -> Any:
-    from studies.montecarlo import run_montecarlo
+    from ridelog.studies.montecarlo import run_montecarlo
 
     return run_montecarlo(SCENARIO, runs, ESTIMATOR_NAMES, settings_path(), root_seed=ROOT_SEED, jobs=jobs,
                           cache_dir=None, progress=False)
 
 
 def _worker_ready() -> int:
-    import studies.runs  # noqa: F401 - what a study worker imports before its first run
+    import ridelog.studies.runs  # noqa: F401 - what a study worker imports before its first run
 
     time.sleep(0.05)  # hold the worker, so that both workers of the pool start
     return os.getpid()
@@ -120,7 +122,7 @@ def _worker_ready() -> int:
 
 def pool_startup(jobs: int = 2) -> int:
     """Start the pool of `studies.parallel.executor(jobs)`, one import-and-return task per worker."""
-    from studies.parallel import executor
+    from ridelog.studies.parallel import executor
 
     with executor(jobs) as pool:
         pids = {f.result() for f in [pool.submit(_worker_ready) for _ in range(jobs)]}
@@ -151,8 +153,8 @@ def single_blas_thread(n: int) -> dict[str, float]:
 
 # -- 3: the study's replay on pre-recorded logs ---------------------------------------------------
 def record_logs(seeds: list[int], directory: Path) -> list[Path]:
-    from recorder.recorder import record
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
 
     paths = []
     for seed in seeds:
@@ -163,9 +165,9 @@ def record_logs(seeds: list[int], directory: Path) -> list[Path]:
 
 
 def replay_all(paths: list[Path]) -> list[list[dict]]:
-    from estimator.config import load_settings
-    from estimator.registry import make_estimator
-    from replay.engine import replay_log
+    from ridelog.estimator.config import load_settings
+    from ridelog.estimator.registry import make_estimator
+    from ridelog.replay.engine import replay_log
 
     settings = load_settings(settings_path())
     return [replay_log(p, [make_estimator(n, settings) for n in ESTIMATOR_NAMES], settings, progress=False).rows
@@ -181,8 +183,8 @@ def read_log(path: Path) -> tuple[np.ndarray, np.ndarray, list, dict[int, np.nda
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
-    from estimator.base import CameraModel
-    from vehicle.camera import CameraGeometry
+    from ridelog.estimator.base import CameraModel
+    from ridelog.vehicle.camera import CameraGeometry
 
     wheel_t, wheel, frames, positions, camera = [], [], [], {}, None
     with open(path, "rb") as f:
@@ -206,7 +208,7 @@ def read_log(path: Path) -> tuple[np.ndarray, np.ndarray, list, dict[int, np.nda
 
 def filterpy_models(settings) -> list[tuple[str, Any, np.ndarray, np.ndarray, np.ndarray, bool]]:
     """(name, config, F, B, Q, uses camera) per estimator, from our filters' own plants."""
-    from estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
+    from ridelog.estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
 
     out = []
     for name, cls in (("kinetic", KineticIEKF), ("kinematic", KinematicIEKF), ("direct", DirectIntegration)):
@@ -220,7 +222,7 @@ def filterpy_run(path: Path, models) -> dict[str, np.ndarray]:
     """One log through the three filterpy estimators: per estimator, the state after each frame (frames, 5)."""
     from filterpy.kalman import ExtendedKalmanFilter
 
-    from estimator.measurement import landmark_measurement
+    from ridelog.estimator.measurement import landmark_measurement
 
     wheel_t, x_w, frames, positions, camera = read_log(path)
     px, py = camera.geometry.pixel_pitch
@@ -251,7 +253,7 @@ def filterpy_run(path: Path, models) -> dict[str, np.ndarray]:
 
 
 def filterpy_all(paths: list[Path]) -> list[dict[str, np.ndarray]]:
-    from estimator.config import load_settings
+    from ridelog.estimator.config import load_settings
 
     models = filterpy_models(load_settings(settings_path()))
     return [filterpy_run(p, models) for p in paths]
@@ -260,7 +262,7 @@ def filterpy_all(paths: list[Path]) -> list[dict[str, np.ndarray]]:
 def agreement(ours: list[list[dict]], theirs: list[dict[str, np.ndarray]]) -> dict[str, float]:
     """Per estimator, max over runs and frames of |x_filterpy - x_ours| / σ_ours (any state): the
     direct rows should agree to rounding; the EKF (one update) may differ a little from the IEKF."""
-    from vehicle.halfcar import BODY_STATE
+    from ridelog.vehicle.halfcar import BODY_STATE
 
     worst: dict[str, float] = {}
     for rows, states in zip(ours, theirs):
@@ -325,8 +327,8 @@ def main(argv: list[str] | None = None) -> int:
         one_s, one_cpu, two_s, two_cpu, _, _ = study_1_vs_2(args.runs)
         print(json.dumps({"one_s": one_s, "one_cpu": one_cpu, "two_s": two_s, "two_cpu": two_cpu}))
         return 0
-    from studies.montecarlo import spawn_seeds, summarize
-    from studies.runs import RunSpec
+    from ridelog.studies.montecarlo import spawn_seeds, summarize
+    from ridelog.studies.runs import RunSpec
 
     n = args.runs or (QUICK_RUNS if args.quick else DEFAULT_RUNS)
     seeds = spawn_seeds(ROOT_SEED, n)

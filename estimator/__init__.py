@@ -4,6 +4,6 @@ An estimator never touches MCAP: the replay engine (replay/) gives it the landma
 model, batches of wheel motion x_w (eq 22) and camera frames, in time order.
 """
 
-from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 
 __all__ = ["CameraModel", "Estimator", "FrameReport", "LandmarkMap", "Observation"]

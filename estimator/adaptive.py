@@ -53,15 +53,15 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.optimize import OptimizeResult, least_squares
 
-from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
-from estimator.calibration_kernels import CAMERA_UPDATE, FOH_RUN, HELD_STEP, calibration_residuals
-from estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
-from estimator.iekf import KineticIEKF, divergence_threshold, iterated_update
-from estimator.measurement import measurement_function
-from estimator.plant import LinearPlant
-from vehicle.derivatives import sensitivity_system
-from vehicle.halfcar import HalfCarModel
-from vehicle.parameters import VehicleParameters
+from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.calibration_kernels import CAMERA_UPDATE, FOH_RUN, HELD_STEP, calibration_residuals
+from ridelog.estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
+from ridelog.estimator.iekf import KineticIEKF, divergence_threshold, iterated_update
+from ridelog.estimator.measurement import measurement_function
+from ridelog.estimator.plant import LinearPlant
+from ridelog.vehicle.derivatives import sensitivity_system
+from ridelog.vehicle.halfcar import HalfCarModel
+from ridelog.vehicle.parameters import VehicleParameters
 
 _EPS_T = 1e-12
 _DIVERGENCE_FRAMES = 3
@@ -160,7 +160,7 @@ class KineticAdaptive(KineticIEKF):
         self.parameters: tuple[str, ...] = tuple(self.calibration.parameters)  # the order of p
 
     @classmethod
-    def from_settings(cls, settings: EstimatorSettings) -> "KineticAdaptive":
+    def from_settings(cls, settings: EstimatorSettings) -> KineticAdaptive:
         """The filter of the `[kinetic]` table, calibrating as the `[calibration]` table says."""
         return cls(settings.kinetic, settings.calibration)
 

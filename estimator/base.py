@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vehicle.camera import CameraGeometry
-from vehicle.halfcar import BODY_STATE
+from ridelog.vehicle.camera import CameraGeometry
+from ridelog.vehicle.halfcar import BODY_STATE
 
 STATE_NAMES = BODY_STATE  # ("x_c", "x_c_dot", "theta", "theta_dot", "v")
 

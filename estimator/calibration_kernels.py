@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from estimator.kernels import camera_iterated_update, camera_measurement, cholesky_into, propagate_linear
+from ridelog.estimator.kernels import camera_iterated_update, camera_measurement, cholesky_into, propagate_linear
 
 #: Plan operations (`kinds`): n equal steps with a first-order-hold input (eq 21 discretised exactly),
 #: one step with the input held, a camera frame's update (eq 28).

@@ -19,7 +19,7 @@ from pydantic.dataclasses import dataclass
 from ridelog.errors import ConfigError
 from ridelog.paths import DATA_DIR
 from ridelog.validation import describe_validation_error
-from vehicle.parameters import VehicleParameters
+from ridelog.vehicle.parameters import VehicleParameters
 
 ESTIMATOR_DIR = DATA_DIR / "estimators"
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -56,7 +56,7 @@ class FilterConfig:
     vehicle: VehicleParameters = VehicleParameters()
 
     @model_validator(mode="after")
-    def _signs(self) -> "FilterConfig":
+    def _signs(self) -> FilterConfig:
         if any(s <= 0 for s in self.initial_sigma):
             raise ValueError("initial_sigma values must be > 0")
         if any(q < 0 for q in self.process_noise):
@@ -84,8 +84,10 @@ class CalibrationSettings:
     step_tolerance: float = Field(1e-4, gt=0.0, description="stop when p moves by less (relative; σ_p̂ is 10⁻² or more)")
     cost_tolerance: float = Field(1e-6, gt=0.0, description="or when the cost falls by less (relative)")
     starts: int = Field(2, ge=1, description="optimisations, from the best points of the start grid")
-    grid_frames: int = Field(100, ge=1, description="the grid, its optimisations and the solutions followed use the first frames with landmarks, so many")
-    calibration_frames: int = Field(400, ge=1, description="the last calibration uses the first frames with landmarks, so many; after it the estimate stays")
+    grid_frames: int = Field(100, ge=1, description="the grid, its optimisations and the solutions followed use "
+                                                    "the first frames with landmarks, so many")
+    calibration_frames: int = Field(400, ge=1, description="the last calibration uses the first frames with landmarks, so many; "
+                                                              "after it the estimate stays")
     consider: bool = Field(True, strict=True, description="the final pass a consider filter over Σ_p (else the plain filter at p̂)")
     checkpoint_every: int = Field(10, ge=1, description="the parameters over time: a calibration every so many frames with landmarks")
     checkpoint_growth: float = Field(1.25, ge=1.0, description="or, later, when the window has grown by this factor (whichever is later)")

@@ -9,12 +9,12 @@ import numpy as np
 from numpy.linalg import LinAlgError
 from scipy.stats import chi2
 
-from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
-from estimator.config import FilterConfig
-from estimator.kernels import camera_iterated_update, equal_step_runs, is_positive_definite, track_frames
-from estimator.measurement import measurement_function
-from estimator.plant import LinearPlant
-from vehicle.halfcar import HalfCarModel
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.config import FilterConfig
+from ridelog.estimator.kernels import camera_iterated_update, equal_step_runs, is_positive_definite, track_frames
+from ridelog.estimator.measurement import measurement_function
+from ridelog.estimator.plant import LinearPlant
+from ridelog.vehicle.halfcar import HalfCarModel
 
 #: NIS beyond this quantile of χ²(dof) on this many consecutive frames flags divergence.
 DIVERGENCE_QUANTILE = 1.0 - 1e-9

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
-from estimator.base import CameraModel
+from ridelog.estimator.base import CameraModel
 
 
 def measurement_function(

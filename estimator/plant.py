@@ -18,8 +18,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
-from estimator.kernels import propagate_linear
-from vehicle.discretize import foh_discretize
+from ridelog.estimator.kernels import propagate_linear
+from ridelog.vehicle.discretize import foh_discretize
 
 
 def van_loan_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:

@@ -6,13 +6,13 @@ from __future__ import annotations
 import importlib
 from importlib.metadata import entry_points
 
-from estimator.base import Estimator
-from estimator.config import EstimatorSettings
-from estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
-from estimator.adaptive import KineticAdaptive
-from estimator.smoother import KineticSmoother
-from estimator.ukf import KineticUKF
 from ridelog.errors import ConfigError
+from ridelog.estimator.adaptive import KineticAdaptive
+from ridelog.estimator.base import Estimator
+from ridelog.estimator.config import EstimatorSettings
+from ridelog.estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
+from ridelog.estimator.smoother import KineticSmoother
+from ridelog.estimator.ukf import KineticUKF
 
 ESTIMATORS: dict[str, type] = {
     "kinetic": KineticIEKF,

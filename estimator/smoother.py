@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.base import FrameReport, Observation
-from estimator.iekf import KineticIEKF
-from estimator.measurement import measurement_function
+from ridelog.estimator.base import FrameReport, Observation
+from ridelog.estimator.iekf import KineticIEKF
+from ridelog.estimator.measurement import measurement_function
 
 
 @dataclass

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimator.iekf import KineticIEKF
+from ridelog.estimator.iekf import KineticIEKF
 
 
 def sigma_points(x: np.ndarray, P: np.ndarray, alpha: float, beta: float, kappa: float):

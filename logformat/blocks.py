@@ -15,7 +15,7 @@ import numpy as np
 from google.protobuf.message import DecodeError
 from numba import njit
 
-from logformat.encoding import DoubleMessageDecoder
+from ridelog.logformat.encoding import DoubleMessageDecoder
 
 
 class DecodedBlock(NamedTuple):

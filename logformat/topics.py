@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from logformat import ridelog_pb2 as pb
+from ridelog.logformat import ridelog_pb2 as pb
 
 #: Profile string written in the MCAP header.
 PROFILE = ""

@@ -20,18 +20,18 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from tqdm import tqdm
 
 import ridelog
-from logformat import messages as pb
-from logformat import topics as T
-from logformat.encoding import DoubleMessageEncoder
-from recorder.scenario import Scenario, flatten, scenario_to_dict
-from recorder.sensors import (
+from ridelog.errors import RidelogError
+from ridelog.logformat import messages as pb
+from ridelog.logformat import topics as T
+from ridelog.logformat.encoding import DoubleMessageEncoder
+from ridelog.recorder.scenario import Scenario, flatten, scenario_to_dict
+from ridelog.recorder.sensors import (
     accelerometer_samples,
     accelerometer_sigma,
     camera_observations,
     noisy_wheel_states,
 )
-from recorder.simulation import TruthBlock, block_steps_for, simulate
-from ridelog.errors import RidelogError
+from ridelog.recorder.simulation import TruthBlock, block_steps_for, simulate
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _TRUTH = DoubleMessageEncoder(pb.TruthState)
@@ -66,7 +66,7 @@ class RandomStreams:
     latency: np.random.Generator
 
     @classmethod
-    def from_seed(cls, seed: int) -> "RandomStreams":
+    def from_seed(cls, seed: int) -> RandomStreams:
         children = np.random.SeedSequence(seed).spawn(6)
         return cls(*(np.random.Generator(np.random.PCG64(c)) for c in children))
 

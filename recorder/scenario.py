@@ -8,20 +8,19 @@ validation, so they are checked the same way.
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import pydantic
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
 from ridelog.errors import ConfigError
-from ridelog.validation import describe_validation_error
 from ridelog.paths import SCENARIO_DIR
-from vehicle.camera import CameraGeometry
-from vehicle.parameters import VehicleParameters
+from ridelog.validation import describe_validation_error
+from ridelog.vehicle.camera import CameraGeometry
+from ridelog.vehicle.parameters import VehicleParameters
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 
@@ -59,7 +58,7 @@ class FlatRoad:
     kind: Literal["flat"] = "flat"
 
 
-Road = Annotated[Union[BumpRoad, MarkovRoad, Iso8608Road, FlatRoad], Field(discriminator="kind")]
+Road = Annotated[BumpRoad | MarkovRoad | Iso8608Road | FlatRoad, Field(discriminator="kind")]
 
 
 @dataclass(frozen=True, config=_STRICT)
@@ -73,7 +72,7 @@ class InitialCondition:
     )
 
     @model_validator(mode="after")
-    def _state_given(self) -> "InitialCondition":
+    def _state_given(self) -> InitialCondition:
         if self.mode == "state" and self.state is None:
             raise ValueError("mode = 'state' needs initial.state = [8 values]")
         return self
@@ -100,7 +99,7 @@ class WheelStateConfig:
     )
 
     @model_validator(mode="after")
-    def _non_negative(self) -> "WheelStateConfig":
+    def _non_negative(self) -> WheelStateConfig:
         if any(c < 0 for c in self.variance_ratio):
             raise ValueError("variance_ratio values must be >= 0")
         return self
@@ -124,7 +123,7 @@ class CameraConfig:
     latency_jitter: float = Field(0.0, ge=0.0, description="extra delay, uniform on [0, jitter) [s]")
 
     @model_validator(mode="after")
-    def _frames_arrive_in_order(self) -> "CameraConfig":
+    def _frames_arrive_in_order(self) -> CameraConfig:
         if self.latency_jitter >= 1.0 / self.rate_hz:
             raise ValueError(
                 f"camera.latency_jitter = {self.latency_jitter} s must be below one frame interval "
@@ -149,7 +148,7 @@ class LandmarkConfig:
     survey_sigma: float = Field(0.0, ge=0.0, description="noise on the map given to estimators [m]")
 
     @model_validator(mode="after")
-    def _unique_ids(self) -> "LandmarkConfig":
+    def _unique_ids(self) -> LandmarkConfig:
         ids = [row[0] for row in self.positions]
         if len(set(ids)) != len(ids):
             raise ValueError(f"landmark ids must be unique, got {ids}")
@@ -185,7 +184,7 @@ class Scenario:
     log: LogConfig = LogConfig()
 
     @model_validator(mode="after")
-    def _rates_fit(self) -> "Scenario":
+    def _rates_fit(self) -> Scenario:
         if 10**9 % self.internal_rate_hz:
             raise ValueError(f"internal_rate_hz = {self.internal_rate_hz} must divide 10^9 (ns timestamps)")
         for key, rate in (

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from vehicle.camera import CameraGeometry, project_landmarks
+from ridelog.vehicle.camera import CameraGeometry, project_landmarks
 
 
 def accelerometer_sigma(noise_density: float, rate_hz: float) -> float:

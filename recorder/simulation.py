@@ -13,21 +13,21 @@ per mode, vectorised with scipy.signal.lfilter over a block of steps. Memory is 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import numpy as np
 from scipy.signal import lfilter
 
-from recorder.roads import (
+from ridelog.recorder.roads import (
     DelayLine,
     MarkovRoadGenerator,
     bump_profile,
     iso8608_markov_parameters,
 )
-from recorder.scenario import BumpRoad, FlatRoad, Iso8608Road, MarkovRoad, Scenario
-from vehicle.discretize import foh_discretize
-from vehicle.halfcar import HalfCarModel
+from ridelog.recorder.scenario import BumpRoad, FlatRoad, Iso8608Road, MarkovRoad, Scenario
+from ridelog.vehicle.discretize import foh_discretize
+from ridelog.vehicle.halfcar import HalfCarModel
 
 
 @dataclass(frozen=True)

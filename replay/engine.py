@@ -21,19 +21,18 @@ import numpy as np
 from google.protobuf.message import DecodeError
 from tqdm import tqdm
 
-from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
-from estimator.config import EstimatorSettings
-from estimator.kernels import normalized_squared_errors
-from logformat import messages as pb
-from logformat import topics as T
-from logformat.blocks import BlockDecoder, DecodedBlock
-from replay.logfile import LogSummary, read_summary
-from replay.source import MessageBlock, StreamStatus, iter_log_blocks
-from replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
 from ridelog.errors import LogError
-from vehicle.camera import CameraGeometry
-from vehicle.halfcar import BODY_STATE
-
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.config import EstimatorSettings
+from ridelog.estimator.kernels import normalized_squared_errors
+from ridelog.logformat import messages as pb
+from ridelog.logformat import topics as T
+from ridelog.logformat.blocks import BlockDecoder, DecodedBlock
+from ridelog.replay.logfile import LogSummary, read_summary
+from ridelog.replay.source import MessageBlock, StreamStatus, iter_log_blocks
+from ridelog.replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
+from ridelog.vehicle.camera import CameraGeometry
+from ridelog.vehicle.halfcar import BODY_STATE
 
 _ACCEL = BlockDecoder(pb.WheelAcceleration)
 _TRUTH = BlockDecoder(pb.TruthState)
@@ -507,7 +506,8 @@ class _Engine:
             reports = e.finish()
             final = self.motion.rejected if self.motion else 0
             seen = self.frames_seen[: len(reports)]
-            rows = iter(self._rows_of(e, EstimatorRun.of(e.name, reports), [f for f, _ in seen], [t for _, t in seen], [final] * len(reports)))
+            rows = iter(self._rows_of(e, EstimatorRun.of(e.name, reports), [f for f, _ in seen], [t for _, t in seen],
+                                      [final] * len(reports)))
             self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
             for sink in self.sinks:
                 for report, (frame, truth) in zip(reports, self.frames_seen):

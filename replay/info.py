@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from replay.logfile import ChannelInfo, LogSummary, read_summary
-from vehicle import HalfCarModel, VehicleParameters, modal_analysis
+from ridelog.replay.logfile import ChannelInfo, LogSummary, read_summary
+from ridelog.vehicle import HalfCarModel, VehicleParameters, modal_analysis
 
 
 def vehicle_from_log(summary: LogSummary) -> VehicleParameters | None:

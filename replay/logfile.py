@@ -87,7 +87,7 @@ def read_summary(path: str | Path) -> LogSummary:
             reader = make_reader(f, validate_crcs=True)
             header = reader.get_header()
             summary = reader.get_summary()
-        except (McapError, ValueError, EOFError, OSError) as exc:
+        except (McapError, ValueError, EOFError, OSError):
             summary = None  # no usable summary section: the file was cut short, or is damaged
         if summary is None or summary.statistics is None:
             return scan(path)

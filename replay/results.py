@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from ridelog.errors import RidelogError
-from vehicle.halfcar import BODY_STATE
+from ridelog.vehicle.halfcar import BODY_STATE
 
 
 def results_frame(rows: list[dict]) -> pd.DataFrame:

@@ -15,9 +15,10 @@ from __future__ import annotations
 import io
 import struct
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import zstandard
@@ -26,9 +27,9 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Schema
 from mcap.stream_reader import CRCValidationError
 
-from replay.logfile import check_file
-from replay.records import ChunkRecords, walk_chunk
 from ridelog.errors import LogError
+from ridelog.replay.logfile import check_file
+from ridelog.replay.records import ChunkRecords, walk_chunk
 
 
 @dataclass

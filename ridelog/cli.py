@@ -10,8 +10,8 @@ from ridelog.errors import RidelogError
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from recorder.recorder import record
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.set or [], seed=args.seed, duration=args.duration)
     out = Path(args.output) if args.output else Path(f"{scenario.name}.mcap")
@@ -21,13 +21,13 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from replay.info import format_modes, log_info
+    from ridelog.replay.info import format_modes, log_info
 
     target = args.target
     if Path(target).suffix == ".mcap" or (Path(target).exists() and not target.endswith(".toml")):
         print(log_info(target))
         return 0
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.scenario import load_scenario
 
     scenario = load_scenario(target)
     print(f"scenario: {scenario.name}: {scenario.description}")
@@ -40,11 +40,11 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from estimator.config import load_settings, settings_path_for
-    from estimator.registry import DEFAULT_ESTIMATORS, make_estimator
-    from replay.engine import replay_log
-    from replay.logfile import read_summary
-    from replay.results import comparison_table, digest, format_comparison, results_frame, write_results
+    from ridelog.estimator.config import load_settings, settings_path_for
+    from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator
+    from ridelog.replay.engine import replay_log
+    from ridelog.replay.logfile import read_summary
+    from ridelog.replay.results import comparison_table, digest, format_comparison, results_frame, write_results
 
     log = Path(args.log)
     summary = read_summary(log)
@@ -91,7 +91,7 @@ def _open_viewer(args: argparse.Namespace, log: Path, settings_path: Path):
     """(stream, sink, partial .rrd path) when a Rerun output is asked for, else None."""
     if not (args.rrd or args.spawn or args.connect):
         return None
-    from viewer.recording import RerunRecording, open_stream
+    from ridelog.viewer.recording import RerunRecording, open_stream
 
     partial = None
     if args.rrd:
@@ -112,7 +112,7 @@ def _open_viewer(args: argparse.Namespace, log: Path, settings_path: Path):
 
 
 def _close_viewer(args: argparse.Namespace, viewer, table) -> None:
-    from viewer.recording import comparison_markdown
+    from ridelog.viewer.recording import comparison_markdown
 
     stream, sink, partial = viewer
     sink.finish(comparison_markdown(table))
@@ -172,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("rrd", help="a .rrd file written by `ridelog replay --rrd`")
     view.set_defaults(func=_cmd_view)
 
-    from studies.cli import add_parsers as add_study_parsers
+    from ridelog.studies.cli import add_parsers as add_study_parsers
 
     add_study_parsers(sub)
 

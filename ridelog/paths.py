@@ -1,6 +1,22 @@
-"""Where the project's data files are (data/ at the top of the source tree)."""
+"""Where ridelog's shipped data lives: the `ridelog.data` package, found through importlib.resources.
 
+The data (``data/`` in the source tree) is installed with the code, so a wheel works from any directory.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.resources import files
 from pathlib import Path
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+
+def _data_dir() -> Path:
+    root = files("ridelog.data")
+    # Installed packages (wheel or editable) are directories on disk; a zipped install is not supported.
+    return Path(os.fspath(root))  # type: ignore[arg-type]
+
+
+DATA_DIR = _data_dir()
 SCENARIO_DIR = DATA_DIR / "scenarios"
+ESTIMATOR_DIR = DATA_DIR / "estimators"
+PAPER_DIR = DATA_DIR / "paper"

@@ -52,20 +52,20 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from estimator.plant import LinearPlant
-from estimator.registry import make_estimator
-from logformat import messages as pb
-from logformat.blocks import BlockDecoder
-from recorder.recorder import record
-from recorder.scenario import load_scenario
-from replay.engine import FrameRun, replay_log
-from replay.results import results_frame
-from studies.consistency import steady_window
-from studies.matched import scenario_geometry
-from studies.montecarlo import spawn_seeds
-from studies.pcrlb import ParameterSensitivity, camera_information, pcrlb, pcrlb_with_parameters
-from studies.runs import RunSpec, default_settings_path, settings_for
-from vehicle.halfcar import BODY_STATE, WHEEL_INPUT
+from ridelog.estimator.plant import LinearPlant
+from ridelog.estimator.registry import make_estimator
+from ridelog.logformat import messages as pb
+from ridelog.logformat.blocks import BlockDecoder
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
+from ridelog.replay.engine import FrameRun, replay_log
+from ridelog.replay.results import results_frame
+from ridelog.studies.consistency import steady_window
+from ridelog.studies.matched import scenario_geometry
+from ridelog.studies.montecarlo import spawn_seeds
+from ridelog.studies.pcrlb import ParameterSensitivity, camera_information, pcrlb, pcrlb_with_parameters
+from ridelog.studies.runs import RunSpec, default_settings_path, settings_for
+from ridelog.vehicle.halfcar import BODY_STATE, WHEEL_INPUT
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = ("W_A", "M_B", "I_yy")

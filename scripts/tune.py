@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.config import EstimatorSettings, FilterConfig, WheelMotionConfig
-from estimator.registry import make_estimator
-from recorder.recorder import record
-from recorder.scenario import load_scenario
-from replay.engine import replay_log
-from replay.results import results_frame
+from ridelog.estimator.config import EstimatorSettings, FilterConfig, WheelMotionConfig
+from ridelog.estimator.registry import make_estimator
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 BODY = ("x_c", "x_c_dot", "theta", "theta_dot")

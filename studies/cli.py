@@ -58,7 +58,7 @@ def add_parsers(sub) -> None:
 
 
 def _settings(args) -> str:
-    from studies.runs import default_settings_path
+    from ridelog.studies.runs import default_settings_path
 
     if args.config:
         if not Path(args.config).is_file():
@@ -75,8 +75,8 @@ def _check_runs(args) -> None:
 
 
 def _montecarlo(args: argparse.Namespace) -> int:
-    from estimator.registry import DEFAULT_ESTIMATORS, resolve
-    from studies.montecarlo import format_summary, run_montecarlo, write_report
+    from ridelog.estimator.registry import DEFAULT_ESTIMATORS, resolve
+    from ridelog.studies.montecarlo import format_summary, run_montecarlo, write_report
 
     _check_runs(args)
     names = tuple(dict.fromkeys(args.estimator or DEFAULT_ESTIMATORS))
@@ -91,15 +91,15 @@ def _montecarlo(args: argparse.Namespace) -> int:
     if args.report:
         print(f"wrote {write_report(result, Path(args.report))}")
     if args.rrd:
-        from studies.rerun_curves import write_curves
+        from ridelog.studies.rerun_curves import write_curves
 
         print(f"wrote {write_curves(result, Path(args.rrd))}")
     return 0
 
 
 def _mismatch(args: argparse.Namespace) -> int:
-    from studies.mismatch import PAPER_VARIANTS, format_mismatch, run_mismatch, write_mismatch_report
-    from studies.sensitivity import PARAMETERS
+    from ridelog.studies.mismatch import PAPER_VARIANTS, format_mismatch, run_mismatch, write_mismatch_report
+    from ridelog.studies.sensitivity import PARAMETERS
 
     _check_runs(args)
     variants = PAPER_VARIANTS
@@ -110,7 +110,7 @@ def _mismatch(args: argparse.Namespace) -> int:
         if not args.scale:
             raise ConfigError("--param needs --scale, e.g. --scale 0.5 1.5")
         variants = tuple((p, tuple(round((s - 1.0) * 100.0, 10) for s in args.scale)) for p in args.param)
-    from estimator.registry import resolve
+    from ridelog.estimator.registry import resolve
 
     names = tuple(dict.fromkeys(args.estimator or ["kinetic"]))
     for n in names:
@@ -128,9 +128,9 @@ def _mismatch(args: argparse.Namespace) -> int:
 
 
 def _latency(args: argparse.Namespace) -> int:
-    from estimator.registry import resolve
-    from studies.latency import run_latency
-    from studies.report import markdown_table, write_tables
+    from ridelog.estimator.registry import resolve
+    from ridelog.studies.latency import run_latency
+    from ridelog.studies.report import markdown_table, write_tables
 
     _check_runs(args)
     resolve(args.estimator)
@@ -146,7 +146,8 @@ def _latency(args: argparse.Namespace) -> int:
     if args.report:
         d = Path(args.report)
         write_tables({"latency": table}, d)
-        (d / "report.md").write_text(f"# Camera latency: {args.scenario}, {args.runs} runs\n\n" + markdown_table(table) + "\n", encoding="utf-8")
+        title = f"# Camera latency: {args.scenario}, {args.runs} runs\n\n"
+        (d / "report.md").write_text(title + markdown_table(table) + "\n", encoding="utf-8")
         print(f"wrote {d / 'report.md'}")
     return 0
 
@@ -154,8 +155,8 @@ def _latency(args: argparse.Namespace) -> int:
 def _sensitivity(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from studies.report import markdown_table, write_tables
-    from studies.sensitivity import finite_difference, plot_sensitivity, rankings, sensitivity, wheel_motion_of
+    from ridelog.studies.report import markdown_table, write_tables
+    from ridelog.studies.sensitivity import finite_difference, plot_sensitivity, rankings, sensitivity, wheel_motion_of
 
     x_w, x0, dt, params = wheel_motion_of(args.scenario, seed=args.seed)
     _, S = sensitivity(params, x0, x_w, dt)

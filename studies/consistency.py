@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import chi2
 
-from vehicle.halfcar import BODY_STATE
+from ridelog.vehicle.halfcar import BODY_STATE
 
 
 def error_curves(df: pd.DataFrame) -> pd.DataFrame:

@@ -7,10 +7,10 @@ import functools
 
 import pandas as pd
 
-from studies.consistency import error_curves, steady_rmse, steady_window
-from studies.montecarlo import spawn_seeds
-from studies.parallel import executor, map_ordered
-from studies.runs import RunSpec, cached_run
+from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
+from ridelog.studies.montecarlo import spawn_seeds
+from ridelog.studies.parallel import executor, map_ordered
+from ridelog.studies.runs import RunSpec, cached_run
 
 
 def run_latency(

@@ -12,13 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from estimator.base import CameraModel, LandmarkMap, Observation
-from estimator.registry import make_estimator
-from recorder.scenario import load_scenario
-from recorder.simulation import simulate
-from studies.runs import RunSpec, settings_for
-from vehicle.camera import project_landmarks
-from vehicle.halfcar import BODY_STATE
+from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
+from ridelog.estimator.registry import make_estimator
+from ridelog.recorder.scenario import load_scenario
+from ridelog.recorder.simulation import simulate
+from ridelog.studies.runs import RunSpec, settings_for
+from ridelog.vehicle.camera import project_landmarks
+from ridelog.vehicle.halfcar import BODY_STATE
 
 
 def _sqrt_psd(M: np.ndarray) -> np.ndarray:

@@ -14,13 +14,13 @@ import numpy as np
 import pandas as pd
 
 from ridelog.paths import DATA_DIR
-from studies.consistency import error_curves, steady_rmse, steady_window
-from studies.montecarlo import spawn_seeds
-from studies.parallel import executor, map_ordered
-from studies.report import markdown_table, write_tables
-from studies.runs import RunSpec, Variant, cached_run
-from vehicle.halfcar import BODY_STATE
-from vehicle.parameters import VehicleParameters
+from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
+from ridelog.studies.montecarlo import spawn_seeds
+from ridelog.studies.parallel import executor, map_ordered
+from ridelog.studies.report import markdown_table, write_tables
+from ridelog.studies.runs import RunSpec, Variant, cached_run
+from ridelog.vehicle.halfcar import BODY_STATE
+from ridelog.vehicle.parameters import VehicleParameters
 
 #: The paper's variants: suspension ±50 % (Table 3), inertia and W_A −50, −25, +25, +50 % (Tables 4-5).
 PAPER_VARIANTS: tuple[tuple[str, tuple[float, ...]], ...] = (
@@ -50,7 +50,8 @@ def run_mismatch(
         for seed in spawn_seeds(root_seed, runs)
     ]
     with executor(jobs, scheduler) as pool:
-        frames = map_ordered(functools.partial(cached_run, cache_dir=cache_dir), specs, pool, desc=f"mismatch {scenario}", progress=progress)
+        frames = map_ordered(functools.partial(cached_run, cache_dir=cache_dir), specs, pool, desc=f"mismatch {scenario}",
+                             progress=progress)
     df = pd.concat(frames, ignore_index=True)
     curves = error_curves(df)
     steady = steady_rmse(curves, steady_window(df["t"].to_numpy()))

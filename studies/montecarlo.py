@@ -15,15 +15,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from estimator.registry import make_estimator
-from recorder.scenario import load_scenario
-from studies.consistency import consistency, error_curves, nees_band, steady_rmse, steady_window
-from studies.matched import matched_run, scenario_geometry
-from studies.parallel import executor, map_ordered
-from studies.pcrlb import camera_information, pcrlb
-from studies.report import markdown_table, plot_curves, write_tables
-from studies.runs import RunSpec, cached_run, settings_for
-from vehicle.halfcar import BODY_STATE
+from ridelog.estimator.registry import make_estimator
+from ridelog.recorder.scenario import load_scenario
+from ridelog.studies.consistency import consistency, error_curves, nees_band, steady_rmse, steady_window
+from ridelog.studies.matched import matched_run, scenario_geometry
+from ridelog.studies.parallel import executor, map_ordered
+from ridelog.studies.pcrlb import camera_information, pcrlb
+from ridelog.studies.report import markdown_table, plot_curves, write_tables
+from ridelog.studies.runs import RunSpec, cached_run, settings_for
+from ridelog.vehicle.halfcar import BODY_STATE
 
 
 def spawn_seeds(root_seed: int, runs: int) -> list[int]:
@@ -132,7 +132,8 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
     ]
     lo, hi = nees_band(runs)
     nees = result.curves.rename(columns={"nees": "value_nees", "nis": "value_nis"})
-    figures.append(plot_curves(nees, "value", ["nees"], directory / "nees.png", "Run-averaged NEES and its 95 % band", bands={"nees": (lo, hi)}))
+    figures.append(plot_curves(nees, "value", ["nees"], directory / "nees.png", "Run-averaged NEES and its 95 % band",
+                               bands={"nees": (lo, hi)}))
     if not result.bounds.empty:
         b = result.bounds.assign(estimator="kinetic RMSE / √PCRLB")
         figures.append(plot_curves(b, "ratio", body, directory / "pcrlb_ratio.png", "Kinetic RMSE / √PCRLB"))

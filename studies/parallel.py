@@ -12,8 +12,9 @@ and two jobs contended for the same cores (docs/studies.md, "Parallel runs").
 from __future__ import annotations
 
 import concurrent.futures as cf
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Callable, Iterator, Sequence, TypeVar
+from typing import TypeVar
 
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm

@@ -19,15 +19,15 @@ docs/estimators.md ("What the information bound allows") uses it for kinetic-ada
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from estimator.plant import LinearPlant
-from vehicle.derivatives import sensitivity_system
-from vehicle.discretize import foh_discretize
-from vehicle.parameters import VehicleParameters
+from ridelog.estimator.plant import LinearPlant
+from ridelog.vehicle.derivatives import sensitivity_system
+from ridelog.vehicle.discretize import foh_discretize
+from ridelog.vehicle.parameters import VehicleParameters
 
 
 def pcrlb(
@@ -54,8 +54,8 @@ def camera_information(
     true_states: np.ndarray, t: float, landmarks: np.ndarray, camera, r_xy: np.ndarray
 ) -> np.ndarray:
     """E[Hᵀ R⁻¹ H] over runs at one frame: true_states (runs, 5), landmarks in view only."""
-    from estimator.kernels import camera_measurement
-    from vehicle.camera import project_landmarks
+    from ridelog.estimator.kernels import camera_measurement
+    from ridelog.vehicle.camera import project_landmarks
 
     g = camera.geometry
     true_states = np.asarray(true_states, dtype=float)

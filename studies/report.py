@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from viewer.style import STATE_LABELS, color
+from ridelog.viewer.style import STATE_LABELS, color
 
 
 def markdown_table(df: pd.DataFrame, float_format: str = "{:.4g}", index: bool = True) -> str:

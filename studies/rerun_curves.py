@@ -7,9 +7,9 @@ from pathlib import Path
 import rerun as rr
 import rerun.blueprint as rrb
 
-from studies.consistency import nees_band
-from vehicle.halfcar import BODY_STATE
-from viewer.style import color
+from ridelog.studies.consistency import nees_band
+from ridelog.vehicle.halfcar import BODY_STATE
+from ridelog.viewer.style import color
 
 
 def write_curves(result, path: Path) -> Path:
@@ -46,7 +46,8 @@ def write_curves(result, path: Path) -> Path:
     if not result.bounds.empty:
         t = rr.TimeColumn("time", duration=result.bounds["t"].to_numpy())
         for s in BODY_STATE[:4]:
-            rr.send_columns(f"/pcrlb_ratio/{s}", indexes=[t], columns=rr.Scalars.columns(scalars=result.bounds[f"ratio_{s}"].to_numpy()), recording=rec)
+            ratio = result.bounds[f"ratio_{s}"].to_numpy()
+            rr.send_columns(f"/pcrlb_ratio/{s}", indexes=[t], columns=rr.Scalars.columns(scalars=ratio), recording=rec)
     rec.flush()
     rec.disconnect()
     partial.replace(path)

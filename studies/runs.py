@@ -17,13 +17,13 @@ from pathlib import Path
 import pandas as pd
 
 import ridelog
-from estimator.config import EstimatorSettings, load_settings
-from estimator.registry import make_estimator
-from recorder.recorder import record
-from recorder.scenario import load_scenario, resolve_scenario_path
-from replay.engine import replay_log
-from replay.results import results_frame
+from ridelog.estimator.config import EstimatorSettings, load_settings
+from ridelog.estimator.registry import make_estimator
 from ridelog.paths import DATA_DIR
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario, resolve_scenario_path
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE_PACKAGES = ("vehicle", "recorder", "replay", "estimator", "logformat", "studies", "ridelog")
@@ -128,7 +128,7 @@ def cached_run(spec: RunSpec, cache_dir: str | None) -> pd.DataFrame:
 
 
 def default_settings_path(scenario: str) -> str:
-    from estimator.config import settings_path_for
+    from ridelog.estimator.config import settings_path_for
 
     name = load_scenario(scenario).name
     return str(settings_path_for(name))

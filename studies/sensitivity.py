@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from recorder.recorder import RandomStreams
-from recorder.scenario import load_scenario
-from recorder.simulation import simulate
-from vehicle.discretize import foh_discretize
-from vehicle.derivatives import PARAMETERS, sensitivity_system
-from vehicle.halfcar import BODY_STATE, HalfCarModel
-from vehicle.parameters import VehicleParameters
+from ridelog.recorder.recorder import RandomStreams
+from ridelog.recorder.scenario import load_scenario
+from ridelog.recorder.simulation import simulate
+from ridelog.vehicle.derivatives import PARAMETERS, sensitivity_system
+from ridelog.vehicle.discretize import foh_discretize
+from ridelog.vehicle.halfcar import BODY_STATE, HalfCarModel
+from ridelog.vehicle.parameters import VehicleParameters
 
 
 def sensitivity(params: VehicleParameters, x0: np.ndarray, x_w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from recorder.recorder import record
-from recorder.scenario import load_scenario
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
 
 
 @pytest.fixture(scope="session")

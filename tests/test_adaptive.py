@@ -10,15 +10,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from estimator.adaptive import KineticAdaptive, checkpoint_schedule
-from estimator.config import load_settings
-from estimator.registry import make_estimator
-from replay.engine import replay_log
-from replay.results import results_frame
-from studies.consistency import steady_window
+from ridelog.estimator.adaptive import KineticAdaptive, checkpoint_schedule
+from ridelog.estimator.config import load_settings
+from ridelog.estimator.registry import make_estimator
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
+from ridelog.studies.consistency import steady_window
+from ridelog.vehicle import HalfCarModel, VehicleParameters
+from ridelog.vehicle.derivatives import PARAMETERS, matrix_derivatives
 from tests.logtools import rewrite
-from vehicle import HalfCarModel, VehicleParameters
-from vehicle.derivatives import PARAMETERS, matrix_derivatives
 
 ROOT = Path(__file__).resolve().parents[1]
 STATES = ("x_c", "x_c_dot", "theta", "theta_dot", "v")
@@ -275,8 +275,8 @@ def test_calibrates_only_the_parameters_the_settings_select(rough_log, tmp_path)
 @pytest.fixture(scope="module")
 def late_log(tmp_path_factory) -> Path:
     """Late, jittered frames: replayed at their arrival times they fall between wheel samples (held steps)."""
-    from recorder.recorder import record
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
     scenario = load_scenario("rough-road", ["camera.latency=0.05", "camera.latency_jitter=0.02"], seed=21)
     return record(scenario, tmp_path_factory.mktemp("late") / "late.mcap", progress=False).path
 
@@ -303,7 +303,7 @@ def test_compiled_calibration_runs_equal_the_python_path(case, request):
     e = _buffered(log, settings)
     plan = e._plan()
     if case == "late arrival":  # frames between samples, and runs of unequal steps: every operation is used
-        from estimator.calibration_kernels import HELD_STEP
+        from ridelog.estimator.calibration_kernels import HELD_STEP
         assert (plan.kinds == HELD_STEP).sum() > 10 and len(plan.step_ns) > 10
     lower, upper = e._bounds()
     points = [np.zeros(3), np.array([0.5, -0.5, 0.5]), np.array([-0.5, 0.5, -0.5]), np.array([0.6, 0.0, -0.3]),
@@ -344,8 +344,8 @@ def test_whole_log_calibration_does_not_depend_on_the_checkpoints_path(tmp_path)
     """On this seed of the mismatch study the warm start through the early checkpoints ends in a wrong
     basin (M_B at e^-0.97, a local minimum where W_A is traded against M_B); the last checkpoint, which
     the states use, is still the direct whole-log calibration's solution, and near the truth."""
-    from recorder.recorder import record
-    from recorder.scenario import load_scenario
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
 
     log = tmp_path / "seed.mcap"
     record(load_scenario("rough-road", [], seed=4118645239), log, progress=False)

@@ -9,15 +9,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from estimator.base import CameraModel, LandmarkMap, Observation
-from estimator.config import load_settings, settings_path_for
-from estimator.iekf import CameraFilter
-from estimator.registry import make_estimator
-from recorder.recorder import record
-from recorder.scenario import load_scenario
-from replay.engine import replay_log
-from replay.results import results_frame
-from vehicle.camera import CameraGeometry
+from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
+from ridelog.estimator.config import load_settings, settings_path_for
+from ridelog.estimator.iekf import CameraFilter
+from ridelog.estimator.registry import make_estimator
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
+from ridelog.vehicle.camera import CameraGeometry
 
 NAMES = ("kinetic", "kinematic", "direct")
 

@@ -13,17 +13,17 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
-from estimator.config import ESTIMATOR_DIR as ESTIMATORS
-from estimator.config import load_settings, settings_path_for
-from estimator.registry import DEFAULT_ESTIMATORS, make_estimator
-from logformat import messages as pb
-from logformat import topics as T
-from logformat.blocks import BlockDecoder
-from replay.engine import replay_log
-from replay.records import RecordError, walk_chunk
-from replay.results import digest, results_frame
-from replay.source import StreamStatus, iter_log_blocks, iter_log_messages
 from ridelog.errors import LogError
+from ridelog.estimator.config import ESTIMATOR_DIR as ESTIMATORS
+from ridelog.estimator.config import load_settings, settings_path_for
+from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator
+from ridelog.logformat import messages as pb
+from ridelog.logformat import topics as T
+from ridelog.logformat.blocks import BlockDecoder
+from ridelog.replay.engine import replay_log
+from ridelog.replay.records import RecordError, walk_chunk
+from ridelog.replay.results import digest, results_frame
+from ridelog.replay.source import StreamStatus, iter_log_blocks, iter_log_messages
 from tests.logtools import read_records, rewrite
 
 DOUBLE_CHANNELS = {  # topic -> message class of the all-double channels

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from recorder.sensors import camera_observations
-from vehicle.camera import CameraGeometry, project_landmarks
+from ridelog.recorder.sensors import camera_observations
+from ridelog.vehicle.camera import CameraGeometry, project_landmarks
 
 CAM = CameraGeometry(focal_length=1.0, d0=0.6, l=1.35)
 H = 2.0

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from estimator.adaptive import KineticAdaptive
-from estimator.config import CalibrationSettings, load_settings
-from estimator.registry import make_estimator
 from ridelog.errors import ConfigError
+from ridelog.estimator.adaptive import KineticAdaptive
+from ridelog.estimator.config import CalibrationSettings, load_settings
+from ridelog.estimator.registry import make_estimator
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "data/estimators").glob("*.toml"))

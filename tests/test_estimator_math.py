@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from estimator.base import CameraModel, LandmarkMap, Observation
-from estimator.config import FilterConfig
-from estimator.iekf import KineticIEKF, iterated_update, kinematic_matrix
-from estimator.measurement import landmark_measurement
-from estimator.plant import LinearPlant, van_loan_noise
-from vehicle import CameraGeometry, HalfCarModel, VehicleParameters
-from vehicle.camera import project_landmarks
+from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
+from ridelog.estimator.config import FilterConfig
+from ridelog.estimator.iekf import KineticIEKF, iterated_update, kinematic_matrix
+from ridelog.estimator.measurement import landmark_measurement
+from ridelog.estimator.plant import LinearPlant, van_loan_noise
+from ridelog.vehicle import CameraGeometry, HalfCarModel, VehicleParameters
+from ridelog.vehicle.camera import project_landmarks
 
 TABLE2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
 CAMERA = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
@@ -29,7 +29,8 @@ def test_measurement_jacobian_matches_finite_differences(x, t):
     h, H = landmark_measurement(x, t, landmarks, CAMERA)
     eps = 1e-6
     H_fd = np.column_stack([
-        (landmark_measurement(x + eps * e, t, landmarks, CAMERA)[0] - landmark_measurement(x - eps * e, t, landmarks, CAMERA)[0]) / (2 * eps)
+        (landmark_measurement(x + eps * e, t, landmarks, CAMERA)[0]
+         - landmark_measurement(x - eps * e, t, landmarks, CAMERA)[0]) / (2 * eps)
         for e in np.eye(5)
     ])
     np.testing.assert_allclose(H, H_fd, rtol=1e-6, atol=1e-9)
@@ -93,7 +94,8 @@ def _setup():
         h, _ = landmark_measurement(x_true, t, landmarks.positions, CAMERA)
         frames.append(Observation(t=t, ids=np.array(landmarks.ids), xy=(h + 1e-3 * rng.normal(size=h.size)).reshape(-1, 2)))
     wheel_t = np.arange(0.0, 0.2501, 0.001)
-    x_w = np.column_stack([0.01 * np.sin(50 * wheel_t), 0.5 * np.cos(50 * wheel_t), 0.01 * np.sin(40 * wheel_t), 0.4 * np.cos(40 * wheel_t)])
+    x_w = np.column_stack([0.01 * np.sin(50 * wheel_t), 0.5 * np.cos(50 * wheel_t),
+                           0.01 * np.sin(40 * wheel_t), 0.4 * np.cos(40 * wheel_t)])
     return cfg, landmarks, frames, wheel_t, x_w
 
 
@@ -154,7 +156,7 @@ def _rows(landmarks: np.ndarray) -> np.ndarray:
     (np.array([-0.03, -0.2, -0.02, 0.3, 10.0]), 2.1),
 ])
 def test_compiled_measurement_equals_reference(x, t):
-    from estimator.kernels import camera_measurement
+    from ridelog.estimator.kernels import camera_measurement
 
     landmarks = TABLE2[:, 1:]
     h_ref, H_ref = landmark_measurement(x, t, landmarks, CAMERA)
@@ -167,7 +169,7 @@ def test_compiled_measurement_equals_reference(x, t):
 
 @pytest.mark.parametrize("max_iterations", [1, 2, 50])
 def test_compiled_iterated_update_equals_reference(max_iterations):
-    from estimator.kernels import camera_iterated_update
+    from ridelog.estimator.kernels import camera_iterated_update
 
     _, landmarks, frames, _, _ = _setup()
     frame = frames[-1]
@@ -198,7 +200,7 @@ def test_compiled_iterated_update_equals_reference(max_iterations):
     (np.array([[np.inf, 0.0], [0.0, 1.0]]), False),
 ])
 def test_positive_definite_check_agrees_with_cholesky(P, expected):
-    from estimator.kernels import is_positive_definite
+    from ridelog.estimator.kernels import is_positive_definite
 
     assert is_positive_definite(P) is expected
     if np.all(np.isfinite(P)):
@@ -211,7 +213,7 @@ def test_positive_definite_check_agrees_with_cholesky(P, expected):
 
 
 def test_positive_definite_check_on_random_covariances():
-    from estimator.kernels import is_positive_definite
+    from ridelog.estimator.kernels import is_positive_definite
 
     rng = np.random.default_rng(7)
     for _ in range(50):
@@ -224,7 +226,7 @@ def test_positive_definite_check_on_random_covariances():
 
 
 def test_equal_step_runs_split_where_the_step_changes():
-    from estimator.kernels import equal_step_runs
+    from ridelog.estimator.kernels import equal_step_runs
 
     times = np.concatenate((0.001 * np.arange(1, 6), 0.005 + 0.002 * np.arange(1, 4), [0.0115]))
     # steps: 0.001 x5 (the first from t0 = 0), then 0.002 x3, then 0.0005
@@ -251,7 +253,7 @@ def test_propagation_through_uneven_samples_equals_step_by_step():
 
 
 def test_normalized_squared_error_equals_solve():
-    from estimator.kernels import normalized_squared_error
+    from ridelog.estimator.kernels import normalized_squared_error
 
     rng = np.random.default_rng(11)
     for _ in range(20):
@@ -262,7 +264,7 @@ def test_normalized_squared_error_equals_solve():
 
 
 def test_spd_inverse_equals_numpy_and_refuses_indefinite():
-    from estimator.kernels import spd_inverse
+    from ridelog.estimator.kernels import spd_inverse
 
     rng = np.random.default_rng(5)
     for n in (1, 3, 5, 7):

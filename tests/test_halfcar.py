@@ -8,9 +8,9 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from recorder.roads import bump_profile
-from recorder.simulation import TruthSimulator
-from vehicle import HalfCarModel, VehicleParameters, modal_analysis
+from ridelog.recorder.roads import bump_profile
+from ridelog.recorder.simulation import TruthSimulator
+from ridelog.vehicle import HalfCarModel, VehicleParameters, modal_analysis
 
 P = VehicleParameters()
 MODEL = HalfCarModel(P)
@@ -74,7 +74,9 @@ def test_matrices_equal_symbolic_lagrange_equations():
         e = e.subs(subs).subs({q[i]: qs[i] for i in range(4)})
         eqs.append(e)
     zero = {s: 0 for s in (*qs, *vs, *accs, x01, x02)}
-    jac = lambda syms: np.array([[float(sp.diff(e, s).subs(zero)) for s in syms] for e in eqs])
+    def jac(syms):
+        return np.array([[float(sp.diff(e, s).subs(zero)) for s in syms] for e in eqs])
+
     np.testing.assert_allclose(jac(accs), MODEL.mass_matrix, rtol=1e-12)
     np.testing.assert_allclose(jac(vs), MODEL.damping_matrix, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(jac(qs), MODEL.stiffness_matrix, rtol=1e-12, atol=1e-9)
@@ -112,7 +114,9 @@ def test_truth_matches_solve_ivp_on_the_bump():
     default 1 kHz the largest error is below 5e-4 of each state's range (the bump's kinks fall
     between samples)."""
     v, L = 1.345, P.wheelbase
-    road = lambda tt: np.array([bump_profile(v * tt, 0.1, 0.2, 1.345), bump_profile(v * tt - L, 0.1, 0.2, 1.345)])
+    def road(tt):
+        return np.array([bump_profile(v * tt, 0.1, 0.2, 1.345), bump_profile(v * tt - L, 0.1, 0.2, 1.345)])
+
     A, B = MODEL.full_state_space
     t_ref = np.arange(0, 6.0, 0.01)
     ref = solve_ivp(lambda tt, s: A @ s + B @ road(tt), (0, t_ref[-1]), np.zeros(8), t_eval=t_ref,

@@ -10,13 +10,13 @@ import pandas as pd
 import pytest
 from mcap.reader import make_reader
 
-from estimator.config import load_settings, settings_path_for
-from estimator.registry import make_estimator
-from recorder.recorder import record
-from recorder.scenario import load_scenario
-from replay.engine import replay_log
-from replay.results import results_frame
 from ridelog.errors import ConfigError
+from ridelog.estimator.config import load_settings, settings_path_for
+from ridelog.estimator.registry import make_estimator
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
 
 ESTIMATORS = ("kinetic", "kinematic", "direct", "kinetic-smoother")
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from logformat import messages as pb
-from logformat.encoding import DoubleMessageEncoder
-from logformat.generate import generate
+from ridelog.logformat import messages as pb
+from ridelog.logformat.encoding import DoubleMessageEncoder
+from ridelog.logformat.generate import generate
 
 HERE = Path(__file__).resolve().parents[1] / "logformat"
 
@@ -43,7 +43,7 @@ def test_encoder_rejects_other_messages():
 
 @pytest.mark.parametrize("cls", [pb.TruthState, pb.RoadInput, pb.WheelAcceleration, pb.WheelState])
 def test_fast_decoder_reads_both_layouts(cls):
-    from logformat.encoding import DoubleMessageDecoder
+    from ridelog.logformat.encoding import DoubleMessageDecoder
 
     dec = DoubleMessageDecoder(cls)
     values = np.arange(1.0, len(dec.encoder.field_names) + 1)

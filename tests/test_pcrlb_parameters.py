@@ -8,15 +8,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.config import load_settings
-from estimator.plant import LinearPlant
-from estimator.registry import make_estimator
-from recorder.scenario import load_scenario
-from studies.matched import scenario_geometry
-from studies.pcrlb import ParameterSensitivity, camera_information, pcrlb, pcrlb_with_parameters
-from studies.runs import default_settings_path
-from studies.sensitivity import simulate_body, wheel_motion_of
-from vehicle import HalfCarModel
+from ridelog.estimator.config import load_settings
+from ridelog.estimator.plant import LinearPlant
+from ridelog.estimator.registry import make_estimator
+from ridelog.recorder.scenario import load_scenario
+from ridelog.studies.matched import scenario_geometry
+from ridelog.studies.pcrlb import ParameterSensitivity, camera_information, pcrlb, pcrlb_with_parameters
+from ridelog.studies.runs import default_settings_path
+from ridelog.studies.sensitivity import simulate_body, wheel_motion_of
+from ridelog.vehicle import HalfCarModel
 
 NAMES = ("W_A", "M_B", "I_yy")
 

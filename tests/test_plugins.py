@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimator.config import load_settings, settings_path_for
-from estimator.registry import make_estimator
-from replay.engine import replay_log
-from replay.results import results_frame
 from ridelog.errors import ConfigError
+from ridelog.estimator.config import load_settings, settings_path_for
+from ridelog.estimator.registry import make_estimator
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,6 +72,6 @@ def test_bad_plugin_names_are_clear_errors():
     with pytest.raises(ConfigError, match="cannot import no_such_module"):
         make_estimator("no_such_module:Thing", settings)
     with pytest.raises(ConfigError, match="has no Missing"):
-        make_estimator("estimator.iekf:Missing", settings)
+        make_estimator("ridelog.estimator.iekf:Missing", settings)
     with pytest.raises(ConfigError, match="not a ridelog Estimator"):
         make_estimator("collections:OrderedDict", settings)

@@ -17,11 +17,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from logformat import topics as T
-from recorder.recorder import record
-from recorder.scenario import load_scenario, scenario_to_dict
-from replay.logfile import read_summary, scan
-from vehicle.camera import project_landmarks
+from ridelog.logformat import topics as T
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario, scenario_to_dict
+from ridelog.replay.logfile import read_summary, scan
+from ridelog.vehicle.camera import project_landmarks
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -151,7 +151,8 @@ def test_accelerometer_noise_statistics(rough_log):
     run = read_summary(rough_log).metadata[T.RUN_METADATA]
     truth = np.array([[d.x1_ddot, d.x2_ddot] for *_, d in messages[T.TRUTH_STATE.topic]])
     sigma = sc.accelerometer.noise_density * math.sqrt(sc.accelerometer.rate_hz)
-    for col, topic, key in ((0, T.WHEEL_FRONT_ACCEL.topic, "truth.accel_bias_front"), (1, T.WHEEL_REAR_ACCEL.topic, "truth.accel_bias_rear")):
+    for col, topic, key in ((0, T.WHEEL_FRONT_ACCEL.topic, "truth.accel_bias_front"),
+                            (1, T.WHEEL_REAR_ACCEL.topic, "truth.accel_bias_rear")):
         measured = np.array([d.acceleration for *_, d in messages[topic]])
         err = measured - truth[:, col]
         n = err.size
@@ -188,7 +189,7 @@ def test_no_partial_file_under_the_final_name_and_sigkill_recovery(tmp_path):
     out = tmp_path / "long.mcap"
     partial = tmp_path / "long.mcap.part"
     code = (
-        "from recorder.recorder import record; from recorder.scenario import load_scenario; "
+        "from ridelog.recorder.recorder import record; from ridelog.recorder.scenario import load_scenario; "
         f"record(load_scenario('rough-road', duration=600.0), {str(out)!r}, progress=False)"
     )
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
@@ -213,8 +214,8 @@ def test_no_partial_file_under_the_final_name_and_sigkill_recovery(tmp_path):
     assert T.RUN_METADATA in recovered.metadata and T.SCENARIO_ATTACHMENT in recovered.attachments
     # the recovered messages decode and are the same as a complete recording of that length
     with open(partial, "rb") as f:
-        from mcap.stream_reader import StreamReader
         from mcap.records import Message
+        from mcap.stream_reader import StreamReader
 
         got = []
         try:

@@ -13,15 +13,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from estimator.config import load_settings, settings_path_for
-from estimator.registry import DEFAULT_ESTIMATORS, make_estimator
-from logformat import messages as pb
-from logformat import topics as T
-from recorder.recorder import record
-from recorder.scenario import load_scenario
-from replay.engine import replay_log
-from replay.results import comparison_table, digest, results_frame
 from ridelog.errors import LogError
+from ridelog.estimator.config import load_settings, settings_path_for
+from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator
+from ridelog.logformat import messages as pb
+from ridelog.logformat import topics as T
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import comparison_table, digest, results_frame
 from tests.logtools import rewrite
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,7 +36,7 @@ def run(log: Path, names=DEFAULT_ESTIMATORS, settings=None, scenario=None):
 
 
 def _scenario(log: Path) -> str:
-    from replay.logfile import read_summary
+    from ridelog.replay.logfile import read_summary
 
     return read_summary(log).metadata[T.RUN_METADATA]["scenario"]
 

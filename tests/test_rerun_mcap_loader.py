@@ -9,7 +9,7 @@ import rerun.chunk as rc
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from logformat import topics as T
+from ridelog.logformat import topics as T
 
 
 def test_rerun_decodes_every_channel(rough_log):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
-from recorder.roads import (
+from ridelog.recorder.roads import (
     DelayLine,
     MarkovRoadGenerator,
     bump_profile,
@@ -16,8 +16,8 @@ from recorder.roads import (
     iso8608_psd_level,
     markov_psd,
 )
-from recorder.scenario import load_scenario
-from recorder.simulation import RoadInputs, simulate
+from ridelog.recorder.scenario import load_scenario
+from ridelog.recorder.simulation import RoadInputs, simulate
 
 
 def test_bump_shape_eq_29():

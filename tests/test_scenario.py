@@ -8,14 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from recorder.scenario import (
+from ridelog.errors import ConfigError
+from ridelog.recorder.scenario import (
     builtin_scenarios,
     flatten,
     load_scenario,
     resolve_scenario_path,
     scenario_to_dict,
 )
-from ridelog.errors import ConfigError
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 

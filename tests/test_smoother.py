@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from estimator.config import FilterConfig, load_settings, settings_path_for
-from estimator.registry import make_estimator
-from estimator.smoother import KineticSmoother, _FrameRecord
-from recorder.recorder import record
-from recorder.scenario import load_scenario
-from replay.engine import replay_log
-from replay.results import results_frame
+from ridelog.estimator.config import FilterConfig, load_settings, settings_path_for
+from ridelog.estimator.registry import make_estimator
+from ridelog.estimator.smoother import KineticSmoother, _FrameRecord
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
 
 
 def test_backward_pass_equals_filterpy_rts():
@@ -20,7 +20,7 @@ def test_backward_pass_equals_filterpy_rts():
     n = 12
     Fs, Qs, posts, priors = [], [], [], []
     x, P = rng.normal(size=5), np.eye(5)
-    for k in range(n):
+    for _ in range(n):
         F = np.eye(5) + 0.05 * rng.normal(size=(5, 5))
         A = rng.normal(size=(5, 5)) * 0.1
         Q = A @ A.T + 1e-3 * np.eye(5)

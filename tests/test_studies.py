@@ -11,14 +11,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from estimator.iekf import iterated_update
-from estimator.plant import LinearPlant
-from studies.mismatch import run_mismatch
-from studies.montecarlo import run_montecarlo, spawn_seeds
-from studies.pcrlb import pcrlb
-from studies.runs import RunSpec, cached_run, default_settings_path
-from studies.sensitivity import PARAMETERS, finite_difference, sensitivity, wheel_motion_of
-from vehicle import HalfCarModel, VehicleParameters
+from ridelog.estimator.iekf import iterated_update
+from ridelog.estimator.plant import LinearPlant
+from ridelog.studies.mismatch import run_mismatch
+from ridelog.studies.montecarlo import run_montecarlo, spawn_seeds
+from ridelog.studies.pcrlb import pcrlb
+from ridelog.studies.runs import RunSpec, cached_run, default_settings_path
+from ridelog.studies.sensitivity import PARAMETERS, finite_difference, sensitivity, wheel_motion_of
+from ridelog.vehicle import HalfCarModel, VehicleParameters
 
 ROOT = Path(__file__).resolve().parents[1]
 ALL = ("kinetic", "kinematic", "direct")
@@ -126,10 +126,10 @@ def test_cache_reuses_finished_runs(tmp_path):
 
 def test_camera_information_is_the_average_over_runs_of_the_visible_landmarks():
     """E[HᵀR⁻¹H] against the definition, run by run, with some landmarks out of view."""
-    from estimator.base import CameraModel
-    from estimator.measurement import landmark_measurement
-    from studies.pcrlb import camera_information
-    from vehicle.camera import CameraGeometry, project_landmarks
+    from ridelog.estimator.base import CameraModel
+    from ridelog.estimator.measurement import landmark_measurement
+    from ridelog.studies.pcrlb import camera_information
+    from ridelog.vehicle.camera import CameraGeometry, project_landmarks
 
     table2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
     landmarks = table2[:, 1:]
@@ -162,7 +162,7 @@ def test_study_runs_get_one_blas_thread():
     """Inline and pooled runs use one BLAS thread each (docs/studies.md, "Parallel runs")."""
     import scipy.linalg  # noqa: F401 - load the BLAS libraries scipy brings
 
-    from studies.parallel import executor
+    from ridelog.studies.parallel import executor
 
     for jobs in (1, 2):
         with executor(jobs) as pool:

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.config import load_settings, settings_path_for
-from estimator.registry import make_estimator
-from estimator.ukf import unscented_update
-from replay.engine import replay_log
-from replay.results import results_frame
-from studies.montecarlo import run_montecarlo
-from studies.runs import default_settings_path
+from ridelog.estimator.config import load_settings, settings_path_for
+from ridelog.estimator.registry import make_estimator
+from ridelog.estimator.ukf import unscented_update
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
+from ridelog.studies.montecarlo import run_montecarlo
+from ridelog.studies.runs import default_settings_path
 
 
 def test_linear_measurement_equals_the_kalman_filter():
@@ -36,7 +36,8 @@ def test_converges_on_the_paper_scenarios(log_name, request):
     log = request.getfixturevalue(log_name)
     scenario = "bump" if log_name == "bump_log" else "rough-road"
     settings = load_settings(settings_path_for(scenario))
-    df = results_frame(replay_log(log, [make_estimator("kinetic-ukf", settings), make_estimator("kinetic", settings)], settings, progress=False).rows)
+    estimators = [make_estimator("kinetic-ukf", settings), make_estimator("kinetic", settings)]
+    df = results_frame(replay_log(log, estimators, settings, progress=False).rows)
     ukf = df[(df["estimator"] == "kinetic-ukf") & (df["t"] >= 0.5)]
     iekf = df[(df["estimator"] == "kinetic") & (df["t"] >= 0.5)]
     for s in ("x_c", "x_c_dot", "theta", "theta_dot", "v"):

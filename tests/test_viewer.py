@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +12,7 @@ import pandas as pd
 import pytest
 import rerun.chunk as rc
 
-from vehicle.halfcar import BODY_STATE
+from ridelog.vehicle.halfcar import BODY_STATE
 
 ROOT = Path(__file__).resolve().parents[1]
 ESTIMATORS = ("kinetic", "kinematic", "direct")
@@ -116,7 +115,7 @@ def _vulkan_available() -> bool:
                     reason="no Vulkan driver (install Debian's mesa-vulkan-drivers; .ci/run does)")
 def test_screenshot_shows_plotted_data(recording, tmp_path):
     """The viewer, headless, renders the default blueprint with the plotted series in it."""
-    from viewer.screenshot import plotted_pixels, take_screenshot
+    from ridelog.viewer.screenshot import plotted_pixels, take_screenshot
 
     png = take_screenshot(recording[0], tmp_path / "shot.png")
     counts = plotted_pixels(png)

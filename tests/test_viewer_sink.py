@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import rerun.chunk as rc
 
-from estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
-from replay.engine import EstimatorRun, FrameRun
-from replay.logfile import LogSummary
-from vehicle.camera import CameraGeometry
-from vehicle.halfcar import BODY_STATE
-from viewer.recording import TRUTH_FIELDS, WHEEL_RADIUS, RerunRecording, nis_band, open_stream
+from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
+from ridelog.replay.engine import EstimatorRun, FrameRun
+from ridelog.replay.logfile import LogSummary
+from ridelog.vehicle.camera import CameraGeometry
+from ridelog.vehicle.halfcar import BODY_STATE
+from ridelog.viewer.recording import TRUTH_FIELDS, WHEEL_RADIUS, RerunRecording, nis_band, open_stream
 
 FRAMES = 23
 DT = 0.05
@@ -222,7 +222,7 @@ def test_poses_wheels_and_samples(store):
     expected = np.stack((np.column_stack((f["x1"] + WHEEL_RADIUS, 0 * f["z"], f["z"] + W_A)),
                          np.column_stack((f["x2"] + WHEEL_RADIUS, 0 * f["z"], f["z"] - W_B))), axis=1)
     np.testing.assert_allclose(np.array(wheels), expected, rtol=1e-6, atol=1e-6)
-    for i, state in enumerate(BODY_STATE):
+    for state in BODY_STATE:
         times, values = _scalars(store, f"/truth/{state}")
         np.testing.assert_allclose(times, truth_t, atol=1e-9)
         np.testing.assert_array_equal(values, f[state])
@@ -302,9 +302,9 @@ class _FrameByFrame(RerunRecording):
 def test_engine_runs_of_frames_give_the_same_recording(rough_log, tmp_path):
     """A real replay, two sinks at once: the engine's FrameRun (samples concatenated, reports stacked)
     makes the same recording as its frame-by-frame calls."""
-    from estimator.config import load_settings, settings_path_for
-    from estimator.registry import make_estimator
-    from replay.engine import replay_log
+    from ridelog.estimator.config import load_settings, settings_path_for
+    from ridelog.estimator.registry import make_estimator
+    from ridelog.replay.engine import replay_log
 
     settings = load_settings(settings_path_for("rough-road"))
     paths = {kind: tmp_path / f"{kind}.rrd" for kind in ("run", "frame")}
@@ -347,7 +347,7 @@ def _views(container) -> list:
 def test_blueprint_plots_each_estimated_parameter_on_its_own():
     """Parameters of different scales (W_A ~1 m, I_yy ~10³ kg m²) get a plot each, in eq (34)'s order;
     without a self-calibrating estimator there is no parameter plot."""
-    from viewer.blueprint import build_blueprint
+    from ridelog.viewer.blueprint import build_blueprint
 
     names = ["kinetic", "kinetic-adaptive"]
     views = _views(build_blueprint(names, names, (2000, 2000), {"kinetic-adaptive": ("I_yy", "W_A", "M_B")}).root_container)

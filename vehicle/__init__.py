@@ -4,11 +4,11 @@ Both the recorder (which simulates the world) and the estimators (which carry a 
 import from here, so neither reaches into the other.
 """
 
-from vehicle.camera import CameraGeometry, project_landmarks
-from vehicle.discretize import foh_discretize, zoh_discretize
-from vehicle.halfcar import HalfCarModel
-from vehicle.modal import Mode, modal_analysis
-from vehicle.parameters import VehicleParameters
+from ridelog.vehicle.camera import CameraGeometry, project_landmarks
+from ridelog.vehicle.discretize import foh_discretize, zoh_discretize
+from ridelog.vehicle.halfcar import HalfCarModel
+from ridelog.vehicle.modal import Mode, modal_analysis
+from ridelog.vehicle.parameters import VehicleParameters
 
 __all__ = [
     "CameraGeometry",

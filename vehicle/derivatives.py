@@ -12,8 +12,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from vehicle.halfcar import HalfCarModel
-from vehicle.parameters import VehicleParameters
+from ridelog.vehicle.halfcar import HalfCarModel
+from ridelog.vehicle.parameters import VehicleParameters
 
 PARAMETERS = ("K_f", "K_r", "C_f", "C_r", "W_A", "M_B", "I_yy")  # eq (34)
 _STEP = 1e-30

@@ -21,7 +21,7 @@ from functools import cached_property
 
 import numpy as np
 
-from vehicle.parameters import VehicleParameters
+from ridelog.vehicle.parameters import VehicleParameters
 
 #: Names of the generalized coordinates, eq (3).
 COORDINATES = ("x1", "x2", "x_c", "theta")

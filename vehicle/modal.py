@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.halfcar import COORDINATES, HalfCarModel
+from ridelog.vehicle.halfcar import COORDINATES, HalfCarModel
 
 _MODE_NAMES = {"x1": "front wheel hop", "x2": "rear wheel hop", "x_c": "bounce", "theta": "pitch"}
 

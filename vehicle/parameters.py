@@ -37,7 +37,7 @@ class VehicleParameters:
         """L = W_A + W_B, eq (30)."""
         return self.W_A + self.W_B
 
-    def scaled(self, **factors: float) -> "VehicleParameters":
+    def scaled(self, **factors: float) -> VehicleParameters:
         """A copy with the named parameters multiplied by the given factors.
 
         W_A is special (Section 5): the wheelbase W_A + W_B is fixed, so scaling W_A moves the

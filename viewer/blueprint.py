@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from vehicle.halfcar import BODY_STATE
-from viewer.style import PARAMETER_LABELS, STATE_LABELS
+from ridelog.vehicle.halfcar import BODY_STATE
+from ridelog.viewer.style import PARAMETER_LABELS, STATE_LABELS
 
 
 def _parameter_order(name: str) -> tuple[int, str]:

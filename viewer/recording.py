@@ -20,13 +20,13 @@ import numpy as np
 import rerun as rr
 from scipy.stats import chi2
 
-from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
-from logformat import topics as T
-from replay.engine import FrameRun
-from replay.logfile import LogSummary
-from vehicle.halfcar import BODY_STATE
-from viewer.blueprint import build_blueprint
-from viewer.style import STATE_LABELS, TRUTH, color, faded
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.logformat import topics as T
+from ridelog.replay.engine import FrameRun
+from ridelog.replay.logfile import LogSummary
+from ridelog.vehicle.halfcar import BODY_STATE
+from ridelog.viewer.blueprint import build_blueprint
+from ridelog.viewer.style import STATE_LABELS, TRUTH, color, faded
 
 TIMELINE = "time"
 #: TruthState fields, in field-number order (the engine passes rows in this order).
@@ -420,7 +420,8 @@ class RerunRecording:
                                             labels=[str(i) for i in landmarks.ids], show_labels=True))
         half = np.array(BODY_SIZE) / 2
         log("/world/truth/body", rr.Boxes3D(half_sizes=[half], colors=[(200, 200, 200)], fill_mode="solid"))
-        log("/world/kinetic/body", rr.Boxes3D(half_sizes=[half], colors=[(*color("kinetic"), 90)], fill_mode="majorwireframe", radii=[0.02]))
+        log("/world/kinetic/body", rr.Boxes3D(half_sizes=[half], colors=[(*color("kinetic"), 90)], fill_mode="majorwireframe",
+                                              radii=[0.02]))
         log("/world/truth/wheels", rr.Points3D.from_fields(radii=[WHEEL_RADIUS], colors=[(60, 60, 60)]))
         g = self.camera.geometry
         px, _ = g.pixel_pitch

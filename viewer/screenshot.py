@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from viewer.style import PALETTE, TRUTH
+from ridelog.viewer.style import PALETTE, TRUTH
 
 
 def _free_port() -> int:

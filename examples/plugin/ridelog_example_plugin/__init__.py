@@ -7,10 +7,10 @@ finds it through the `ridelog.estimators` entry point; or name it without instal
 
 import numpy as np
 
-from estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
-from estimator.measurement import measurement_function
-from estimator.plant import LinearPlant
-from vehicle import HalfCarModel
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.measurement import measurement_function
+from ridelog.estimator.plant import LinearPlant
+from ridelog.vehicle import HalfCarModel
 
 
 class KineticEKF(Estimator):
@@ -19,7 +19,7 @@ class KineticEKF(Estimator):
     name = "kinetic-ekf"
 
     def __init__(self, config):
-        self.config = config  # an estimator.config.FilterConfig
+        self.config = config  # a ridelog.estimator.config.FilterConfig
         A, B = HalfCarModel(config.vehicle).body_matrices
         self.plant = LinearPlant(A, B, np.diag(config.process_noise))
 

@@ -1,0 +1,1 @@
+"""Scenarios, roads, the truth simulation, sensors and the MCAP writer."""
