@@ -106,7 +106,7 @@ LOGS = {  # label -> scenario overrides
     "slow": ["speed=0.5"],
 }
 ESTIMATOR_NAMES = ("kinetic", "kinematic", "direct")
-#: The estimators beyond the paper (issue 6: "benchmarks/replay.py gains a row per estimator"), one row each.
+#: The estimators beyond the paper, one row each.
 EXTRA_ESTIMATORS = ("kinetic-ukf", "kinetic-smoother", "kinetic-adaptive")
 MIN_NOOP_RATIO = 0.8
 MIN_KINETIC_RATIO = 0.5

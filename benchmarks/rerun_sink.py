@@ -9,7 +9,7 @@ and a sink that keeps a copy of every call it gets. The captured calls are then 
 `RerunRecording` writing an .rrd, set up and closed as `ridelog replay --rrd` does (`open_stream`,
 `begin`, every `samples`/`frame` call in order, `finish`, `stream.flush()`, `stream.disconnect()`), best
 of N repetitions: the sink's own cost and the Rerun SDK's, which `benchmarks/replay.py` can only see
-as a difference of two replays. Goal (issue 4): ≤ 1 s on the 600 s logs.
+as a difference of two replays. Goal: ≤ 1 s on the 600 s logs.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What the information in the logs allows a self-calibrating kinetic filter (issue 6, docs/estimators.md,
+"""What the information in the logs allows a self-calibrating kinetic filter (docs/estimators.md,
 "What the information bound allows").
 
     .venv/bin/python scripts/self_calibration_bound.py [--runs 20] [--seed 0] [--case SCENARIO[:SETTINGS] ...]
