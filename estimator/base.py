@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,6 +40,14 @@ class Observation:
     t: float  # exposure time [s]
     ids: np.ndarray  # (m,) int
     xy: np.ndarray  # (m, 2)
+
+
+class FrameStep(NamedTuple):
+    """One step of `Estimator.track`: the wheel-motion samples x_w (n, 4) at their times (n,) [s], then the frame."""
+
+    times: np.ndarray
+    x_w: np.ndarray
+    frame: Observation
 
 
 @dataclass
