@@ -19,6 +19,8 @@ from typing import TypeVar
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from ridelog.errors import RidelogError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -44,9 +46,16 @@ def one_blas_thread() -> None:
 def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executor]:
     """An executor for `jobs` local processes, or for the Dask scheduler at `scheduler`."""
     if scheduler:
-        from dask.distributed import Client
-
-        with Client(scheduler) as client:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise RidelogError(
+                f"--scheduler {scheduler}: Dask is not installed (install it with: pip install 'ridelog[dask]')") from None
+        try:
+            client = Client(scheduler, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            raise RidelogError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+        with client:
             client.run(one_blas_thread)  # the workers there now; workers joining later keep their own
             yield client.get_executor()
     elif jobs <= 1:

@@ -192,7 +192,7 @@ def test_no_partial_file_under_the_final_name_and_sigkill_recovery(tmp_path):
         "from ridelog.recorder.recorder import record; from ridelog.recorder.scenario import load_scenario; "
         f"record(load_scenario('rough-road', duration=600.0), {str(out)!r}, progress=False)"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # wait for a few flushed seconds

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import csv
 import tomllib
-from pathlib import Path
 
 import pytest
 
 from ridelog.errors import ConfigError
+from ridelog.paths import PAPER_DIR
 from ridelog.recorder.scenario import (
     builtin_scenarios,
     flatten,
@@ -16,8 +16,6 @@ from ridelog.recorder.scenario import (
     resolve_scenario_path,
     scenario_to_dict,
 )
-
-DATA = Path(__file__).resolve().parents[1] / "data"
 
 
 @pytest.mark.parametrize("name", builtin_scenarios())
@@ -34,7 +32,7 @@ def test_builtins():
 
 @pytest.mark.parametrize("name", builtin_scenarios())
 def test_vehicle_is_table_1(name):
-    rows = {r["symbol"]: float(r["value_si"]) for r in csv.DictReader(open(DATA / "paper/table1_parameters.csv"))}
+    rows = {r["symbol"]: float(r["value_si"]) for r in csv.DictReader(open(PAPER_DIR / "table1_parameters.csv"))}
     sc = load_scenario(name)
     for key, value in flatten(scenario_to_dict(sc)["vehicle"]).items():
         assert value == rows[key], key
@@ -42,7 +40,7 @@ def test_vehicle_is_table_1(name):
 
 
 def test_landmarks_are_table_2():
-    table = {int(r["id"]): (float(r["X"]), float(r["Y"]), float(r["Z"])) for r in csv.DictReader(open(DATA / "paper/table2_landmarks.csv"))}
+    table = {int(r["id"]): (float(r["X"]), float(r["Y"]), float(r["Z"])) for r in csv.DictReader(open(PAPER_DIR / "table2_landmarks.csv"))}
     for name, ids in (("bump", [1, 2, 3, 4]), ("rough-road", [5, 6, 7, 8])):
         positions = load_scenario(name).landmarks.positions
         assert [p[0] for p in positions] == ids

@@ -24,7 +24,7 @@ def recording(rough_log, tmp_path_factory):
     rrd, results = d / "rough.rrd", d / "rough.parquet"
     res = subprocess.run(
         [sys.executable, "-m", "ridelog.cli", "replay", str(rough_log), "--rrd", str(rrd), "-o", str(results), "--no-progress"],
-        capture_output=True, text=True, cwd=ROOT,
+        capture_output=True, text=True, cwd=d,
     )
     assert res.returncode == 0, res.stderr
     assert f"wrote {rrd}" in res.stdout and not (d / "rough.rrd.part").exists()
