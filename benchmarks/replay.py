@@ -90,8 +90,6 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation  # noqa: E402
 from ridelog.estimator.config import ESTIMATOR_DIR, EstimatorSettings, load_settings, settings_path_for  # noqa: E402

@@ -21,10 +21,6 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
 LOGS = {"rough-road": [], "in-view": ["speed=0.05"]}
 ESTIMATORS = ("kinetic", "kinematic", "direct")
 GOAL_S = 1.0

@@ -67,8 +67,6 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 SCENARIO = "rough-road"
 ESTIMATOR_NAMES = ("kinetic", "kinematic", "direct")
