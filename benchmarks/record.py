@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/record.py [--minutes 1 10 60] [--quick] [--json PATH]
 
-For each duration it records the built-in `rough-road` scenario with `recorder.recorder.record`,
+For each duration it records the built-in `rough-road` scenario with `ridelog.recorder.recorder.record`,
 then has the bare `mcap.writer.Writer` write the same number of messages, made of the recorder's
 own encoded bytes, channel ids and timestamps (a short recorded sample replayed with shifted
 timestamps), with the same compression, chunk size and one flush per simulated second. Every

@@ -15,7 +15,7 @@ On each log, side by side in one run, it times (best of 3 repetitions each):
 * the floor: `mcap.reader.make_reader(f, validate_crcs=True)` iterating every message in log-time
   order and decoding each with its generated protobuf class, doing nothing else;
   (an informational row times the same iteration without decoding);
-* `replay.engine.replay_log` with a no-op estimator (the engine's own cost: reading, decoding,
+* `ridelog.replay.engine.replay_log` with a no-op estimator (the engine's own cost: reading, decoding,
   buffering, wheel motion, results rows);
 * replay with each estimator alone ("kinetic", "kinematic", "direct") and all three in one pass,
   with `data/estimators/accelerometer.toml` (accelerometer wheel input) or, if that file does not
@@ -29,7 +29,7 @@ Messages/s is the number of messages in the log over the wall time of the pass.
 It also times one IEKF frame update (`KineticIEKF.update`, all iterations, after propagation)
 against one filterpy `ExtendedKalmanFilter` predict + update on the same data (5 states, 4
 landmarks = 8 measurements, F/Q/B from the filter's own `plant.step(dt)`, h and H from
-`estimator.measurement.landmark_measurement`), set up as in
+`ridelog.estimator.measurement.landmark_measurement`), set up as in
 tests/test_estimator_math.py::test_single_iteration_equals_filterpy_ekf. Each repetition runs
 many calls on fresh copies of the filter state; µs per call is the best repetition.
 

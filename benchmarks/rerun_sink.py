@@ -1,4 +1,4 @@
-"""Benchmark: the Rerun sink's own cost (`viewer.recording.RerunRecording`), without the replay engine.
+"""Benchmark: the Rerun sink's own cost (`ridelog.viewer.recording.RerunRecording`), without the replay engine.
 
     .venv/bin/python benchmarks/rerun_sink.py [--quick] [--seconds S] [--repeats N]
 

@@ -4,22 +4,22 @@
 
 The study is the 50-frame `rough-road` scenario (2.5 s at 20 Hz) with the three estimators
 (kinetic, kinematic, direct) and `settings_path_for("rough-road")` (wheel-state wheel motion), N
-runs (default 40, `--quick`: 8), seeds from `studies.montecarlo.spawn_seeds(ROOT_SEED, N)`. Side
+runs (default 40, `--quick`: 8), seeds from `ridelog.studies.montecarlo.spawn_seeds(ROOT_SEED, N)`. Side
 by side in one run, best of 3 repetitions each (1 and 2 jobs interleaved), it times:
 
-1. `studies.montecarlo.run_montecarlo(..., jobs=1, cache_dir=None)`: every run records its log and
+1. `ridelog.studies.montecarlo.run_montecarlo(..., jobs=1, cache_dir=None)`: every run records its log and
    replays it (studies/runs.py), then the study is summarised (curves, consistency, PCRLB);
 2. the same with `jobs=2` (same seeds; the cache is off, so every run is computed again);
 3. the study's replay alone: the same N logs, recorded once beforehand with the study's seeds
-   (`recorder.recorder.record(load_scenario("rough-road", seed=s), path)`), each replayed through
-   `replay.engine.replay_log` with the three estimators in one pass;
+   (`ridelog.recorder.recorder.record(load_scenario("rough-road", seed=s), path)`), each replayed through
+   `ridelog.replay.engine.replay_log` with the three estimators in one pass;
 4. a plain Python loop over the same pre-recorded logs running, per log, three filterpy-based
    estimators comparable to ours: the log is read with `mcap.reader.make_reader(...,
    validate_crcs=True)` and `mcap_protobuf.decoder.DecoderFactory`, x_w is the `/wheel/state`
    channel, and for the kinetic and kinematic models a filterpy `ExtendedKalmanFilter` predicts
    once per wheel sample (F, Q and B = [Γ0 Γ1] from the filter's own `plant.step(1e-3)`,
    u = (x_w[j-1], x_w[j])) and updates once per camera frame (h and H from
-   `estimator.measurement.landmark_measurement`, landmarks from `/map/landmarks`, camera from
+   `ridelog.estimator.measurement.landmark_measurement`, landmarks from `/map/landmarks`, camera from
    `/camera/info`, R from the settings' pixel_sigma); direct integration is the same predict
    without updates. Initial state and covariance are the settings' own.
 
@@ -32,7 +32,7 @@ for information). Informational rows: rows 1 and 2 again in a child process with
 OPENBLAS_NUM_THREADS=1 (one process of the study otherwise keeps a second core busy in OpenBLAS
 threads, which 2 jobs then contend for), the filterpy loop's reading alone (the ratio a replay would
 reach if it cost no more than that reading), recording the N logs once, starting the 2-worker pool
-of `studies.parallel.executor(2)` (what `jobs=2` pays before its first run), and summarising the
+of `ridelog.studies.parallel.executor(2)` (what `jobs=2` pays before its first run), and summarising the
 study.
 
 Goals (reported as PASS/FAIL; the script always exits 0: benchmarks report, they do not gate):
@@ -119,7 +119,7 @@ def _worker_ready() -> int:
 
 
 def pool_startup(jobs: int = 2) -> int:
-    """Start the pool of `studies.parallel.executor(jobs)`, one import-and-return task per worker."""
+    """Start the pool of `ridelog.studies.parallel.executor(jobs)`, one import-and-return task per worker."""
     from ridelog.studies.parallel import executor
 
     with executor(jobs) as pool:

@@ -1,4 +1,4 @@
-"""`kinetic-ukf`: the kinetic filter with an unscented measurement update (issue 6).
+"""`kinetic-ukf`: the kinetic filter with an unscented measurement update.
 
 The plant (21) is linear, so propagation is the same exact Kalman prediction as the IEKF's; only the
 camera update differs: instead of linearising eq (28) (once, or iteratively), 2n + 1 sigma points of

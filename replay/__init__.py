@@ -1,1 +1,1 @@
-"""Reading ridelog MCAP logs: validation, summaries, and (issue 3) streaming replay."""
+"""Reading ridelog MCAP logs: validation, summaries, and streaming replay."""

@@ -74,7 +74,7 @@ def camera_information(
     return info / len(true_states)
 
 
-# -- the bound when vehicle parameters are unknown (issue 6, "Self-calibration") ------------------
+# -- the bound when vehicle parameters are unknown ------------------
 
 
 class ParameterSensitivity:
