@@ -12,8 +12,9 @@ import pytest
 import rerun.chunk as rc
 
 from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
-from ridelog.replay.engine import EstimatorRun, FrameRun
 from ridelog.replay.logfile import LogSummary
+from ridelog.replay.reports import EstimatorRun
+from ridelog.replay.sinks import FrameRun
 from ridelog.vehicle.camera import CameraGeometry
 from ridelog.vehicle.halfcar import BODY_STATE
 from ridelog.viewer.recording import TRUTH_FIELDS, WHEEL_RADIUS, RerunRecording, nis_band, open_stream

@@ -22,8 +22,8 @@ from scipy.stats import chi2
 
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from ridelog.logformat import topics as T
-from ridelog.replay.engine import FrameRun
 from ridelog.replay.logfile import LogSummary
+from ridelog.replay.sinks import FrameRun
 from ridelog.vehicle.halfcar import BODY_STATE
 from ridelog.viewer.blueprint import build_blueprint
 from ridelog.viewer.style import STATE_LABELS, TRUTH, color, faded

@@ -1,0 +1,89 @@
+"""Buffers of time-stamped rows waiting for the next camera frames (log time in ns)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ridelog.logformat.blocks import DecodedBlock
+
+
+class Samples(NamedTuple):
+    """Time-stamped rows: times (n,) int64 ns and values (n, ...)."""
+
+    times: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def empty(cls, shape: tuple[int, ...] = ()) -> Samples:
+        return cls(np.empty(0, dtype=np.int64), np.empty((0, *shape)))
+
+    def split_at(self, frame_ns: list[int]) -> list[Samples]:
+        """The rows cut as successive `SampleBuffer.take_until(t)` calls at the frame times would."""
+        times, values = self.times, self.values
+        cuts = np.maximum.accumulate(np.searchsorted(times, frame_ns, side="right")).tolist()
+        return [Samples(times[a:b], values[a:b]) for a, b in zip([0, *cuts[:-1]], cuts)]
+
+
+class SampleBuffer:
+    """Time-stamped sample rows waiting for the next frame, in log-time order.
+
+    Rows are never changed in place: what `take_until` returns stays valid."""
+
+    def __init__(self, shape: tuple[int, ...] = ()) -> None:
+        self.times, self.values = Samples.empty(shape)
+
+    def extend(self, times: np.ndarray, values: np.ndarray) -> None:
+        if not times.size:
+            return
+        if self.times.size:
+            times, values = np.concatenate((self.times, times)), np.concatenate((self.values, values))
+        self.times, self.values = times, values
+
+    def take_until(self, t_ns: int) -> Samples:
+        """Remove and return the samples at or before t_ns."""
+        n = int(np.searchsorted(self.times, t_ns, side="right"))
+        taken = Samples(self.times[:n], self.values[:n])
+        self.times, self.values = self.times[n:], self.values[n:]
+        return taken
+
+
+class TruthSample(NamedTuple):
+    """The truth message found for a time: its log time, and its row or why protobuf could not decode it."""
+
+    log_ns: int
+    row: np.ndarray | None  # TruthState fields, None if undecodable
+    error: str | None = None
+
+
+class TruthBuffer:
+    """Truth rows since the last frame processed; rows protobuf could not decode fail when used."""
+
+    def __init__(self, fields: int) -> None:
+        self.times = np.empty(0, dtype=np.int64)
+        self.values = np.empty((0, fields))
+        self.errors: dict[int, str] = {}  # row (counted from the first truth message) -> reason
+        self.base = 0  # row number of times[0]
+        self.head = 0  # the oldest row still wanted
+
+    def extend(self, times: np.ndarray, block: DecodedBlock, first_row: int) -> None:
+        keep = slice(self.head, None)
+        self.base += self.head
+        self.errors = {r: e for r, e in self.errors.items() if r >= self.base}
+        self.errors.update({first_row + i: e for i, e in block.errors.items()})
+        self.times = np.concatenate((self.times[keep], times))
+        self.values = np.concatenate((self.values[keep], block.values))
+        self.head = 0
+
+    def at(self, t_ns: int) -> TruthSample | None:
+        """The last truth at or before t_ns; None if none."""
+        last = int(np.searchsorted(self.times, t_ns, side="right")) - 1
+        self.head = max(self.head, last)
+        if self.head >= self.times.size or self.times[self.head] > t_ns:
+            return None
+        log_ns = int(self.times[self.head])
+        error = self.errors.get(self.base + self.head)
+        if error is not None:
+            return TruthSample(log_ns, None, error)
+        return TruthSample(log_ns, self.values[self.head].copy())

@@ -1,0 +1,49 @@
+"""Which channels a replay needs and reads, and the check that a log has them."""
+
+from __future__ import annotations
+
+from ridelog.errors import LogError
+from ridelog.estimator.base import Estimator
+from ridelog.estimator.config import EstimatorSettings
+from ridelog.logformat import topics as T
+from ridelog.replay.logfile import LogSummary
+
+
+def required_topics(estimators: list[Estimator], settings: EstimatorSettings) -> list[T.ChannelSpec]:
+    """The channels the estimators cannot do without (the wheel ones by the wheel-motion source)."""
+    specs = [T.CAMERA_INFO, T.MAP_LANDMARKS, T.CAMERA_LANDMARKS]
+    if any(e.uses_wheel_motion for e in estimators):
+        if settings.wheel_motion.source == "accelerometer":
+            specs += [T.WHEEL_FRONT_ACCEL, T.WHEEL_REAR_ACCEL]
+        else:
+            specs += [T.WHEEL_STATE]
+    return specs
+
+
+def check_channels(summary: LogSummary, specs: list[T.ChannelSpec]) -> None:
+    """Every needed channel present, with the expected schema and encoding; else name it."""
+    for spec in specs:
+        ch = summary.channels.get(spec.topic)
+        if ch is None:
+            raise LogError(
+                f"{summary.path}: missing channel {spec.topic} ({spec.schema_name}); "
+                f"the log has {', '.join(summary.channels) or 'no channels'}"
+            )
+        if ch.schema != spec.schema_name or ch.encoding != "protobuf":
+            raise LogError(
+                f"{summary.path}: channel {spec.topic} has schema '{ch.schema}' ({ch.encoding}), "
+                f"expected {spec.schema_name} (protobuf)"
+            )
+
+
+def read_topics(wheel_source: str, accelerations: bool, sinks: bool) -> set[str]:
+    """The topics a replay reads; the others are skipped without being decoded. `accelerations`: the
+    accelerometer samples are wanted (by the wheel-motion source or the sinks); `sinks`: someone watches."""
+    wanted = {T.CAMERA_INFO.topic, T.MAP_LANDMARKS.topic, T.CAMERA_LANDMARKS.topic, T.TRUTH_STATE.topic}
+    if accelerations:
+        wanted |= {T.WHEEL_FRONT_ACCEL.topic, T.WHEEL_REAR_ACCEL.topic}
+    if wheel_source == "wheel-state":
+        wanted.add(T.WHEEL_STATE.topic)
+    if sinks:
+        wanted.add(T.TRUTH_ROAD.topic)
+    return wanted

@@ -1,0 +1,33 @@
+"""One estimator's reports on a run of frames, their numbers stacked once (for the results rows and the sinks alike)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ridelog.estimator.base import FrameReport
+from ridelog.vehicle.halfcar import BODY_STATE
+
+
+@dataclass(frozen=True)
+class EstimatorRun:
+    """One estimator's reports on a run of frames, their numbers stacked."""
+
+    name: str
+    reports: list[FrameReport]
+    x: np.ndarray  # (k, 5) body state
+    P: np.ndarray  # (k, 5, 5) its covariance
+    nis: np.ndarray  # (k,)
+    dof: np.ndarray  # (k,) int
+    iterations: np.ndarray  # (k,) int
+
+    @classmethod
+    def of(cls, name: str, reports: list[FrameReport]) -> EstimatorRun:
+        n = len(BODY_STATE)
+        x = np.array([np.asarray(r.x, dtype=float)[:n] for r in reports], dtype=float).reshape(-1, n)
+        P = np.array([np.asarray(r.P, dtype=float)[:n, :n] for r in reports], dtype=float).reshape(-1, n, n)
+        nis = np.array([r.nis for r in reports], dtype=float)
+        dof = np.array([r.dof for r in reports], dtype=np.int64)
+        iterations = np.array([r.iterations for r in reports], dtype=np.int64)
+        return cls(name, reports, x, P, nis, dof, iterations)

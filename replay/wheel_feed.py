@@ -1,0 +1,107 @@
+"""Wheel samples buffered until the frames take them, as wheel motion x_w once per frame.
+
+The accelerometer samples (front and rear, paired by time) or the wheel-state rows wait in
+buffers; a frame takes those at or before its time, turned into x_w by the wheel-motion source
+(`replay.wheel_motion`). A run of frames takes each buffer once and cuts it at the frame times,
+exactly as one take per frame would.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ridelog.logformat import topics as T
+from ridelog.replay.buffers import SampleBuffer, Samples
+from ridelog.replay.logfile import LogSummary
+from ridelog.replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
+
+_NO_ACCELERATIONS = Samples.empty((2,))
+
+
+class WheelSpan(NamedTuple):
+    """The wheel samples up to a frame (times in s)."""
+
+    times: np.ndarray  # (n,) times of the wheel motion
+    x_w: np.ndarray  # (n, 4) wheel motion
+    accel_t: np.ndarray  # (k,) times of the accelerometer samples
+    accel: np.ndarray  # (k, 2) front and rear accelerations
+    rejected: int  # non-finite wheel samples so far, replaced by the previous one
+
+
+class WheelRun(NamedTuple):
+    """A run of frames' wheel samples: the accelerometer samples of the whole run (times in ns), and a span per frame."""
+
+    accelerations: Samples
+    spans: list[WheelSpan]
+
+
+def wheel_sample_interval(summary: LogSummary, source: str) -> float:
+    """The nominal sample interval [s] of the wheel channel the source reads (1 ms if unknown)."""
+    ch = summary.channels.get(T.WHEEL_FRONT_ACCEL.topic if source == "accelerometer" else T.WHEEL_STATE.topic)
+    rate = float(ch.metadata.get("rate_hz", "0") or 0) if ch else 0.0
+    return 1.0 / rate if rate > 0 else 1e-3
+
+
+class WheelFeed:
+    """The buffered wheel samples of one replay and the wheel-motion source that turns them into x_w.
+
+    `source`: "accelerometer" or "wheel-state"; `accelerations`: keep the accelerometer samples
+    (for the source, or for the sinks)."""
+
+    def __init__(self, source: str, accelerations: bool) -> None:
+        self.source = source
+        self.accelerations = accelerations
+        self.front, self.rear, self.states = SampleBuffer(), SampleBuffer(), SampleBuffer((4,))
+        self.motion: AccelerometerWheelMotion | WheelStateMotion | None = None
+
+    def start(self, corner_hz: float, dt: float) -> None:
+        """Create the wheel-motion source (before the first frame)."""
+        if self.source == "accelerometer":
+            self.motion = AccelerometerWheelMotion(corner_hz, dt)
+        else:
+            self.motion = WheelStateMotion()
+
+    @property
+    def rejected(self) -> int:
+        """Non-finite wheel samples so far."""
+        return self.motion.rejected if self.motion else 0
+
+    def accelerations_until(self, t_ns: int) -> Samples:
+        """The buffered accelerometer samples up to t_ns, front and rear (k, 2) at the front's times."""
+        if not self.accelerations:
+            return _NO_ACCELERATIONS
+        front_t, front = self.front.take_until(t_ns)
+        rear_t, rear = self.rear.take_until(t_ns)
+        front, rear = np.array(front, dtype=float), np.array(rear, dtype=float)
+        if rear_t.size and not np.array_equal(rear_t, front_t):
+            rear = np.interp(front_t, rear_t, rear)  # pair the rear samples with the front ones
+        elif not rear_t.size:
+            rear = np.zeros(front_t.size)
+        return Samples(front_t, np.column_stack((front, rear)))
+
+    def take_until(self, t_ns: int) -> WheelSpan:
+        """The wheel samples up to t_ns."""
+        return self.take_frames([t_ns]).spans[0]
+
+    def take_frames(self, frame_ns: list[int]) -> WheelRun:
+        """The wheel samples of a run of frames (times in ns, in order), as a take per frame would give them."""
+        last = max(frame_ns)
+        if self.accelerations:
+            accelerations = self.accelerations_until(last)
+            accel_parts = accelerations.split_at(frame_ns)
+        else:
+            accelerations = _NO_ACCELERATIONS
+            accel_parts = [accelerations] * len(frame_ns)
+        wheel_parts = accel_parts if self.source == "accelerometer" else self.states.take_until(last).split_at(frame_ns)
+        spans = []
+        for (times, values), (accel_t, accel) in zip(wheel_parts, accel_parts):
+            spans.append(WheelSpan(times / 1e9, self._motion(values) if times.size else np.empty((0, 4)),
+                                   accel_t / 1e9, accel, self.motion.rejected))
+        return WheelRun(accelerations, spans)
+
+    def _motion(self, values: np.ndarray) -> np.ndarray:
+        if self.source == "accelerometer":
+            return self.motion.process(values[:, 0], values[:, 1])
+        return self.motion.process(values)
