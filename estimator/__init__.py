@@ -1,9 +1,34 @@
 """Estimators of the body state x = (x_c, ẋ_c, θ, θ̇, v), eq (20), behind one small interface.
 
 An estimator never touches MCAP: the replay engine (replay/) gives it the landmark map and camera
-model, batches of wheel motion x_w (eq 22) and camera frames, in time order.
+model, batches of wheel motion x_w (eq 22) and camera frames, in time order. The interface and every
+built-in class are attributes of this package, loaded on first use (the filters compile with numba).
 """
 
-from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from __future__ import annotations
 
-__all__ = ["CameraModel", "Estimator", "FrameReport", "LandmarkMap", "Observation"]
+import importlib
+from typing import Any
+
+#: Public names and the module each comes from.
+_EXPORTS = {
+    "Estimator": "base", "CameraModel": "base", "FrameReport": "base", "LandmarkMap": "base", "Observation": "base",
+    "KineticIEKF": "iekf", "KinematicIEKF": "iekf", "DirectIntegration": "iekf",
+    "KineticUKF": "ukf", "KineticSmoother": "smoother", "KineticAdaptive": "adaptive",
+    "EstimatorSettings": "config", "FilterConfig": "config", "load_settings": "config",
+    "make_estimator": "registry", "resolve": "registry",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})

@@ -1,5 +1,11 @@
 """Estimators by name: the built-in ones, plug-ins found through the `ridelog.estimators` entry
-point group, or any class named as `module:Class` (docs/plugins.md)."""
+point group, or any class named as `module:Class` (docs/plugins.md).
+
+How a class is built from the settings, one rule for built-ins and plug-ins alike: with its
+`from_settings(settings)` classmethod if it has one (its own or inherited), else from the settings
+table of its nearest built-in ancestor (`SETTINGS_TABLES`), else with no arguments. So a subclass of a
+built-in is built as its parent is: `class MyKinetic(KineticIEKF): name = "my-kinetic"` takes `[kinetic]`.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +20,7 @@ from ridelog.estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
 from ridelog.estimator.smoother import KineticSmoother
 from ridelog.estimator.ukf import KineticUKF
 
-ESTIMATORS: dict[str, type] = {
+ESTIMATORS: dict[str, type[Estimator]] = {
     "kinetic": KineticIEKF,
     "kinematic": KinematicIEKF,
     "direct": DirectIntegration,
@@ -22,9 +28,9 @@ ESTIMATORS: dict[str, type] = {
     "kinetic-smoother": KineticSmoother,
     "kinetic-adaptive": KineticAdaptive,
 }
-#: Which table of the settings file configures each built-in estimator.
-SETTINGS_TABLE = {"kinetic": "kinetic", "kinematic": "kinematic", "direct": "direct", "kinetic-ukf": "kinetic",
-                  "kinetic-smoother": "kinetic", "kinetic-adaptive": "kinetic"}
+#: The table of the settings file that configures each built-in class and its subclasses
+#: (`kinetic-ukf` and `kinetic-smoother` are kinetic filters; `kinetic-adaptive` has `from_settings`).
+SETTINGS_TABLES: dict[type[Estimator], str] = {KineticIEKF: "kinetic", KinematicIEKF: "kinematic", DirectIntegration: "direct"}
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"
 
@@ -34,16 +40,17 @@ def plugin_names() -> list[str]:
     return sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
 
 
-def resolve(name: str) -> type:
+def resolve(name: str) -> type[Estimator]:
     """The estimator class for a name: built-in, entry point, or 'module:Class'."""
     if name in ESTIMATORS:
         return ESTIMATORS[name]
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == name:
             try:
-                return ep.load()
+                cls = ep.load()
             except Exception as exc:  # noqa: BLE001 - a broken plug-in is the user's error to see
                 raise ConfigError(f"estimator plug-in '{name}' ({ep.value}) failed to load: {exc}") from None
+            return _estimator_class(name, cls, ep.value.replace(":", "."))
     if ":" in name:
         module_name, _, class_name = name.partition(":")
         try:
@@ -53,25 +60,35 @@ def resolve(name: str) -> type:
         cls = getattr(module, class_name, None)
         if cls is None:
             raise ConfigError(f"estimator '{name}': {module_name} has no {class_name}")
-        return cls
+        return _estimator_class(name, cls, f"{module_name}.{class_name}")
     known = ", ".join([*ESTIMATORS, *plugin_names()])
     raise ConfigError(f"unknown estimator '{name}' (known: {known}; or module:Class)")
 
 
-def make_estimator(name: str, settings: EstimatorSettings) -> Estimator:
-    """An estimator configured from the settings.
+def _estimator_class(name: str, cls: object, where: str) -> type[Estimator]:
+    if not (isinstance(cls, type) and issubclass(cls, Estimator)):
+        raise ConfigError(f"estimator '{name}': {where} is not a ridelog Estimator class (subclass ridelog.Estimator)")
+    return cls
 
-    Built-in estimators take their table of the settings (`kinetic-ukf` shares `kinetic`'s), or, if they have
-    it, build themselves with `Class.from_settings(settings)` (`kinetic-adaptive`: `[kinetic]` and
-    `[calibration]`). A plug-in class is built with `Class.from_settings(settings)` if it has that
-    classmethod, else with `Class()`.
-    """
-    cls = resolve(name)
-    if name in ESTIMATORS:
-        if hasattr(cls, "from_settings"):
-            return cls.from_settings(settings)
-        return cls(getattr(settings, SETTINGS_TABLE[name]))
-    estimator = cls.from_settings(settings) if hasattr(cls, "from_settings") else cls()
+
+def settings_table(cls: type) -> str | None:
+    """The settings table of the class's nearest built-in ancestor (itself included), if any."""
+    return next((SETTINGS_TABLES[c] for c in cls.__mro__ if c in SETTINGS_TABLES), None)
+
+
+def build_estimator(cls: type[Estimator], settings: EstimatorSettings) -> Estimator:
+    """An instance of the class configured from the settings, by the rule of this module's docstring."""
+    if hasattr(cls, "from_settings"):
+        estimator = cls.from_settings(settings)
+    elif (table := settings_table(cls)) is not None:
+        estimator = cls(getattr(settings, table))
+    else:
+        estimator = cls()
     if not isinstance(estimator, Estimator):
-        raise ConfigError(f"estimator '{name}' is not a ridelog Estimator (subclass estimator.base.Estimator)")
+        raise ConfigError(f"estimator {cls.__module__}.{cls.__qualname__} is not a ridelog Estimator (subclass ridelog.Estimator)")
     return estimator
+
+
+def make_estimator(name: str, settings: EstimatorSettings) -> Estimator:
+    """The estimator of that name, configured from the settings."""
+    return build_estimator(resolve(name), settings)

@@ -1,4 +1,5 @@
-"""Where ridelog's shipped data lives: the `ridelog.data` package, found through importlib.resources.
+"""Where ridelog's files live: its shipped data, the `ridelog.data` package found through
+importlib.resources, and the studies' run cache.
 
 The data (``data/`` in the source tree) is installed with the code, so a wheel works from any directory.
 """
@@ -20,3 +21,6 @@ DATA_DIR = _data_dir()
 SCENARIO_DIR = DATA_DIR / "scenarios"
 ESTIMATOR_DIR = DATA_DIR / "estimators"
 PAPER_DIR = DATA_DIR / "paper"
+
+#: The default directory of the studies' run cache (`RIDELOG_CACHE` if set).
+RUN_CACHE_DIR = Path(os.environ.get("RIDELOG_CACHE", str(Path.home() / ".cache" / "ridelog" / "runs")))

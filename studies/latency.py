@@ -1,16 +1,39 @@
-"""`ridelog study latency`: camera latency handled (frames at their exposure time) or ignored
-(frames at their arrival time), swept over latencies, same seeds for every row."""
+"""The latency study (`ridelog.studies.latency(...)`, `ridelog study latency`): camera latency handled
+(frames at their exposure time) or ignored (frames at their arrival time), swept over latencies, same
+seeds for every row."""
 
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import pandas as pd
 
+from ridelog.callable_module import make_callable
+from ridelog.errors import ConfigError
+from ridelog.estimator.registry import resolve
 from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
 from ridelog.studies.montecarlo import spawn_seeds
 from ridelog.studies.parallel import executor, map_ordered
-from ridelog.studies.runs import RunSpec, cached_run
+from ridelog.studies.report import markdown_table, write_tables
+from ridelog.studies.runs import RunSpec, cached_run, check_counts, settings_file
+
+
+def study(
+    scenario: str, runs: int = 10, latencies: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1), *, estimator: str = "kinetic",
+    settings: str | Path | None = None, seed: int = 0, jobs: int = 1, scheduler: str | None = None,
+    cache: str | Path | None = None, progress: bool | None = False,
+) -> pd.DataFrame:
+    """The latency table: steady-window RMSE of one estimator per (camera latency [s], frame time) and
+    state, over `runs` runs; the other arguments as for `ridelog.studies.montecarlo`."""
+    check_counts(runs, jobs)
+    resolve(estimator)
+    if any(lat < 0 for lat in latencies):
+        raise ConfigError("latencies must be >= 0")
+    return run_latency(
+        scenario, runs, settings_file(settings, scenario), tuple(latencies), estimator=estimator, root_seed=seed,
+        jobs=jobs, scheduler=scheduler, cache_dir=None if cache is None else str(cache), progress=progress,
+    )
 
 
 def run_latency(
@@ -34,3 +57,16 @@ def run_latency(
         steady = steady_rmse(error_curves(df), steady_window(df["t"].to_numpy())).iloc[0]
         rows.append({"latency_s": lat, "frames processed at": ft, **steady.to_dict()})
     return pd.DataFrame(rows).set_index(["latency_s", "frames processed at"])
+
+
+def write_latency_report(table: pd.DataFrame, directory: Path, runs: int, scenario: str) -> Path:
+    """The table as CSV and Markdown, and report.md."""
+    directory = Path(directory)
+    write_tables({"latency": table}, directory)
+    title = f"# Camera latency: {scenario}, {runs} runs\n\n"
+    path = directory / "report.md"
+    path.write_text(title + markdown_table(table) + "\n", encoding="utf-8")
+    return path
+
+
+make_callable(__name__, f"{__name__}:study")

@@ -1,4 +1,5 @@
-"""`ridelog study mismatch`: the paper's Tables 3-5, filter parameters mismatched, truth nominal.
+"""The mismatch study (`ridelog.studies.mismatch(...)`, `ridelog study mismatch`): the paper's Tables 3-5,
+filter parameters mismatched, truth nominal.
 
 Every run records one log (nominal vehicle) and replays it once through the nominal kinetic filter
 and every mismatched variant in the same pass, so all variants see the same random numbers: the
@@ -13,12 +14,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ridelog.callable_module import make_callable
+from ridelog.errors import ConfigError
 from ridelog.paths import DATA_DIR
 from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
 from ridelog.studies.montecarlo import spawn_seeds
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.report import markdown_table, write_tables
-from ridelog.studies.runs import RunSpec, Variant, cached_run
+from ridelog.studies.runs import RunSpec, Variant, cached_run, check_counts, estimator_names, settings_file
+from ridelog.vehicle.derivatives import PARAMETERS
 from ridelog.vehicle.halfcar import BODY_STATE
 from ridelog.vehicle.parameters import VehicleParameters
 
@@ -35,6 +39,30 @@ def variant(param: str, change_pct: float, estimator: str = "kinetic") -> Varian
 
 def paper_table() -> pd.DataFrame:
     return pd.read_csv(DATA_DIR / "paper" / "tables_3_5.csv")
+
+
+def study(
+    scenario: str, runs: int = 20, variants: tuple[tuple[str, tuple[float, ...]], ...] = PAPER_VARIANTS, *,
+    estimators: str | tuple[str, ...] = ("kinetic",), settings: str | Path | None = None, seed: int = 0, jobs: int = 1,
+    scheduler: str | None = None, cache: str | Path | None = None, progress: bool | None = False,
+) -> pd.DataFrame:
+    """The mismatch table: average steady-window RMSE per (estimator, parameter, change) and state, over
+    `runs` runs. `variants`: ((parameter, (change in %, ...)), ...), default the paper's; the other
+    arguments as for `ridelog.studies.montecarlo`."""
+    check_counts(runs, jobs)
+    for param, _ in variants:
+        if param not in PARAMETERS:
+            raise ConfigError(f"parameter {param}: not one of {', '.join(PARAMETERS)}")
+    return run_mismatch(
+        scenario, runs, settings_file(settings, scenario), tuple((p, tuple(c)) for p, c in variants), root_seed=seed,
+        jobs=jobs, scheduler=scheduler, cache_dir=None if cache is None else str(cache), progress=progress,
+        estimators=estimator_names(estimators),
+    )
+
+
+def variants_from_scales(params: tuple[str, ...], scales: tuple[float, ...]) -> tuple[tuple[str, tuple[float, ...]], ...]:
+    """Variants for scale factors of parameters (0.5 → -50 %)."""
+    return tuple((p, tuple(round((s - 1.0) * 100.0, 10) for s in scales)) for p in params)
 
 
 def run_mismatch(
@@ -101,3 +129,6 @@ def write_mismatch_report(table: pd.DataFrame, directory: Path, runs: int, scena
     path = directory / "report.md"
     path.write_text("\n".join(text) + "\n", encoding="utf-8")
     return path
+
+
+make_callable(__name__, f"{__name__}:study")

@@ -1,4 +1,5 @@
-"""`ridelog study montecarlo`: N independent runs, bias and RMSE over time, NEES/NIS and the PCRLB.
+"""The Monte Carlo study (`ridelog.studies.montecarlo(...)`, `ridelog study montecarlo`): N independent
+runs, bias and RMSE over time, NEES/NIS and the PCRLB.
 
 Seeds come from one root seed (numpy SeedSequence.spawn), so a study is reproducible and its runs
 independent. Each run records a log and replays it (studies/runs.py); runs execute on a local pool or
@@ -7,7 +8,6 @@ a Dask cluster and are cached on disk.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,14 +15,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridelog.estimator.registry import make_estimator
+from ridelog.callable_module import make_callable
+from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator
 from ridelog.recorder.scenario import load_scenario
 from ridelog.studies.consistency import consistency, error_curves, nees_band, steady_rmse, steady_window
 from ridelog.studies.matched import matched_run, scenario_geometry
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.pcrlb import camera_information, pcrlb
 from ridelog.studies.report import markdown_table, plot_curves, write_tables
-from ridelog.studies.runs import RunSpec, cached_run, settings_for
+from ridelog.studies.runs import RunSpec, cached_run, check_counts, estimator_names, settings_file, settings_for
 from ridelog.vehicle.halfcar import BODY_STATE
 
 
@@ -31,7 +32,7 @@ def spawn_seeds(root_seed: int, runs: int) -> list[int]:
     return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(root_seed).spawn(runs)]
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class MonteCarloResult:
     scenario: str
     runs: pd.DataFrame  # every run's per-frame rows
@@ -41,6 +42,26 @@ class MonteCarloResult:
     bounds: pd.DataFrame  # per t: √PCRLB and RMSE / √PCRLB of the kinetic filter
     t_steady: float
     matched: bool
+
+
+def study(
+    scenario: str, runs: int = 20, estimators: str | tuple[str, ...] = DEFAULT_ESTIMATORS, *, settings: str | Path | None = None,
+    seed: int = 0, jobs: int = 1, scheduler: str | None = None, cache: str | Path | None = None,
+    keep_logs: str | Path | None = None, matched: bool = False, overrides: tuple[str, ...] = (), progress: bool | None = False,
+) -> MonteCarloResult:
+    """`runs` runs of a scenario (a built-in name or .toml path) through the estimators (names, or
+    "module:Class"), seeds spawned from `seed`; the tables of `MonteCarloResult`.
+
+    `settings`: an estimator settings file (default: the scenario's); `jobs` local processes or a Dask
+    `scheduler` address; `cache`: a directory of finished runs (default: none); `keep_logs`: a directory
+    for every run's log; `matched`: the truth drawn from the kinetic filter's own model.
+    """
+    check_counts(runs, jobs)
+    return run_montecarlo(
+        scenario, runs, estimator_names(estimators), settings_file(settings, scenario), root_seed=seed, jobs=jobs,
+        scheduler=scheduler, keep_logs=None if keep_logs is None else str(keep_logs),
+        cache_dir=None if cache is None else str(cache), matched=matched, overrides=tuple(overrides), progress=progress,
+    )
 
 
 def run_montecarlo(
@@ -157,4 +178,6 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
     return path
 
 
-__all__ = ["MonteCarloResult", "dataclasses", "format_summary", "run_montecarlo", "spawn_seeds", "write_report"]
+__all__ = ["MonteCarloResult", "format_summary", "run_montecarlo", "spawn_seeds", "study", "write_report"]
+
+make_callable(__name__, f"{__name__}:study")

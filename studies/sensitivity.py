@@ -1,4 +1,5 @@
-"""`ridelog study sensitivity`: the sensitivity function S(t) = ∂x/∂λ of eqs (37)-(40).
+"""The sensitivity study (`ridelog.studies.sensitivity(...)`, `ridelog study sensitivity`): the
+sensitivity function S(t) = ∂x/∂λ of eqs (37)-(40).
 
 With λ = (K_f, K_r, C_f, C_r, W_A, M_B, I_yy) (eq 34) and the plant ẋ = A(λ) x + B(λ) x_w (eq 35),
 S obeys Ṡ = A S + G, G_i = (∂A/∂λ_i) x + (∂B/∂λ_i) x_w, S(t0) = 0 (eq 38). We integrate it beside
@@ -13,11 +14,13 @@ parameter) ranks them by relative change instead. Both are reported.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ridelog.callable_module import make_callable
 from ridelog.recorder.recorder import RandomStreams
 from ridelog.recorder.scenario import load_scenario
 from ridelog.recorder.simulation import simulate
@@ -25,6 +28,50 @@ from ridelog.vehicle.derivatives import PARAMETERS, sensitivity_system
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import BODY_STATE, HalfCarModel
 from ridelog.vehicle.parameters import VehicleParameters
+
+
+@dataclass(frozen=True, eq=False)
+class SensitivityResult:
+    """S(t) on a scenario's wheel motion, its check against finite differences, and the rankings."""
+
+    scenario: str
+    params: VehicleParameters
+    t: np.ndarray  # (n,) [s]
+    S: np.ndarray  # (n, 5, 7): ∂x/∂λ per state and parameter (PARAMETERS)
+    S_fd: np.ndarray  # the same by central differences of whole simulations
+    rankings: pd.DataFrame  # per (state, parameter): RMS of S and λ·S, and their ranks
+
+    @property
+    def largest_difference(self) -> float:
+        """Largest difference of S from finite differences, relative to the largest |S| (body states)."""
+        return float(np.max(np.abs(self.S[:, :4] - self.S_fd[:, :4])) / np.max(np.abs(self.S_fd[:, :4])))
+
+    @property
+    def ranks(self) -> pd.DataFrame:
+        """Rank of each parameter (rows) per state, raw and normalised (columns)."""
+        return self.rankings.pivot(index="parameter", columns="state", values=["rank raw", "rank normalised"])
+
+
+def study(scenario: str, *, seed: int | None = None, overrides: tuple[str, ...] = ()) -> SensitivityResult:
+    """S(t) of eqs (37)-(40) on the true wheel motion of a scenario (seed: default the scenario's)."""
+    x_w, x0, dt, params = wheel_motion_of(scenario, seed=seed, overrides=overrides)
+    _, S = sensitivity(params, x0, x_w, dt)
+    return SensitivityResult(scenario=scenario, params=params, t=np.arange(len(x_w)) * dt, S=S,
+                             S_fd=finite_difference(params, x0, x_w, dt), rankings=rankings(params, S))
+
+
+def write_sensitivity_report(result: SensitivityResult, directory: Path) -> Path:
+    """The rankings as CSV and Markdown, the figure, and report.md."""
+    from ridelog.studies.report import markdown_table, write_tables
+
+    directory = Path(directory)
+    write_tables({"sensitivity": result.rankings.set_index(["state", "parameter"])}, directory)
+    fig = plot_sensitivity(result.t, result.S, result.params, directory / "sensitivity.png")
+    path = directory / "report.md"
+    path.write_text(
+        f"# Sensitivity: {result.scenario}\n\nLargest relative difference from finite differences: {result.largest_difference:.2e}.\n\n"
+        + markdown_table(result.rankings, index=False) + f"\n\n![sensitivity]({fig.name})\n", encoding="utf-8")
+    return path
 
 
 def sensitivity(params: VehicleParameters, x0: np.ndarray, x_w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -115,3 +162,6 @@ def plot_sensitivity(t: np.ndarray, S: np.ndarray, params: VehicleParameters, pa
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+make_callable(__name__, f"{__name__}:study")

@@ -1,14 +1,15 @@
-"""`ridelog study ...`: the command-line side of the studies."""
+"""`ridelog study ...`: the studies' command line, a layer over `ridelog.studies.montecarlo(...)`, ...;
+the options are checked here so that errors name them."""
 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from ridelog.errors import ConfigError
+from ridelog.paths import RUN_CACHE_DIR
 
-DEFAULT_CACHE = os.environ.get("RIDELOG_CACHE", str(Path.home() / ".cache" / "ridelog" / "runs"))
+DEFAULT_CACHE = str(RUN_CACHE_DIR)
 
 
 def add_parsers(sub) -> None:
@@ -57,16 +58,6 @@ def add_parsers(sub) -> None:
     se.set_defaults(func=_sensitivity)
 
 
-def _settings(args) -> str:
-    from ridelog.studies.runs import default_settings_path
-
-    if args.config:
-        if not Path(args.config).is_file():
-            raise ConfigError(f"{args.config}: estimator settings file not found")
-        return args.config
-    return default_settings_path(args.scenario)
-
-
 def _check_runs(args) -> None:
     if args.runs < 1:
         raise ConfigError(f"--runs must be at least 1 (got {args.runs})")
@@ -74,22 +65,23 @@ def _check_runs(args) -> None:
         raise ConfigError(f"--jobs must be at least 1 (got {args.jobs})")
 
 
-def _montecarlo(args: argparse.Namespace) -> int:
-    from ridelog.estimator.registry import DEFAULT_ESTIMATORS, resolve
-    from ridelog.studies.montecarlo import format_summary, run_montecarlo, write_report
-
+def _runs_options(args: argparse.Namespace) -> dict:
+    """The keyword arguments every run-based study takes from the common options."""
     _check_runs(args)
-    names = tuple(dict.fromkeys(args.estimator or DEFAULT_ESTIMATORS))
-    for n in names:
-        resolve(n)  # a clear error now rather than in every worker
-    result = run_montecarlo(
-        args.scenario, args.runs, names, _settings(args), root_seed=args.seed, jobs=args.jobs,
-        scheduler=args.scheduler, keep_logs=args.keep_logs, cache_dir=None if args.no_cache else args.cache,
-        matched=args.matched, progress=False if args.no_progress else None,
-    )
-    print(format_summary(result))
+    return dict(settings=args.config, seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
+                cache=None if args.no_cache else args.cache, progress=False if args.no_progress else None)
+
+
+def _montecarlo(args: argparse.Namespace) -> int:
+    from ridelog.estimator.registry import DEFAULT_ESTIMATORS
+    from ridelog.studies import montecarlo
+
+    options = _runs_options(args)
+    result = montecarlo.study(args.scenario, args.runs, tuple(args.estimator or DEFAULT_ESTIMATORS),
+                              keep_logs=args.keep_logs, matched=args.matched, **options)
+    print(montecarlo.format_summary(result))
     if args.report:
-        print(f"wrote {write_report(result, Path(args.report))}")
+        print(f"wrote {montecarlo.write_report(result, Path(args.report))}")
     if args.rrd:
         from ridelog.studies.rerun_curves import write_curves
 
@@ -98,82 +90,48 @@ def _montecarlo(args: argparse.Namespace) -> int:
 
 
 def _mismatch(args: argparse.Namespace) -> int:
-    from ridelog.studies.mismatch import PAPER_VARIANTS, format_mismatch, run_mismatch, write_mismatch_report
-    from ridelog.studies.sensitivity import PARAMETERS
+    from ridelog.studies import mismatch
+    from ridelog.vehicle.derivatives import PARAMETERS
 
-    _check_runs(args)
-    variants = PAPER_VARIANTS
+    options = _runs_options(args)
+    variants = mismatch.PAPER_VARIANTS
     if args.param:
         for p in args.param:
             if p not in PARAMETERS:
                 raise ConfigError(f"--param {p}: not one of {', '.join(PARAMETERS)}")
         if not args.scale:
             raise ConfigError("--param needs --scale, e.g. --scale 0.5 1.5")
-        variants = tuple((p, tuple(round((s - 1.0) * 100.0, 10) for s in args.scale)) for p in args.param)
-    from ridelog.estimator.registry import resolve
-
-    names = tuple(dict.fromkeys(args.estimator or ["kinetic"]))
-    for n in names:
-        resolve(n)
-    table = run_mismatch(
-        args.scenario, args.runs, _settings(args), variants, root_seed=args.seed, jobs=args.jobs,
-        scheduler=args.scheduler, cache_dir=None if args.no_cache else args.cache,
-        progress=False if args.no_progress else None, estimators=names,
-    )
+        variants = mismatch.variants_from_scales(tuple(args.param), tuple(args.scale))
+    table = mismatch.study(args.scenario, args.runs, variants, estimators=tuple(args.estimator or ["kinetic"]), **options)
     print(f"Average steady-window RMSE, {args.runs} runs, model mismatched, truth nominal (ours | paper's kinetic):")
-    print(format_mismatch(table))
+    print(mismatch.format_mismatch(table))
     if args.report:
-        print(f"wrote {write_mismatch_report(table, Path(args.report), args.runs, args.scenario)}")
+        print(f"wrote {mismatch.write_mismatch_report(table, Path(args.report), args.runs, args.scenario)}")
     return 0
 
 
 def _latency(args: argparse.Namespace) -> int:
-    from ridelog.estimator.registry import resolve
-    from ridelog.studies.latency import run_latency
-    from ridelog.studies.report import markdown_table, write_tables
+    from ridelog.studies import latency
 
-    _check_runs(args)
-    resolve(args.estimator)
+    options = _runs_options(args)
     if any(lat < 0 for lat in args.latencies):
         raise ConfigError("--latencies must be >= 0")
-    table = run_latency(
-        args.scenario, args.runs, _settings(args), tuple(args.latencies), estimator=args.estimator,
-        root_seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
-        cache_dir=None if args.no_cache else args.cache, progress=False if args.no_progress else None,
-    )
+    table = latency.study(args.scenario, args.runs, tuple(args.latencies), estimator=args.estimator, **options)
     print(f"Steady-window RMSE of {args.estimator}, {args.runs} runs: camera latency handled (exposure time) or ignored (arrival time)")
     print(table.to_string(float_format=lambda v: f"{v:.4g}"))
     if args.report:
-        d = Path(args.report)
-        write_tables({"latency": table}, d)
-        title = f"# Camera latency: {args.scenario}, {args.runs} runs\n\n"
-        (d / "report.md").write_text(title + markdown_table(table) + "\n", encoding="utf-8")
-        print(f"wrote {d / 'report.md'}")
+        print(f"wrote {latency.write_latency_report(table, Path(args.report), args.runs, args.scenario)}")
     return 0
 
 
 def _sensitivity(args: argparse.Namespace) -> int:
-    import numpy as np
+    from ridelog.studies import sensitivity
 
-    from ridelog.studies.report import markdown_table, write_tables
-    from ridelog.studies.sensitivity import finite_difference, plot_sensitivity, rankings, sensitivity, wheel_motion_of
-
-    x_w, x0, dt, params = wheel_motion_of(args.scenario, seed=args.seed)
-    _, S = sensitivity(params, x0, x_w, dt)
-    S_fd = finite_difference(params, x0, x_w, dt)
-    worst = float(np.max(np.abs(S[:, :4] - S_fd[:, :4])) / np.max(np.abs(S_fd[:, :4])))
-    ranks = rankings(params, S)
-    wide = ranks.pivot(index="parameter", columns="state", values=["rank raw", "rank normalised"])
+    result = sensitivity.study(args.scenario, seed=args.seed)
     print(f"Sensitivity S(t) = ∂x/∂λ of eqs (37)-(40) on {args.scenario}; "
-          f"largest difference from finite differences of the simulation: {worst:.2e} (relative)")
+          f"largest difference from finite differences of the simulation: {result.largest_difference:.2e} (relative)")
     print("Rank of each parameter per state (1 = most sensitive), raw S and normalised λ·S:")
-    print(wide.to_string())
+    print(result.ranks.to_string())
     if args.report:
-        d = Path(args.report)
-        write_tables({"sensitivity": ranks.set_index(["state", "parameter"])}, d)
-        fig = plot_sensitivity(np.arange(len(x_w)) * dt, S, params, d / "sensitivity.png")
-        (d / "report.md").write_text(
-            f"# Sensitivity: {args.scenario}\n\nLargest relative difference from finite differences: {worst:.2e}.\n\n"
-            + markdown_table(ranks, index=False) + f"\n\n![sensitivity]({fig.name})\n", encoding="utf-8")
-        print(f"wrote {d / 'report.md'}")
+        print(f"wrote {sensitivity.write_sensitivity_report(result, Path(args.report))}")
     return 0

@@ -1,4 +1,5 @@
-"""The `ridelog` command line: record scenarios, inspect logs (replay and studies follow)."""
+"""The `ridelog` command line, a layer over the Python API (`ridelog.api`, the studies): record scenarios,
+inspect logs, replay them through estimators, run studies. Bad input is one line on stderr and exit code 2."""
 
 from __future__ import annotations
 
@@ -6,17 +7,19 @@ import argparse
 import sys
 from pathlib import Path
 
+from ridelog.cli.studies import add_parsers as add_study_parsers
 from ridelog.errors import RidelogError
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from ridelog.recorder.recorder import record
+    from ridelog.api import record
     from ridelog.recorder.scenario import load_scenario
+    from ridelog.replay.logfile import read_summary
 
     scenario = load_scenario(args.scenario, args.set or [], seed=args.seed, duration=args.duration)
-    out = Path(args.output) if args.output else Path(f"{scenario.name}.mcap")
-    summary = record(scenario, out, progress=False if args.no_progress else None)
-    print(f"wrote {summary.path} ({summary.total} messages, {summary.path.stat().st_size / 1e3:.1f} kB)")
+    out = record(scenario, args.output or f"{scenario.name}.mcap", progress=False if args.no_progress else None)
+    messages = sum(channel.count for channel in read_summary(out).channels.values())
+    print(f"wrote {out} ({messages} messages, {out.stat().st_size / 1e3:.1f} kB)")
     return 0
 
 
@@ -38,29 +41,14 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    import dataclasses
-
-    from ridelog.estimator.config import load_settings, settings_path_for
-    from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator
-    from ridelog.replay.engine import replay_log
-    from ridelog.replay.logfile import read_summary
-    from ridelog.replay.results import comparison_table, digest, format_comparison, results_frame, write_results
+    from ridelog.api import DEFAULT_ESTIMATORS, replay
+    from ridelog.replay.results import format_comparison, write_results
 
     log = Path(args.log)
-    summary = read_summary(log)
-    scenario = summary.metadata.get("ridelog.run", {}).get("scenario")
-    settings_path = Path(args.config) if args.config else settings_path_for(scenario)
-    settings = load_settings(settings_path)
-    if args.wheel_input:
-        settings = dataclasses.replace(
-            settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=args.wheel_input)
-        )
-    names = args.estimator or list(DEFAULT_ESTIMATORS)
-    estimators = [make_estimator(n, settings) for n in dict.fromkeys(names)]
-    viewer = _open_viewer(args, log, settings_path)
-    sinks = (viewer[1],) if viewer else ()
-    outcome = replay_log(log, estimators, settings, progress=False if args.no_progress else None, sinks=sinks)
-    if not outcome.status.complete:
+    run = replay(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
+                 rrd=args.rrd, spawn=args.spawn, connect=args.connect, progress=False if args.no_progress else None)
+    outcome, df = run.outcome, run.results
+    if not run.complete:
         print(
             f"ridelog: warning: {log}: {outcome.status.problem}; replayed {outcome.status.last_ns / 1e9:.3f} s"
             f" ({outcome.lost_seconds:.3f} s of the scenario lost)",
@@ -68,12 +56,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         )
         if args.strict:
             raise RidelogError(f"{log}: incomplete log (--strict)")
-    df = results_frame(outcome.rows)
     out = Path(args.output) if args.output else log.with_suffix(".results.parquet")
     write_results(df, out)
-    print(f"replay {log} through {', '.join(e.name for e in estimators)} "
-          f"(settings {settings_path}, wheel motion from {settings.wheel_motion.source})")
-    print(format_comparison(comparison_table(df)))
+    print(f"replay {log} through {', '.join(run.estimators)} "
+          f"(settings {run.settings_path}, wheel motion from {run.settings.wheel_motion.source})")
+    print(format_comparison(run.comparison))
     flagged = sorted(df.loc[df["diverged"], "estimator"].unique()) if not df.empty else []
     if flagged:
         print(f"diverged: {', '.join(flagged)} (see the 'diverged' column)")
@@ -81,46 +68,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if outcome.wheel_rejected or rejected or outcome.map_rejected:
         print(f"rejected: {outcome.wheel_rejected} wheel samples, {rejected} landmark observations, "
               f"{outcome.map_rejected} map landmarks (non-finite or unknown)")
-    print(f"wrote {out} ({len(df)} rows); results digest {digest(df)}")
-    if viewer:
-        _close_viewer(args, viewer, comparison_table(df))
+    print(f"wrote {out} ({len(df)} rows); results digest {run.digest}")
+    if run.rrd:
+        print(f"wrote {run.rrd} (open it with: ridelog view {args.rrd})")
     return 0
-
-
-def _open_viewer(args: argparse.Namespace, log: Path, settings_path: Path):
-    """(stream, sink, partial .rrd path) when a Rerun output is asked for, else None."""
-    if not (args.rrd or args.spawn or args.connect):
-        return None
-    from ridelog.viewer.recording import RerunRecording, open_stream
-
-    partial = None
-    if args.rrd:
-        rrd = Path(args.rrd)
-        if rrd.suffix != ".rrd":
-            raise RidelogError(f"{rrd}: a Rerun recording must end in .rrd")
-        partial = rrd.with_name(rrd.name + ".part")
-        try:
-            rrd.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RidelogError(f"{rrd}: cannot write: {exc.strerror or exc}") from None
-    stream = open_stream(f"ridelog-{log.stem}", rrd=partial, spawn=args.spawn, connect=args.connect)
-    try:
-        settings_text = settings_path.read_text(encoding="utf-8")
-    except OSError:
-        settings_text = ""
-    return stream, RerunRecording(stream, settings_text=settings_text), partial
-
-
-def _close_viewer(args: argparse.Namespace, viewer, table) -> None:
-    from ridelog.viewer.recording import comparison_markdown
-
-    stream, sink, partial = viewer
-    sink.finish(comparison_markdown(table))
-    stream.flush()
-    stream.disconnect()
-    if partial is not None:
-        partial.replace(args.rrd)
-        print(f"wrote {args.rrd} (open it with: ridelog view {args.rrd})")
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -172,8 +123,6 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("rrd", help="a .rrd file written by `ridelog replay --rrd`")
     view.set_defaults(func=_cmd_view)
 
-    from ridelog.studies.cli import add_parsers as add_study_parsers
-
     add_study_parsers(sub)
 
     info = sub.add_parser("info", help="describe a log (topics, counts, rates, scenario, modes) or a scenario")
@@ -194,6 +143,3 @@ def main(argv: list[str] | None = None) -> int:
         print("ridelog: interrupted", file=sys.stderr)
         return 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())

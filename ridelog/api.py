@@ -1,0 +1,206 @@
+"""The Python API: record a scenario, replay a log through estimators (docs/api.md).
+
+The command line (`ridelog.cli`) is a layer over these functions: `ridelog record` is `record`,
+`ridelog replay` is `replay` (it picks the settings from the log in the same way and prints the same digest).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ridelog.errors import RidelogError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from ridelog.estimator.base import Estimator
+    from ridelog.estimator.config import EstimatorSettings
+    from ridelog.recorder.scenario import Scenario
+    from ridelog.replay.logfile import LogSummary
+
+#: The estimators `replay` runs when none are named (those of `ridelog.estimator.registry`).
+DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
+
+
+def record(
+    scenario: str | Path | Scenario, output: str | Path, *, seed: int | None = None, duration: float | None = None,
+    overrides: Mapping[str, Any] | Iterable[str] | None = None, progress: bool | None = False,
+) -> Path:
+    """Simulate a scenario (a built-in name, a .toml path or a `Scenario`) and write its MCAP log to `output`.
+
+    `overrides` set scenario parameters by dotted key, as ``{"camera.rate_hz": 20}`` or ``["camera.rate_hz=20"]``
+    (a `Scenario` object is used as it is).
+    """
+    from ridelog.recorder.recorder import record as write_log
+    from ridelog.recorder.scenario import Scenario, load_scenario
+
+    if isinstance(scenario, Scenario):
+        scenario = _with_overrides(scenario, seed, duration, overrides)
+    else:
+        scenario = load_scenario(scenario, override_items(overrides), seed=seed, duration=duration)
+    return write_log(scenario, Path(output), progress=progress).path
+
+
+def _with_overrides(scenario: Scenario, seed: int | None, duration: float | None, overrides) -> Scenario:
+    """A `Scenario` with a seed, duration and overrides applied, validated again."""
+    from ridelog.recorder.scenario import apply_overrides, scenario_from_dict, scenario_to_dict
+
+    extra = override_items(overrides)
+    if seed is not None:
+        extra.append(f"seed={seed}")
+    if duration is not None:
+        extra.append(f"duration={duration!r}")
+    if not extra:
+        return scenario
+    return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), extra), f"scenario {scenario.name}")
+
+
+def override_items(overrides: Mapping[str, Any] | Iterable[str] | None) -> list[str]:
+    """Overrides as 'dotted.key=value' items (a mapping's values written as TOML values)."""
+    if not overrides:
+        return []
+    if isinstance(overrides, Mapping):
+        import tomli_w
+
+        return [f"{key}={tomli_w.dumps({'v': value}).partition('=')[2].strip()}" for key, value in overrides.items()]
+    if isinstance(overrides, str):
+        return [overrides]
+    return list(overrides)
+
+
+@dataclass(frozen=True, eq=False)
+class Replay:
+    """A log replayed through estimators: the per-frame results (the table `ridelog replay` writes),
+    their comparison with the truth (RMSE and bias over the steady window) and their digest."""
+
+    log: Path
+    estimators: tuple[str, ...]  # the estimators' names, as in the results
+    settings: EstimatorSettings
+    settings_path: Path | None  # the settings file, None when the settings were given as an object
+    results: pd.DataFrame
+    comparison: pd.DataFrame
+    digest: str
+    outcome: Any  # ridelog.replay.engine.ReplayOutcome: counts, rejected samples, the log's status
+    rrd: Path | None = None  # the Rerun recording written, if any
+
+    @property
+    def summary(self) -> LogSummary:
+        """The log's summary: channels, counts, the scenario's metadata."""
+        return self.outcome.summary
+
+    @property
+    def complete(self) -> bool:
+        """Whether the whole log was readable (a truncated log is replayed as far as it goes)."""
+        return self.outcome.status.complete
+
+
+
+def replay(
+    log: str | Path, estimators: str | Iterable[str | type[Estimator] | Estimator] = DEFAULT_ESTIMATORS, *,
+    settings: str | Path | EstimatorSettings | None = None, wheel_input: str | None = None,
+    rrd: str | Path | None = None, spawn: bool = False, connect: str | None = None, progress: bool | None = False,
+) -> Replay:
+    """Replay a log through estimators (names, classes or instances) in one pass.
+
+    `settings`: a settings file or `EstimatorSettings`; by default the file for the log's scenario
+    (data/estimators/<scenario>.toml, else default.toml), as `ridelog replay` chooses it. `wheel_input`
+    ("accelerometer" or "wheel-state") overrides where the wheel motion comes from. `rrd` writes a Rerun
+    recording of the replay; `spawn` opens a viewer, `connect` streams to one at that URL.
+    """
+    from ridelog.replay.engine import replay_log
+    from ridelog.replay.results import comparison_table, digest, results_frame
+
+    log = Path(log)
+    settings, settings_path = choose_settings(log, settings)
+    if wheel_input:
+        settings = dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=wheel_input))
+    built = build_estimators(estimators, settings)
+    viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
+    outcome = replay_log(log, built, settings, progress=progress, sinks=(viewer.sink,) if viewer else ())
+    results = results_frame(outcome.rows)
+    comparison = comparison_table(results)
+    if viewer:
+        viewer.close(comparison)
+    return Replay(log=log, estimators=tuple(e.name for e in built), settings=settings, settings_path=settings_path,
+                  results=results, comparison=comparison, digest=digest(results), outcome=outcome,
+                  rrd=Path(rrd) if rrd else None)
+
+
+def choose_settings(log: Path, settings: str | Path | EstimatorSettings | None) -> tuple[EstimatorSettings, Path | None]:
+    """The settings for a log and the file they came from: the given file or object, else the log's scenario's file."""
+    from ridelog.estimator.config import EstimatorSettings, load_settings, settings_path_for
+
+    if isinstance(settings, EstimatorSettings):
+        return settings, None
+    if settings is None:
+        from ridelog.replay.logfile import read_summary
+
+        scenario = read_summary(log).metadata.get("ridelog.run", {}).get("scenario")
+        path = settings_path_for(scenario)
+    else:
+        path = Path(settings)
+    return load_settings(path), path
+
+
+def build_estimators(estimators, settings: EstimatorSettings) -> list[Estimator]:
+    """Estimators from names (each once, in order), classes (built from the settings) or instances."""
+    from ridelog.estimator.base import Estimator
+    from ridelog.estimator.registry import build_estimator, make_estimator
+
+    items = [estimators] if isinstance(estimators, str) else list(dict.fromkeys(estimators))
+    built = []
+    for item in items:
+        if isinstance(item, Estimator):
+            built.append(item)
+        elif isinstance(item, type):
+            built.append(build_estimator(item, settings))
+        else:
+            built.append(make_estimator(item, settings))
+    return built
+
+
+@dataclass(frozen=True)
+class _RerunOutput:
+    """A Rerun recording of a replay: the stream, the engine's sink, and the .rrd being written."""
+
+    stream: Any
+    sink: Any
+    rrd: Path | None
+    partial: Path | None
+
+    @classmethod
+    def open(cls, log: Path, settings_path: Path | None, rrd, spawn: bool, connect: str | None) -> _RerunOutput:
+        from ridelog.viewer.recording import RerunRecording, open_stream
+
+        partial = None
+        if rrd:
+            rrd = Path(rrd)
+            if rrd.suffix != ".rrd":
+                raise RidelogError(f"{rrd}: a Rerun recording must end in .rrd")
+            partial = rrd.with_name(rrd.name + ".part")
+            try:
+                rrd.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RidelogError(f"{rrd}: cannot write: {exc.strerror or exc}") from None
+        stream = open_stream(f"ridelog-{log.stem}", rrd=partial, spawn=spawn, connect=connect)
+        try:
+            settings_text = settings_path.read_text(encoding="utf-8") if settings_path else ""
+        except OSError:
+            settings_text = ""
+        return cls(stream, RerunRecording(stream, settings_text=settings_text), rrd or None, partial)
+
+    def close(self, comparison: pd.DataFrame) -> None:
+        from ridelog.viewer.recording import comparison_markdown
+
+        self.sink.finish(comparison_markdown(comparison))
+        self.stream.flush()
+        self.stream.disconnect()
+        if self.partial is not None:
+            self.partial.replace(self.rrd)
+
+
+__all__ = ["DEFAULT_ESTIMATORS", "Replay", "record", "replay"]
