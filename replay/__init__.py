@@ -1,1 +1,1 @@
-"""Reading ridelog MCAP logs: validation, summaries, and streaming replay."""
+"""Reading ridelog MCAP logs: validation, summaries, and the streaming replay through the estimators."""

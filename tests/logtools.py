@@ -4,20 +4,30 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import NamedTuple
 
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 
-def read_records(path: Path):
-    """(schemas by id, channels by id, messages in file order, metadata, attachments)."""
+class LogRecords(NamedTuple):
+    """A log's mcap records."""
+
+    schemas: dict  # id -> Schema
+    channels: dict  # id -> Channel
+    messages: list  # Message records, file order
+    metadata: list
+    attachments: list
+
+
+def read_records(path: Path) -> LogRecords:
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         messages = [m for _, _, m in reader.iter_messages(log_time_order=False)]
         metadata = list(reader.iter_metadata())
         attachments = list(reader.iter_attachments())
-    return summary.schemas, summary.channels, messages, metadata, attachments
+    return LogRecords(summary.schemas, summary.channels, messages, metadata, attachments)
 
 
 def rewrite(
@@ -31,7 +41,8 @@ def rewrite(
     order to write them; `payload(topic, message)` gives the data to write for a message (changed
     or its own); `flush_every` closes a chunk after that many messages.
     """
-    schemas, channels, msgs, metadata, attachments = read_records(src)
+    log = read_records(src)
+    schemas, channels, msgs = log.schemas, log.channels, log.messages
     with open(dst, "wb") as f:
         w = Writer(f, chunk_size=chunk_size)
         w.start()
@@ -44,9 +55,9 @@ def rewrite(
             if c.topic in drop_topics:
                 continue
             channel_ids[cid] = w.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id], dict(c.metadata))
-        for m in metadata:
+        for m in log.metadata:
             w.add_metadata(m.name, dict(m.metadata))
-        for a in attachments:
+        for a in log.attachments:
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         out = messages(msgs) if messages else msgs
         for i, m in enumerate(out):

@@ -81,10 +81,10 @@ def test_chunk_walk_rejects_records_that_do_not_fit(data, reason):
 
 def _channel_payloads(path):
     """topic -> list of payloads, file order, from mcap's own reader."""
-    schemas, channels, messages, _, _ = read_records(path)
+    log = read_records(path)
     out: dict[str, list[bytes]] = {}
-    for m in messages:
-        out.setdefault(channels[m.channel_id].topic, []).append(m.data)
+    for m in log.messages:
+        out.setdefault(log.channels[m.channel_id].topic, []).append(m.data)
     return out
 
 
@@ -191,16 +191,16 @@ def test_replay_of_mixed_layouts_is_bit_identical(rough_log, mixed_log, config):
 
 def _unchunked(src, dst):
     """The log rewritten without chunks (every record at the top level)."""
-    schemas, channels, msgs, metadata, _ = read_records(src)
+    log = read_records(src)
     with open(dst, "wb") as f:
         w = Writer(f, use_chunking=False)
         w.start()
-        sid = {i: w.register_schema(s.name, s.encoding, s.data) for i, s in schemas.items()}
+        sid = {i: w.register_schema(s.name, s.encoding, s.data) for i, s in log.schemas.items()}
         cid = {i: w.register_channel(c.topic, c.message_encoding, sid[c.schema_id], dict(c.metadata))
-               for i, c in channels.items()}
-        for m in metadata:
+               for i, c in log.channels.items()}
+        for m in log.metadata:
             w.add_metadata(m.name, dict(m.metadata))
-        for m in msgs:
+        for m in log.messages:
             w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()
     return dst

@@ -238,3 +238,56 @@ def test_cli_replay_prints_table_and_writes_results(rough_log, tmp_path):
     again = _cli("replay", str(rough_log), "-o", str(tmp_path / "res2.csv"), "--no-progress")
     assert again.stdout.split("results digest ")[1].strip() == first
     assert _cli("replay", str(rough_log), "--estimator", "nope").returncode == 2
+
+
+# -- the engine's parts ------------------------------------------------------------------------
+def test_a_run_of_frames_takes_the_samples_a_take_per_frame_would():
+    """`Samples.split_at` and `WheelFeed.take_frames` (a run at once) give what one take per frame gives,
+    bit for bit, with the integrators' state carried across the frames."""
+    from ridelog.replay.buffers import SampleBuffer
+    from ridelog.replay.wheel_feed import WheelFeed
+
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.integers(1, 3, 400)).astype(np.int64) * 1_000_000
+    accel = rng.normal(size=(400, 2))
+    accel[17, 0] = np.nan  # a rejected sample
+    frame_ns = [int(times[0]) - 1, 50_000_000, 50_000_000, 123_456_789, int(times[-1]) - 1]
+
+    buffers = [SampleBuffer((2,)) for _ in range(2)]
+    for buffer in buffers:
+        buffer.extend(times, accel)
+    one_by_one = [buffers[0].take_until(t) for t in frame_ns]
+    for a, b in zip(one_by_one, buffers[1].take_until(max(frame_ns)).split_at(frame_ns)):
+        assert np.array_equal(a.times, b.times) and np.array_equal(a.values, b.values, equal_nan=True)
+
+    feeds = [WheelFeed("accelerometer", accelerations=True) for _ in range(2)]
+    for feed in feeds:
+        feed.start(corner_hz=0.5, dt=1e-3)
+        feed.front.extend(times, accel[:, 0])
+        feed.rear.extend(times, accel[:, 1])
+    spans = [feeds[0].take_until(t) for t in frame_ns]
+    run = feeds[1].take_frames(frame_ns)
+    assert np.array_equal(run.accelerations.times / 1e9, np.concatenate([s.accel_t for s in run.spans]))
+    for a, b in zip(spans, run.spans):
+        assert np.array_equal(a.times, b.times) and np.array_equal(a.x_w, b.x_w, equal_nan=True)
+        assert np.array_equal(a.accel, b.accel, equal_nan=True) and a.rejected == b.rejected
+    assert run.spans[-1].rejected == 1
+
+
+def test_undecodable_truth_fails_only_where_used():
+    from ridelog.logformat.blocks import DecodedBlock
+    from ridelog.replay.buffers import TruthBuffer
+
+    buffer = TruthBuffer(2)
+    buffer.extend(np.array([10, 20, 30], dtype=np.int64), DecodedBlock(np.arange(6.0).reshape(3, 2), {1: "bad"}), 0)
+    assert buffer.at(5) is None
+    found = buffer.at(15)
+    assert found.log_ns == 10 and found.error is None and found.row.tolist() == [0.0, 1.0]
+    assert buffer.at(25) == (20, None, "bad")
+
+
+def test_engine_keeps_its_public_names():
+    from ridelog.replay import engine
+
+    for name in engine.__all__:
+        assert hasattr(engine, name), name
