@@ -12,7 +12,6 @@ The API (docs/api.md), loaded on first use so that ``import ridelog`` stays ligh
 from __future__ import annotations
 
 import importlib
-from typing import Any
 
 from ridelog import replay as _replay_package  # the package alone: it imports nothing
 from ridelog.callable_module import make_callable
@@ -30,22 +29,23 @@ _LAZY = {
     "ConfigError": "ridelog.errors",
     "LogError": "ridelog.errors",
 }
-_SUBPACKAGES = ("data", "estimator", "logformat", "recorder", "studies", "vehicle", "viewer")
+#: Modules and sub-packages imported on first use.
+_MODULES = ("api", "data", "errors", "estimator", "logformat", "paths", "recorder", "studies", "vehicle", "viewer")
 
 make_callable(_replay_package.__name__, "ridelog.api:replay")
 
 __all__ = ["__version__", "replay", *_LAZY, "studies"]
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> object:
     if name in _LAZY:
         value = getattr(importlib.import_module(_LAZY[name]), name)
         globals()[name] = value
         return value
-    if name in _SUBPACKAGES:
+    if name in _MODULES:
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted({*globals(), *_LAZY, *_SUBPACKAGES})
+    return sorted({*globals(), *_LAZY, *_MODULES})

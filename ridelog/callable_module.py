@@ -11,7 +11,6 @@ from __future__ import annotations
 import importlib
 import sys
 from types import ModuleType
-from typing import Any
 
 
 class CallableModule(ModuleType):
@@ -19,7 +18,7 @@ class CallableModule(ModuleType):
 
     __call_target__: str
 
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+    def __call__(self, *args: object, **kwargs: object) -> object:
         module_name, _, function_name = self.__call_target__.partition(":")
         return getattr(importlib.import_module(module_name), function_name)(*args, **kwargs)
 

@@ -3,17 +3,15 @@ with one line naming the file and the key; here the `[calibration]` table of `ki
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from ridelog.errors import ConfigError
 from ridelog.estimator.adaptive import KineticAdaptive
 from ridelog.estimator.config import CalibrationSettings, load_settings
 from ridelog.estimator.registry import make_estimator
+from ridelog.paths import ESTIMATOR_DIR
 
-ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = sorted((ROOT / "data/estimators").glob("*.toml"))
+SHIPPED = sorted(ESTIMATOR_DIR.glob("*.toml"))
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)

@@ -11,11 +11,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from ridelog.errors import ConfigError
 from ridelog.estimator.config import load_settings, settings_path_for
-from ridelog.estimator.registry import make_estimator
+from ridelog.estimator.registry import make_estimator, settings_table
 from ridelog.replay.engine import replay_log
 from ridelog.replay.results import results_frame
 
@@ -73,5 +74,47 @@ def test_bad_plugin_names_are_clear_errors():
         make_estimator("no_such_module:Thing", settings)
     with pytest.raises(ConfigError, match="has no Missing"):
         make_estimator("ridelog.estimator.iekf:Missing", settings)
-    with pytest.raises(ConfigError, match="not a ridelog Estimator"):
+    with pytest.raises(ConfigError, match="collections.OrderedDict is not a ridelog Estimator class"):
         make_estimator("collections:OrderedDict", settings)
+
+
+THREE_LINES = """from ridelog.estimator import KinematicIEKF, KineticIEKF
+class MyKinetic(KineticIEKF):
+    name = "my-kinetic"
+class MyKinematic(KinematicIEKF):
+    name = "my-kinematic"
+"""
+
+
+def test_a_subclass_of_a_built_in_is_built_as_its_parent(tmp_path, monkeypatch):
+    (tmp_path / "my_estimators.py").write_text(THREE_LINES)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    settings = load_settings(settings_path_for("rough-road"))
+    kinetic, kinematic = make_estimator("my_estimators:MyKinetic", settings), make_estimator("my_estimators:MyKinematic", settings)
+    assert (kinetic.name, kinetic.config) == ("my-kinetic", settings.kinetic)
+    assert (kinematic.name, kinematic.config) == ("my-kinematic", settings.kinematic)
+    from ridelog.estimator import KineticSmoother, KineticUKF
+
+    assert settings_table(KineticUKF) == settings_table(KineticSmoother) == "kinetic"
+
+
+def test_a_subclass_named_as_module_class_runs_in_replay(tmp_path, rough_log):
+    (tmp_path / "my_estimators.py").write_text(THREE_LINES)
+    out = tmp_path / "r.csv"
+    res = _run(["replay", str(rough_log), "--estimator", "my_estimators:MyKinetic", "--estimator", "kinetic",
+                "-o", str(out), "--no-progress"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "through my-kinetic, kinetic" in res.stdout
+    df = pd.read_csv(out)
+    a, b = df[df["estimator"] == "my-kinetic"], df[df["estimator"] == "kinetic"]
+    for s in ("x_c", "x_c_dot", "theta", "theta_dot", "v"):
+        np.testing.assert_array_equal(a[s].to_numpy(), b[s].to_numpy())
+
+
+@pytest.mark.parametrize("command", [["replay", "LOG"], ["study", "montecarlo", "rough-road", "--runs", "1", "--no-cache"]])
+def test_a_module_attribute_that_is_not_an_estimator_is_one_line(command, rough_log, tmp_path):
+    args = [str(rough_log) if a == "LOG" else a for a in command]
+    res = _run([*args, "--estimator", "os:path"], tmp_path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert lines == ["ridelog: error: estimator 'os:path': os.path is not a ridelog Estimator class (subclass ridelog.Estimator)"]

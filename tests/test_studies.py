@@ -13,6 +13,7 @@ import pytest
 
 from ridelog.estimator.iekf import iterated_update
 from ridelog.estimator.plant import LinearPlant
+from ridelog.paths import PAPER_DIR
 from ridelog.studies.mismatch import run_mismatch
 from ridelog.studies.montecarlo import run_montecarlo, spawn_seeds
 from ridelog.studies.pcrlb import pcrlb
@@ -131,7 +132,7 @@ def test_camera_information_is_the_average_over_runs_of_the_visible_landmarks():
     from ridelog.studies.pcrlb import camera_information
     from ridelog.vehicle.camera import CameraGeometry, project_landmarks
 
-    table2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
+    table2 = np.loadtxt(PAPER_DIR / "table2_landmarks.csv", delimiter=",", skiprows=1)
     landmarks = table2[:, 1:]
     camera = CameraModel(CameraGeometry(focal_length=0.6), cg_height=2.0)
     rng = np.random.default_rng(2)
