@@ -1,9 +1,9 @@
 """Compiled (numba) kernels of the camera filters' frame update: the camera measurement of eq (28)
-with its analytic Jacobian, and the iterated EKF update on it.
+with its analytic Jacobian, the iterated EKF update on it, and the plant's batched propagation.
 
 These are the per-frame hot path of every replay and study. Written in numpy/numba they do the
-same arithmetic as `estimator.measurement.measurement_function` and `estimator.iekf.iterated_update`
-(the plain-Python reference versions, which the tests compare them with), without numpy's
+same arithmetic as `estimator.measurement.measurement_function` and the generic-h
+`estimator.iterated_update.iterated_update` (which the tests compare them with), without numpy's
 per-call overhead on 5 × 5 matrices: one frame update with 2-3 Gauss-Newton iterations costs a few
 microseconds instead of ~100.
 
@@ -13,8 +13,37 @@ process after an install pays the compilation (a few seconds).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+
+
+class CameraArgs(NamedTuple):
+    """The camera geometry of eqs (25)-(28) as the kernels take it."""
+
+    focal_length: float  # f
+    d0: float
+    l: float  # noqa: E741 - the paper's name
+
+
+class IterationSettings(NamedTuple):
+    """The iterated update's stopping rule: at most max_iterations, or every step < tolerance · σ̄."""
+
+    max_iterations: int
+    tolerance: float
+
+
+class IteratedUpdate(NamedTuple):
+    """One frame's iterated EKF update."""
+
+    x: np.ndarray  # the posterior mean
+    P: np.ndarray  # the posterior covariance (Joseph form, symmetrised)
+    iterations: int
+    innovation: np.ndarray  # ν = z − h(x̄)
+    nis: float  # νᵀ S⁻¹ ν
+    h: np.ndarray  # h at the posterior
+    positive: bool  # P is finite and positive definite
 
 
 @njit(cache=True)
@@ -106,16 +135,18 @@ def spd_inverse(A):
 
 
 @njit(cache=True)
-def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, f, d0, l_, max_iterations, tolerance):
-    """The iterated EKF update (`estimator.iekf.iterated_update`) with the camera of eq (28).
+def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, camera, iteration):
+    """The iterated EKF update with the camera of eq (28) at time t (`CameraArgs`, `IterationSettings`).
 
     Gauss-Newton on the MAP cost, x_{i+1} = x̄ + K_i (z − h(x_i) − H_i (x̄ − x_i)), in information
     form with R diagonal: K_i = M_i⁻¹ H_iᵀ R⁻¹, M_i = P̄⁻¹ + H_iᵀ R⁻¹ H_i; stop when every
     |x_{i+1} − x_i| < tolerance · σ̄; NIS = νᵀR⁻¹ν − bᵀ M₀⁻¹ b (Woodbury), b = H₀ᵀ R⁻¹ ν; Joseph-form
     covariance at the last linearisation.
 
-    Returns (x, P, iterations, innovation ν = z − h(x̄), NIS, h at the result, P positive definite).
+    Returns an `IteratedUpdate`.
     """
+    f, d0, l_ = camera.focal_length, camera.d0, camera.l
+    max_iterations, tolerance = iteration.max_iterations, iteration.tolerance
     n, m = x_prior.shape[0], z.shape[0]
     w = 1.0 / np.sqrt(r_diag)
     limit = tolerance * np.sqrt(np.diag(P_prior))
@@ -150,7 +181,7 @@ def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, f, d0, l_, max_
     I_KH = np.eye(n) - M_inv @ information
     P = I_KH @ P_prior @ I_KH.T + (K * r_diag) @ K.T
     P = 0.5 * (P + P.T)
-    return x_prior + delta, P, iterations, innovation, nis, h, is_positive_definite(P)
+    return IteratedUpdate(x_prior + delta, P, iterations, innovation, nis, h, is_positive_definite(P))
 
 
 @njit(cache=True)
@@ -180,25 +211,6 @@ def propagate_linear(Phi, G0, G1, Phi_n, noise_n, x, P, u_prev, u):
 
 
 @njit(cache=True)
-def equal_step_runs(t0, times, tolerance):
-    """Boundaries [0, ..., n] of the runs of equal steps in t0 < times[0] < times[1] < ...: run k is
-    times[b[k]:b[k+1]], every step in it (the first from the time before it) equal to within tolerance."""
-    n = times.shape[0]
-    bounds = np.empty(n + 1, dtype=np.int64)
-    bounds[0] = 0
-    runs = 1
-    previous_step = times[0] - t0
-    for j in range(1, n):
-        step = times[j] - times[j - 1]
-        if abs(step - previous_step) >= tolerance:
-            bounds[runs] = j
-            runs += 1
-        previous_step = step
-    bounds[runs] = n
-    return bounds[: runs + 1]
-
-
-@njit(cache=True)
 def normalized_squared_error(e, P) -> float:
     """eᵀ P⁻¹ e (NEES) by a Cholesky factorisation of the symmetric P; NaN if P is not positive definite."""
     n = P.shape[0]
@@ -214,52 +226,6 @@ def normalized_squared_error(e, P) -> float:
         y[i] = v / L[i, i]
         total += y[i] * y[i]
     return total
-
-
-@njit(cache=True)
-def track_frames(start, x, P, t, u_prev, dt, Phi, G0, G1, powers, noise_sums, times, u, sample_bounds,
-                 frame_t, z, r_diag, rows, measurement_bounds, f, d0, l_, max_iterations, tolerance, use_camera,
-                 out_x, out_P, out_iterations, out_nis, out_innovation, out_h, out_positive):
-    """Frames start, start+1, ... of a run, each propagated through its wheel samples
-    (`propagate_linear`) and updated on its landmarks (`camera_iterated_update`): the camera
-    filters' `propagate` + `update`, frame after frame, in one call, with the same arithmetic.
-
-    Frame k's samples are times/u[sample_bounds[k]:sample_bounds[k+1]], its measurements
-    z/r_diag[measurement_bounds[k]:measurement_bounds[k+1]] (rows: one per landmark, half as many).
-    Stops before a frame the tabulated case does not cover (no new sample, a step other than dt,
-    more samples than tabulated, a frame time after its last sample), and after a frame whose
-    covariance is not positive definite (out_positive[k] False), for the caller to handle; returns
-    (frames done up to, x, P, t, u_prev).
-    """
-    frames = frame_t.shape[0]
-    for k in range(start, frames):
-        s0, s1 = sample_bounds[k], sample_bounds[k + 1]
-        n = s1 - s0
-        if n == 0 or n >= powers.shape[0] or frame_t[k] > times[s1 - 1] + 1e-12:
-            return k, x, P, t, u_prev
-        previous = t
-        for j in range(s0, s1):
-            if abs(times[j] - previous - dt) >= 1e-12:
-                return k, x, P, t, u_prev
-            previous = times[j]
-        x, P = propagate_linear(Phi, G0, G1, powers[n], noise_sums[n], x, P, u_prev, u[s0:s1])
-        t, u_prev = times[s1 - 1], u[s1 - 1]
-        m0, m1 = measurement_bounds[k], measurement_bounds[k + 1]
-        out_iterations[k] = 0
-        out_nis[k] = np.nan
-        out_positive[k] = True
-        if use_camera and m1 > m0:
-            x, P, iterations, innovation, nis, h, positive = camera_iterated_update(
-                x, P, z[m0:m1], r_diag[m0:m1], rows[m0 // 2 : m1 // 2], frame_t[k], f, d0, l_,
-                max_iterations, tolerance)
-            out_iterations[k], out_nis[k], out_positive[k] = iterations, nis, positive
-            out_innovation[m0:m1] = innovation
-            out_h[m0:m1] = h
-        out_x[k] = x
-        out_P[k] = P
-        if not out_positive[k]:
-            return k + 1, x, P, t, u_prev
-    return frames, x, P, t, u_prev
 
 
 @njit(cache=True)

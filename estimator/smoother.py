@@ -50,20 +50,19 @@ class KineticSmoother(KineticIEKF):
         self._x_start = self.x.copy()
         self._x_prev, self._P_prev = self.x, self.P
 
-    def _moved(self, dt: float, steps: int) -> None:
+    def moved(self, dt: float, steps: int) -> None:
         F, _ = self.plant.transition(dt, steps)
         self._F = F @ self._F
 
     def update(self, frame: Observation) -> FrameReport:
-        self._predict_to(frame.t)
+        self.predict_to(frame.t)
         F, x_prior, P_prior = self._F, self.x, self.P
         report = super().update(frame)
-        keep = [k for k, i in enumerate(frame.ids.tolist()) if i in self._index and np.isfinite(frame.xy[k]).all()]
-        ids = frame.ids[keep]
+        used = self.usable_observations(frame)
         self._records.append(_FrameRecord(
             t=frame.t, F=F, c=x_prior - F @ self._x_prev, Q=P_prior - F @ self._P_prev @ F.T,
-            z=frame.xy[keep].reshape(-1), positions=self.landmarks.positions[[self._index[i] for i in ids.tolist()]],
-            r_diag=self._r_diag(len(ids)), report=report,
+            z=used.z, positions=self.landmarks.positions[used.landmarks],
+            r_diag=self.measurement_noise(len(used.landmarks)), report=report,
         ))
         self._F = np.eye(5)
         self._x_prev, self._P_prev = self.x, self.P

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ridelog.estimator.iekf import KineticIEKF
+from ridelog.estimator.iekf import KineticIEKF, MeasurementUpdate
 
 
 def sigma_points(x: np.ndarray, P: np.ndarray, alpha: float, beta: float, kappa: float):
@@ -48,6 +48,6 @@ class KineticUKF(KineticIEKF):
 
     name = "kinetic-ukf"
 
-    def _measurement_update(self, z, r_diag, rows, t):
+    def measurement_update(self, z, r_diag, rows, t) -> MeasurementUpdate:
         x, P, innovation, nis, h_post = unscented_update(self.x, self.P, z, r_diag, self.h_fn(rows, t))
-        return x, self._checked(P), 1, innovation, nis, h_post
+        return MeasurementUpdate(x, self._checked(P), 1, innovation, nis, h_post)

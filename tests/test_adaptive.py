@@ -292,7 +292,7 @@ def _buffered(log: Path, settings) -> KineticAdaptive:
 @pytest.mark.parametrize("case", ["rough", "rough accelerometers", "bump", "late arrival"])
 def test_compiled_calibration_runs_equal_the_python_path(case, request):
     """The calibration's filter runs in one compiled call (`compiled_residuals`) give the whitened
-    innovations of the Python path (`_run`) to 1e-9 (measured: ~1e-12), at the nominal values, at grid
+    innovations of the Python pass (`_run`, `estimator/consider.py`) to 1e-9 (measured: ~1e-12), at the nominal values, at grid
     points and far off, on windows of 10, 30 frames and the whole log; and they fail where it fails."""
     log = request.getfixturevalue({"rough": "rough_log", "rough accelerometers": "rough_log", "bump": "bump_log",
                                    "late arrival": "late_log"}[case])
@@ -304,7 +304,7 @@ def test_compiled_calibration_runs_equal_the_python_path(case, request):
     plan = e._plan()
     if case == "late arrival":  # frames between samples, and runs of unequal steps: every operation is used
         from ridelog.estimator.calibration_kernels import HELD_STEP
-        assert (plan.kinds == HELD_STEP).sum() > 10 and len(plan.step_ns) > 10
+        assert (plan.ops.kind == HELD_STEP).sum() > 10 and len(plan.step_ns) > 10
     lower, upper = e._bounds()
     points = [np.zeros(3), np.array([0.5, -0.5, 0.5]), np.array([-0.5, 0.5, -0.5]), np.array([0.6, 0.0, -0.3]),
               np.clip(np.array([-1.5, 1.2, 2.0]), lower, upper), np.array([-3.0, -3.0, -3.0])]

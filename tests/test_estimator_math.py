@@ -9,7 +9,8 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
 from ridelog.estimator.config import FilterConfig
-from ridelog.estimator.iekf import KineticIEKF, iterated_update, kinematic_matrix
+from ridelog.estimator.iekf import KineticIEKF, kinematic_matrix
+from ridelog.estimator.iterated_update import iterated_update
 from ridelog.estimator.measurement import landmark_measurement
 from ridelog.estimator.plant import LinearPlant, van_loan_noise
 from ridelog.vehicle import CameraGeometry, HalfCarModel, VehicleParameters
@@ -169,7 +170,7 @@ def test_compiled_measurement_equals_reference(x, t):
 
 @pytest.mark.parametrize("max_iterations", [1, 2, 50])
 def test_compiled_iterated_update_equals_reference(max_iterations):
-    from ridelog.estimator.kernels import camera_iterated_update
+    from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update
 
     _, landmarks, frames, _, _ = _setup()
     frame = frames[-1]
@@ -181,15 +182,15 @@ def test_compiled_iterated_update_equals_reference(max_iterations):
     ref = iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations, 1e-6)
     g = CAMERA.geometry
     got = camera_iterated_update(x_prior, P_prior, z, r_diag, _rows(landmarks.positions), frame.t,
-                                 g.focal_length, g.d0, g.l, max_iterations, 1e-6)
-    assert got[2] == ref[2]  # iterations
+                                 CameraArgs(g.focal_length, g.d0, g.l), IterationSettings(max_iterations, 1e-6))
+    assert got.iterations == ref[2]
     assert (ref[2] == max_iterations) == (max_iterations < 50)
-    for a, b in zip(got[:2], ref[:2]):
+    for a, b in zip((got.x, got.P), ref[:2]):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(got[3], ref[3], rtol=1e-12, atol=1e-15)  # innovation
-    np.testing.assert_allclose(got[4], ref[4], rtol=1e-8)  # NIS
-    np.testing.assert_allclose(got[5], ref[5], rtol=1e-12, atol=1e-15)  # h at the result
-    assert got[6]  # P positive definite
+    np.testing.assert_allclose(got.innovation, ref[3], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(got.nis, ref[4], rtol=1e-8)
+    np.testing.assert_allclose(got.h, ref[5], rtol=1e-12, atol=1e-15)  # h at the result
+    assert got.positive  # P positive definite
 
 
 @pytest.mark.parametrize("P,expected", [
@@ -225,14 +226,40 @@ def test_positive_definite_check_on_random_covariances():
         assert not is_positive_definite((V * w) @ V.T)
 
 
-def test_equal_step_runs_split_where_the_step_changes():
-    from ridelog.estimator.kernels import equal_step_runs
+def test_schedule_splits_runs_where_the_step_changes():
+    from ridelog.estimator.schedule import StepRun, sample_schedule, segment_steps
 
     times = np.concatenate((0.001 * np.arange(1, 6), 0.005 + 0.002 * np.arange(1, 4), [0.0115]))
     # steps: 0.001 x5 (the first from t0 = 0), then 0.002 x3, then 0.0005
-    assert equal_step_runs(0.0, times, 1e-12).tolist() == [0, 5, 8, 9]
-    assert equal_step_runs(0.0, times[:5], 1e-12).tolist() == [0, 5]
-    assert equal_step_runs(0.0005, times[:5], 1e-12).tolist() == [0, 1, 5]  # first step 0.0005
+    def runs(t0, t):
+        steps = segment_steps(sample_schedule(t0, True, t), 0)
+        assert all(isinstance(s, StepRun) for s in steps)
+        return [(s.first, s.last) for s in steps]
+    assert runs(0.0, times) == [(0, 5), (5, 8), (8, 9)]
+    assert runs(0.0, times[:5]) == [(0, 5)]
+    assert runs(0.0005, times[:5]) == [(0, 1), (1, 5)]  # first step 0.0005
+
+
+def test_schedule_equals_the_plain_python_reference():
+    """`frame_schedule` (compiled) against the rule written out in Python (tests/oracles.py), on
+    random sample times with repeated stamps, samples at the state time, uneven steps and frames
+    between samples, from a started and an unstarted filter."""
+    from ridelog.estimator.schedule import frame_schedule, segment_steps
+    from tests.oracles import reference_schedule
+
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        steps = rng.choice([0.001, 0.001, 0.001, 0.002, 0.0005, 0.0], size=rng.integers(1, 60))
+        times = 0.003 * trial + np.cumsum(steps)
+        bounds = np.unique(np.concatenate(([0, len(times)], rng.integers(0, len(times), size=4))))
+        frame_t = np.array([times[b - 1] + rng.choice([0.0, 0.0004]) if b else 0.0 for b in bounds[1:]])
+        t0 = float(times[0] - rng.choice([0.0, 0.001]))
+        for started in (False, True):
+            schedule = frame_schedule(t0, started, times, bounds, frame_t)
+            expected = reference_schedule(t0, started, times, bounds, frame_t)
+            got = [[tuple(s) for s in segment_steps(schedule, k)] for k in range(len(bounds) - 1)]
+            assert got == [[tuple(s) for s in seg] for seg in expected[0]], (trial, started)
+            assert schedule.t_after.tolist() == expected[1] and schedule.input_after.tolist() == expected[2]
 
 
 def test_propagation_through_uneven_samples_equals_step_by_step():
