@@ -1,0 +1,109 @@
+"""Settings of the `kinetic-full` filter: the `[kinetic_full]` table of an estimator settings file.
+
+The road prior, the delay model, the accelerometers' noise and the process noise are the filter's
+own assumptions, written in the settings (never read from the log's truth). docs/kinetic-full.md
+says how each default was chosen.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+import pydantic
+from pydantic import ConfigDict, Field, model_validator
+from pydantic.dataclasses import dataclass
+
+from ridelog.errors import ConfigError
+from ridelog.estimator.full_model import FullModel, NoiseSettings
+from ridelog.estimator.rational_delay import PadeDelay
+from ridelog.estimator.road_prior import RoadPrior
+from ridelog.validation import describe_validation_error
+from ridelog.vehicle.parameters import VehicleParameters
+
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+Vector4 = tuple[float, float, float, float]
+Vector5 = tuple[float, float, float, float, float]
+
+
+@dataclass(frozen=True, config=_STRICT)
+class MarkovRoadPrior:
+    """The first-order Markov road of eq (33)."""
+
+    kind: Literal["markov"] = "markov"
+    sigma: float = Field(0.012, gt=0.0, description="σ [m]")
+    a: float = Field(0.40, gt=0.0, description="a [1/m]")
+
+    def prior(self) -> RoadPrior:
+        return RoadPrior(self.sigma, self.a)
+
+
+@dataclass(frozen=True, config=_STRICT)
+class Iso8608RoadPrior:
+    """An ISO 8608 class through the recorder's first-order shaping filter."""
+
+    kind: Literal["iso8608"] = "iso8608"
+    iso_class: Literal["A", "B", "C", "D", "E", "F", "G", "H"] = "C"
+    cutoff: float = Field(0.011, gt=0.0, description="n_c [cycles/m]")
+
+    def prior(self) -> RoadPrior:
+        return RoadPrior.iso8608(self.iso_class, self.cutoff)
+
+
+RoadPriorSettings = Annotated[MarkovRoadPrior | Iso8608RoadPrior, Field(discriminator="kind")]
+
+
+@dataclass(frozen=True, config=_STRICT)
+class KineticFullConfig:
+    """The `[kinetic_full]` table. Body vectors are ordered as the state (x_c, ẋ_c, θ, θ̇, v)."""
+
+    initial_state: Vector5 = (0.0, 0.0, 0.0, 0.0, 1.0)
+    initial_sigma: Vector5 = (0.01, 0.1, 0.01, 0.1, 0.5)
+    road: RoadPriorSettings = MarkovRoadPrior()
+    delay: Literal["pade", "none"] = Field("pade", description="the rear road: the front's through a Padé delay, or its own road")
+    delay_order: int = Field(8, ge=1, le=10, description="order N of the [N-1/N] Padé approximant of e^(-sL/v)")
+    accel_noise_density: float = Field(0.002, gt=0.0, description="N of the accelerometers [m/s^2/sqrt(Hz)]")
+    bias_sigma: float = Field(0.005, gt=0.0, description="prior σ of each accelerometer's constant bias [m/s^2]")
+    bias_drift: float = Field(1e-8, ge=0.0, description="density of the biases' random walk [(m/s^2)^2/s]")
+    process_noise: Vector4 = Field((1e-4, 1e-4, 1e-6, 1e-6), description="white-noise density on x1_ddot, x2_ddot, x_c_ddot, theta_ddot")
+    speed_noise: float = Field(1e-6, ge=0.0, description="density on v_dot [(m/s^2)^2/Hz]")
+    speed_step: float = Field(0.01, gt=0.0, description="the model's v is the estimate rounded to this step [m/s]")
+    pixel_sigma: float = Field(0.58, gt=0.0, description="camera noise per coordinate [pixels]")
+    max_iterations: int = Field(10, ge=1)
+    tolerance: float = Field(1e-3, gt=0.0, description="stop when every |Δx_i| < tolerance · σ_i")
+    vehicle: VehicleParameters = VehicleParameters()
+
+    @model_validator(mode="after")
+    def _signs(self) -> KineticFullConfig:
+        if any(s <= 0 for s in self.initial_sigma):
+            raise ValueError("initial_sigma values must be > 0")
+        if any(q < 0 for q in self.process_noise):
+            raise ValueError("process_noise values must be >= 0")
+        return self
+
+    def model(self) -> FullModel:
+        """The filter's whole model (`estimator.full_model`)."""
+        noise = NoiseSettings(self.accel_noise_density, tuple(self.process_noise), self.speed_noise, self.bias_drift)
+        delay = PadeDelay(self.delay_order) if self.delay == "pade" else None
+        return FullModel(self.vehicle, self.road.prior(), noise, delay)
+
+
+def load_kinetic_full(path: str | Path) -> KineticFullConfig:
+    """The `[kinetic_full]` table of a settings file (defaults if it has none); other tables ignored."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: estimator settings file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return KineticFullConfig(**data.get("kinetic_full", {}))
+    except pydantic.ValidationError as exc:
+        raise ConfigError(f"{path}: kinetic_full: {describe_validation_error(exc)}") from None
+    except TypeError as exc:
+        raise ConfigError(f"{path}: kinetic_full: {exc}") from None
+
+
+__all__ = ["Iso8608RoadPrior", "KineticFullConfig", "MarkovRoadPrior", "load_kinetic_full"]

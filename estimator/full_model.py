@@ -1,0 +1,200 @@
+"""The whole model of the `kinetic-full` filter: the half-car's eight states, v, the accelerometer
+biases and the road under each wheel, as one continuous-time linear system at a given speed.
+
+    s = (x1, ẋ1, x2, ẋ2, x_c, ẋ_c, θ, θ̇)       ṡ = A8 s + B8 x0 + w_s       eq (17) (HalfCarModel)
+    v̇ = w_v,  ḃ = w_b                           constant speed (20), constant biases
+    ẋ01 = −a v x01 + n                          the Markov road (33), or an ISO 8608 class
+    x02 = x01(t − L / v)                        eq (30): a Padé approximant z plus a residual r
+        ≈ Ĉ z + D̂ x01 + r,  ż = (v / L)(Â z + B̂ x01),  ṙ = −β v r + n_r      (`rational_delay`)
+
+(with delay "none" the rear road is its own Markov process instead). Every v-dependence is linear, so
+A(v) = A0 + v A1 and Q_c(v) = Q0 + v Q1, and ∂(A(v) x)/∂v = A1 x.
+
+Measurements: the accelerometers, y = (ẍ1, ẍ2) + b + noise, the ẍ1 and ẍ2 rows of eq (17) on the
+state and the road (the recorder's accelerometers: true vertical wheel acceleration, constant bias,
+white noise of density N, so one sample has variance N² / Δt, docs/sensors.md); the camera of eq (28)
+on the body block (x_c, ẋ_c, θ, θ̇, v), a selection of the state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from scipy.linalg import expm, solve_continuous_lyapunov
+
+from ridelog.estimator.plant import van_loan_noise
+from ridelog.estimator.rational_delay import PadeDelay
+from ridelog.estimator.road_prior import RoadPrior
+from ridelog.vehicle.halfcar import FULL_STATE, HalfCarModel
+from ridelog.vehicle.parameters import VehicleParameters
+
+#: The body block reported like every estimator's state, eq (20), by name in the full state.
+BODY_NAMES = ("x_c", "x_c_dot", "theta", "theta_dot", "v")
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Where each block of the state lives. `delay_order` 0: the rear road is its own Markov state."""
+
+    delay_order: int
+
+    halfcar = slice(0, 8)  # FULL_STATE order
+    v = 8
+    bias = slice(9, 11)  # front, rear
+    road_front = 11
+
+    @property
+    def delay(self) -> slice:
+        """The Padé states z (empty without a delay model)."""
+        return slice(12, 12 + self.delay_order)
+
+    @property
+    def road_rear(self) -> int:
+        """The rear road's own state: the residual r with a delay model, x02 itself without."""
+        return 12 + self.delay_order
+
+    @property
+    def size(self) -> int:
+        return 13 + self.delay_order
+
+    @property
+    def body(self) -> np.ndarray:
+        """Indices of (x_c, ẋ_c, θ, θ̇, v)."""
+        return np.array([4, 5, 6, 7, self.v])
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return (*FULL_STATE, "v", "bias_front", "bias_rear", "road_front",
+                *(f"delay_{i}" for i in range(self.delay_order)),
+                "road_rear_residual" if self.delay_order else "road_rear")
+
+    def selection(self, indices: np.ndarray) -> np.ndarray:
+        """The matrix picking the given indices out of the state."""
+        S = np.zeros((len(indices), self.size))
+        S[np.arange(len(indices)), indices] = 1.0
+        return S
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """White-noise densities of the filter's model (the paper's plant noise w of eq 21 and more)."""
+
+    accel_density: float  # N of the accelerometers [m/s²/√Hz]
+    halfcar: tuple[float, float, float, float]  # on ẍ1, ẍ2, ẍ_c, θ̈ [(m/s²)²/Hz, (rad/s²)²/Hz]
+    speed: float  # on v̇ [(m/s²)²/Hz]
+    bias: float  # bias random walk [(m/s²)²/s]
+
+
+@dataclass(frozen=True)
+class FullModel:
+    """The whole system at speed v: continuous (A, Q_c), measurement rows, exact discretisation."""
+
+    vehicle: VehicleParameters
+    road: RoadPrior
+    noise: NoiseSettings
+    delay: PadeDelay | None  # None: independent rear road
+
+    @cached_property
+    def layout(self) -> StateLayout:
+        return StateLayout(self.delay.order if self.delay is not None else 0)
+
+    @cached_property
+    def halfcar(self) -> HalfCarModel:
+        return HalfCarModel(self.vehicle)
+
+    # -- the road under each wheel as a linear map of the state --------------------------------
+    @cached_property
+    def road_rows(self) -> np.ndarray:
+        """T (2 × n) with x0 = (x01, x02) = T x."""
+        lay = self.layout
+        T = np.zeros((2, lay.size))
+        T[0, lay.road_front] = 1.0
+        T[1, lay.road_rear] = 1.0
+        if self.delay is not None:
+            _, _, C, D = self.delay.unit_realisation
+            T[1, lay.delay] = C
+            T[1, lay.road_front] = D
+        return T
+
+    # -- A(v) = A0 + v A1 ------------------------------------------------------------------------
+    @cached_property
+    def _affine(self) -> tuple[np.ndarray, np.ndarray]:
+        lay, n = self.layout, self.layout.size
+        A0, A1 = np.zeros((n, n)), np.zeros((n, n))
+        A8, B8 = self.halfcar.full_state_space
+        A0[lay.halfcar, lay.halfcar] = A8
+        A0[lay.halfcar, :] += B8 @ self.road_rows
+        A1[lay.road_front, lay.road_front] = -self.road.a
+        if self.delay is not None:
+            A_hat, B_hat, _, _ = self.delay.unit_realisation
+            L = self.vehicle.wheelbase
+            A1[lay.delay, lay.delay] = A_hat / L
+            A1[lay.delay, lay.road_front] = B_hat / L
+            A1[lay.road_rear, lay.road_rear] = -self.delay.band_edge / L  # β = ω_N = band_edge v / L
+        else:
+            A1[lay.road_rear, lay.road_rear] = -self.road.a
+        return A0, A1
+
+    def A(self, v: float) -> np.ndarray:
+        A0, A1 = self._affine
+        return A0 + v * A1
+
+    def velocity_jacobian(self, x: np.ndarray) -> np.ndarray:
+        """∂(A(v) x)/∂v = A1 x: the dynamics' derivative with respect to the speed."""
+        return self._affine[1] @ x
+
+    def Qc(self, v: float) -> np.ndarray:
+        """Spectral density of the white process noise at speed v."""
+        lay = self.layout
+        q = np.zeros(lay.size)
+        q[[1, 3, 5, 7]] = self.noise.halfcar
+        q[lay.v] = self.noise.speed
+        q[lay.bias] = self.noise.bias
+        road = self.road.noise_density(v)
+        q[lay.road_front] = road
+        q[lay.road_rear] = road * (self.delay.residual_factor if self.delay is not None else 1.0)
+        return np.diag(q)
+
+    # -- measurements ----------------------------------------------------------------------------
+    @cached_property
+    def accelerometer_rows(self) -> np.ndarray:
+        """H (2 × n): (ẍ1, ẍ2) of eq (17) from the state and the road, plus the biases."""
+        lay = self.layout
+        rows = self.A(0.0)[[1, 3], :].copy()  # the ẍ1, ẍ2 rows do not depend on v
+        rows[0, lay.bias.start] += 1.0
+        rows[1, lay.bias.start + 1] += 1.0
+        return rows
+
+    def accelerometer_variance(self, dt: float) -> float:
+        """Variance of one accelerometer sample taken every dt: N² / dt (docs/sensors.md)."""
+        return self.noise.accel_density**2 / dt
+
+    @cached_property
+    def body_selection(self) -> np.ndarray:
+        """S (5 × n) with (x_c, ẋ_c, θ, θ̇, v) = S x: what the camera of eq (28) sees."""
+        return self.layout.selection(self.layout.body)
+
+    # -- discretisation and stationary law ---------------------------------------------------------
+    def discretize(self, v: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Q_d) over dt at speed v: e^(A dt) and the exact (Van Loan) noise integral."""
+        A = self.A(v)
+        return expm(A * dt), van_loan_noise(A, self.Qc(v), dt)
+
+    def stationary_covariance(self, v: float) -> np.ndarray:
+        """The stationary covariance of the half-car and the road (A P + P Aᵀ + Q_c = 0) driven by the
+        road alone; v and biases are not stationary and get zero rows."""
+        lay = self.layout
+        keep = np.r_[np.arange(8), np.arange(lay.road_front, lay.size)]
+        A = self.A(v)[np.ix_(keep, keep)]
+        Qc = np.zeros(lay.size)
+        Qc[lay.road_front] = self.road.noise_density(v)
+        Qc[lay.road_rear] = self.Qc(v)[lay.road_rear, lay.road_rear]
+        P = solve_continuous_lyapunov(A, -np.diag(Qc[keep]))
+        out = np.zeros((lay.size, lay.size))
+        out[np.ix_(keep, keep)] = 0.5 * (P + P.T)
+        return out
+
+
+__all__ = ["BODY_NAMES", "FullModel", "NoiseSettings", "StateLayout"]

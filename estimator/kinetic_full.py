@@ -1,0 +1,225 @@
+"""`kinetic-full`: the kinetic IEKF on the whole model (`estimator.full_model`): the half-car's eight
+states, v, the accelerometer biases and the road under each wheel in the state, the wheel
+accelerometers as 1 kHz measurements of eq (17) and the camera of eq (28) as the iterated update at
+each frame.
+
+Fed the raw accelerometer samples (`wheel_input = "accelerations"`): `propagate(times, accel)` with
+accel (n, 2), front and rear [m/s²]. Between frames the model is linear and time-invariant at the
+speed v̂ of the last frame (rounded to `speed_step`), so a run of evenly spaced samples is one
+precomputed step (`full_tables`, `full_kernels.interval_pass` / `combine_interval`): a few hundred
+flops a sample and one small dense combination per frame. Anything else (the first sample, uneven
+or missing samples, a frame between samples) goes sample by sample through the same model.
+
+Reports the body block like every estimator (x, P of (x_c, ẋ_c, θ, θ̇, v)) and, in
+`FullFrameReport.states`, the wheels, biases and roads with their σ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.full_config import KineticFullConfig
+from ridelog.estimator.full_kernels import body_iterated_update, combine_interval, interval_pass, lift_body_update
+from ridelog.estimator.full_model import FullModel
+from ridelog.estimator.full_tables import IntervalTable, interval_table
+
+#: NIS beyond this quantile of χ²(dof) on this many consecutive frames flags divergence (as the camera filters).
+DIVERGENCE_QUANTILE = 1.0 - 1e-9
+DIVERGENCE_FRAMES = 3
+#: The states reported beside the body, by name.
+REPORTED = ("x1", "x1_dot", "x2", "x2_dot", "bias_front", "bias_rear", "road_front", "road_rear")
+_TIME_EPS = 1e-12
+
+
+@dataclass
+class FullFrameReport(FrameReport):
+    """A FrameReport with the wheel, bias and road estimates: name → (value, σ)."""
+
+    states: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+class KineticFull(Estimator):
+    """The kinetic IEKF on the whole model, fed by the wheel accelerometers."""
+
+    name = "kinetic-full"
+    #: What the engine passes to `propagate`: the raw accelerometer samples (n, 2), not x_w.
+    wheel_input = "accelerations"
+
+    def __init__(self, config: KineticFullConfig | None = None) -> None:
+        self.config = config if config is not None else KineticFullConfig()
+        self.model: FullModel = self.config.model()
+        self.layout = self.model.layout
+        self._discrete: dict[tuple[float, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._tables: dict[tuple[float, int, int], IntervalTable] = {}
+
+    @classmethod
+    def from_settings(cls, settings) -> KineticFull:
+        """From the settings' `kinetic_full` table (the defaults if the settings have none)."""
+        return cls(getattr(settings, "kinetic_full", None))
+
+    # -- Estimator interface -----------------------------------------------------------------
+    def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
+        cfg, lay = self.config, self.layout
+        self.landmarks, self.camera = landmarks, camera
+        self._index = landmarks.index()
+        self._rows = np.ascontiguousarray(landmarks.positions - np.array([camera.cg_height, 0.0, 0.0]), dtype=float)
+        px, py = camera.geometry.pixel_pitch
+        self._r_xy = np.array([(cfg.pixel_sigma * px) ** 2, (cfg.pixel_sigma * py) ** 2])
+        self.t = float(t0)
+        self.x = np.zeros(lay.size)
+        self.x[lay.body] = cfg.initial_state
+        self.P = self.initial_covariance()
+        self.diverged = False
+        self._over = 0
+        self._sample_dt = 1e-3  # the accelerometers' sample interval, from the samples' spacing
+
+    def initial_covariance(self) -> np.ndarray:
+        """The wheels and roads at their stationary law under the road prior (at the initial speed);
+        the body and v from the settings, the biases from `bias_sigma`; independent blocks."""
+        cfg, lay = self.config, self.layout
+        P = self.model.stationary_covariance(self._model_speed(cfg.initial_state[4]))
+        body = lay.body
+        P[body, :] = 0.0
+        P[:, body] = 0.0
+        P[body, body] = np.square(cfg.initial_sigma)
+        P[lay.bias, lay.bias] = np.eye(2) * cfg.bias_sigma**2
+        return P
+
+    def propagate(self, times: np.ndarray, accel: np.ndarray) -> None:
+        """Through the accelerometer samples accel (n, 2) at increasing times (n,), in time order."""
+        times = np.asarray(times, dtype=float)
+        accel = np.asarray(accel, dtype=float).reshape(-1, 2)
+        if times.size == 0:
+            return
+        at_state = times <= self.t + _TIME_EPS  # a sample at the state's time: an update only
+        for j in np.flatnonzero(at_state).tolist():
+            self._update_sample(accel[j])
+        times, accel = times[~at_state], accel[~at_state]
+        if times.size == 0:
+            return
+        dt = float(times[0] - self.t)
+        self._sample_dt = dt
+        steps = np.diff(np.concatenate(([self.t], times)))
+        if np.all(np.abs(steps - dt) < 1e-9) and np.isfinite(accel).all():
+            self._interval(dt, accel)
+            self.t = float(times[-1])
+            return
+        for t, y in zip(times.tolist(), accel):
+            self._predict(t - self.t)
+            self.t = t
+            self._update_sample(y)
+
+    def update(self, frame: Observation) -> FrameReport:
+        if frame.t > self.t + _TIME_EPS:
+            self._predict(frame.t - self.t)
+            self.t = float(frame.t)
+        z, rows, rejected = self._usable(frame)
+        lay = self.layout
+        if z.size == 0:
+            return self._report(frame.t, rejected)
+        g = self.camera.geometry
+        body = lay.body
+        x_b, P_b = self.x[body].copy(), np.ascontiguousarray(self.P[np.ix_(body, body)])
+        try:
+            xb, Pb, iterations, innovation, nis, h_post, positive = body_iterated_update(
+                x_b, P_b, z, np.tile(self._r_xy, z.size // 2), rows, float(frame.t), g.focal_length, g.d0, g.l,
+                self.config.max_iterations, self.config.tolerance)
+        except (ValueError, ZeroDivisionError):
+            self.diverged = True
+            return self._report(frame.t, rejected)
+        if not positive:
+            self.diverged = True
+            return self._report(frame.t, rejected)
+        self.x, self.P = lift_body_update(self.x, self.P, body, xb, Pb)
+        dof = z.size
+        self._over = self._over + 1 if nis > chi2.ppf(DIVERGENCE_QUANTILE, dof) else 0
+        if self._over >= DIVERGENCE_FRAMES:
+            self.diverged = True
+        report = self._report(frame.t, rejected)
+        report.innovation, report.nis, report.dof = innovation, float(nis), dof
+        report.iterations, report.landmarks = int(iterations), dof // 2
+        report.predicted_xy = h_post.reshape(-1, 2)
+        return report
+
+    # -- the model at the current speed ------------------------------------------------------------
+    def _model_speed(self, v: float) -> float:
+        """The speed the model is evaluated at: v̂ rounded to `speed_step` (and at least one step)."""
+        step = self.config.speed_step
+        return max(step, round(float(v) / step) * step)
+
+    def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Q_d) over dt at the model speed (cached)."""
+        v = self._model_speed(self.x[self.layout.v])
+        key = (v, round(dt * 1e9))
+        hit = self._discrete.get(key)
+        if hit is None:
+            hit = self._discrete[key] = self.model.discretize(v, dt)
+        return hit
+
+    def table(self, dt: float, steps: int) -> IntervalTable:
+        """The interval table of `steps` samples dt apart at the model speed (cached)."""
+        v = self._model_speed(self.x[self.layout.v])
+        key = (v, round(dt * 1e9), steps)
+        hit = self._tables.get(key)
+        if hit is None:
+            Phi, Qd = self.discrete(dt)
+            hit = self._tables[key] = interval_table(Phi, Qd, self.model.accelerometer_rows,
+                                                     self.model.accelerometer_variance(dt), steps)
+        return hit
+
+    # -- steps ---------------------------------------------------------------------------------------
+    def _interval(self, dt: float, accel: np.ndarray) -> None:
+        tab = self.table(dt, accel.shape[0])
+        b, eta = interval_pass(tab.Phi, tab.H, tab.gains, tab.weights, np.ascontiguousarray(accel))
+        self.x, self.P = combine_interval(tab.A, tab.C, tab.J, tab.J_factor, b, eta, self.x, self.P)
+
+    def _predict(self, dt: float) -> None:
+        if dt <= _TIME_EPS:
+            return
+        Phi, Qd = self.discrete(dt)
+        P = Phi @ self.P @ Phi.T + Qd
+        self.x, self.P = Phi @ self.x, 0.5 * (P + P.T)
+
+    def _update_sample(self, y: np.ndarray) -> None:
+        """One accelerometer sample (either channel may be missing: NaN); its variance N² / Δt with Δt
+        the samples' spacing (1 ms before the first regular run)."""
+        ok = np.isfinite(y)
+        if not ok.any():
+            return
+        dt = self._sample_dt
+        H = self.model.accelerometer_rows[ok]
+        R = np.eye(int(ok.sum())) * self.model.accelerometer_variance(dt)
+        S = H @ self.P @ H.T + R
+        K = np.linalg.solve(S, H @ self.P).T
+        I_KH = np.eye(self.layout.size) - K @ H
+        P = I_KH @ self.P @ I_KH.T + K @ R @ K.T
+        self.x = self.x + K @ (y[ok] - H @ self.x)
+        self.P = 0.5 * (P + P.T)
+
+    # -- reports and observations -----------------------------------------------------------------
+    def _report(self, t: float, rejected: int) -> FullFrameReport:
+        lay, body = self.layout, self.layout.body
+        report = FullFrameReport(t=t, x=self.x[body].copy(), P=self.P[np.ix_(body, body)].copy(), rejected=rejected,
+                                 diverged=self.diverged)
+        names = lay.names
+        rows = {name: np.eye(lay.size)[names.index(name)] for name in REPORTED[:7]}
+        rows["road_rear"] = self.model.road_rows[1]
+        for name in REPORTED:
+            r = rows[name]
+            report.states[name] = (float(r @ self.x), float(np.sqrt(max(r @ self.P @ r, 0.0))))
+        return report
+
+    def _usable(self, frame: Observation) -> tuple[np.ndarray, np.ndarray, int]:
+        """(z, landmark rows, rejected): the observations whose id is in the map and whose X, Y are finite."""
+        ids = np.asarray(frame.ids).tolist()
+        keep = np.array([i in self._index for i in ids], dtype=bool) & np.isfinite(frame.xy).all(axis=1)
+        index = [self._index[i] for i, k in zip(ids, keep.tolist()) if k]
+        rows = np.ascontiguousarray(self._rows[index].reshape(-1, 3))
+        return np.ascontiguousarray(frame.xy[keep].reshape(-1)), rows, len(ids) - len(index)
+
+
+__all__ = ["FullFrameReport", "KineticFull"]

@@ -1,0 +1,99 @@
+"""The rear road as the front's delayed by τ = L / v (eq 30), through a rational (Padé) approximation
+of e^(−sτ) in a well-conditioned real modal form, and the residual it leaves.
+
+The [M/N] Padé approximant of e^(−σ) (unit delay) is realised once as ż = Â z + B̂ u, y = Ĉ z + D̂ u
+(partial fractions; a real 1 × 1 block per real pole, a 2 × 2 block per complex pair). For the delay
+τ = L / v it is time-scaled: ż = (v / L)(Â z + B̂ u), linear in v, so its Jacobian with respect to v is
+(Â z + B̂ u) / L.
+
+The approximant is exact at low frequencies and wrong above ω_N ≈ N / τ; there the rear road's own
+content is independent of the front's as far as the approximant can tell. The residual r = x02 −
+Padé(x01) is modelled as an Ornstein-Uhlenbeck process with rate β = ω_N and the white-noise density
+that matches the error spectrum above ω_N: the road's density 2σ² a v times the mean of
+|P(jω) − e^(−jωτ)|² there, 1 + D̂² (2 for the all-pass [N/N], 1 for the strictly proper [N−1/N]).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+
+def pade_coefficients(numerator: int, denominator: int) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) of the [M/N] Padé approximant of e^(−σ), ascending powers of σ, den[0] = 1."""
+    M, N = numerator, denominator
+    num = [math.factorial(M + N - k) * math.factorial(M) / (math.factorial(M + N) * math.factorial(k) * math.factorial(M - k)) * (-1.0) ** k
+           for k in range(M + 1)]
+    den = [math.factorial(M + N - k) * math.factorial(N) / (math.factorial(M + N) * math.factorial(k) * math.factorial(N - k))
+           for k in range(N + 1)]
+    return np.array(num), np.array(den)
+
+
+@dataclass(frozen=True)
+class PadeDelay:
+    """The [order − 1 / order] (strictly proper) or [order / order] (all-pass) approximant of a unit delay."""
+
+    order: int
+    proper: bool = True  # strictly proper [N−1/N]: no feed-through, |P| → 0 above the band
+
+    @property
+    def numerator_order(self) -> int:
+        return self.order - 1 if self.proper else self.order
+
+    @cached_property
+    def unit_realisation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(Â, B̂, Ĉ, D̂) of the unit-delay approximant in real modal form."""
+        num, den = pade_coefficients(self.numerator_order, self.order)
+        p = np.roots(den[::-1])
+
+        d = num[-1] / den[-1] if num.size == den.size else 0.0  # the feed-through of an all-pass
+        if num.size == den.size:
+            proper_num = (num - d * den)[:-1]
+        else:
+            proper_num = num
+        r = np.polyval(proper_num[::-1], p) / np.polyval(np.polyder(den[::-1]), p)  # simple poles
+        n = self.order
+        A, B, C = np.zeros((n, n)), np.zeros(n), np.zeros(n)
+        i, used = 0, np.zeros(len(p), dtype=bool)
+        order = np.argsort(p.imag)  # conjugates in pairs: negative imaginary part first
+        for j in order:
+            if used[j]:
+                continue
+            used[j] = True
+            if abs(p[j].imag) < 1e-9 * max(1.0, abs(p[j])):
+                A[i, i], B[i], C[i] = p[j].real, 1.0, r[j].real
+                i += 1
+                continue
+            mate = next(m for m in order if not used[m] and abs(p[m] - np.conj(p[j])) < 1e-6 * abs(p[j]))
+            used[mate] = True
+            pole, res = p[j], r[j]
+            # z = zr + i zi with ż = p z + u; contribution to y: 2 Re(r z)
+            A[i, i], A[i, i + 1], A[i + 1, i], A[i + 1, i + 1] = pole.real, -pole.imag, pole.imag, pole.real
+            B[i], C[i], C[i + 1] = 1.0, 2.0 * res.real, -2.0 * res.imag
+            i += 2
+        return A, B, C, float(d)
+
+    def response(self, omega: np.ndarray, tau: float) -> np.ndarray:
+        """P(jω) of the approximant of e^(−jωτ), from the realisation."""
+        A, B, C, D = self.unit_realisation
+        s = 1j * np.asarray(omega, dtype=float) * tau
+        eye = np.eye(self.order)
+        return np.array([C @ np.linalg.solve(si * eye - A, B) + D for si in np.atleast_1d(s)])
+
+    @cached_property
+    def band_edge(self) -> float:
+        """ω_N τ: the normalised frequency where |P(jω) − e^(−jωτ)| first reaches 1/2."""
+        w = np.linspace(1e-3, 4.0 * self.order + 8.0, 4000)
+        err = np.abs(self.response(w, 1.0) - np.exp(-1j * w))
+        return float(w[np.argmax(err >= 0.5)])
+
+    @property
+    def residual_factor(self) -> float:
+        """Mean of |P − e^(−jωτ)|² above the band: 1 + D̂²."""
+        return 1.0 + self.unit_realisation[3] ** 2
+
+
+__all__ = ["PadeDelay", "pade_coefficients"]
