@@ -22,8 +22,12 @@ class Samples(NamedTuple):
     def split_at(self, frame_ns: list[int]) -> list[Samples]:
         """The rows cut as successive `SampleBuffer.take_until(t)` calls at the frame times would."""
         times, values = self.times, self.values
-        cuts = np.maximum.accumulate(np.searchsorted(times, frame_ns, side="right")).tolist()
-        return [Samples(times[a:b], values[a:b]) for a, b in zip([0, *cuts[:-1]], cuts)]
+        return [Samples(times[cut], values[cut]) for cut in self.cuts(frame_ns)]
+
+    def cuts(self, frame_ns: list[int]) -> list[slice]:
+        """The rows of each frame in `split_at`, as slices."""
+        ends = np.maximum.accumulate(np.searchsorted(self.times, frame_ns, side="right")).tolist()
+        return [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
 
 
 class SampleBuffer:

@@ -185,7 +185,7 @@ class _Engine:
         frames, self.ready = self.ready, []
         if not self.started:
             self._start(0.0)
-        frame_ns = [_frame_ns(f) for f in frames]
+        frame_ns = [round(f.t * 1e9) for f in frames]
         wheel = self.wheel.take_frames(frame_ns)
         truths = [self._truth_at(t_ns) for t_ns in frame_ns]
         steps = [FrameStep(span.times, span.x_w, frame) for span, frame in zip(wheel.spans, frames)]

@@ -88,20 +88,23 @@ class WheelFeed:
     def take_frames(self, frame_ns: list[int]) -> WheelRun:
         """The wheel samples of a run of frames (times in ns, in order), as a take per frame would give them."""
         last = max(frame_ns)
-        if self.accelerations:
-            accelerations = self.accelerations_until(last)
-            accel_parts = accelerations.split_at(frame_ns)
-        else:
-            accelerations = _NO_ACCELERATIONS
-            accel_parts = [accelerations] * len(frame_ns)
-        wheel_parts = accel_parts if self.source == "accelerometer" else self.states.take_until(last).split_at(frame_ns)
-        spans = []
-        for (times, values), (accel_t, accel) in zip(wheel_parts, accel_parts):
-            spans.append(WheelSpan(times / 1e9, self._motion(values) if times.size else np.empty((0, 4)),
-                                   accel_t / 1e9, accel, self.motion.rejected))
-        return WheelRun(accelerations, spans)
-
-    def _motion(self, values: np.ndarray) -> np.ndarray:
+        accelerations = self.accelerations_until(last)
+        accel_t, accel = accelerations
+        accel_cuts = accelerations.cuts(frame_ns)
         if self.source == "accelerometer":
-            return self.motion.process(values[:, 0], values[:, 1])
-        return self.motion.process(values)
+            wheel_t, wheel, wheel_cuts = accel_t, accel, accel_cuts
+        else:
+            states = self.states.take_until(last)
+            wheel_t, wheel, wheel_cuts = states.times, states.values, states.cuts(frame_ns)
+        motion, from_accelerometers = self.motion, self.source == "accelerometer"
+        spans = []
+        for w, a in zip(wheel_cuts, accel_cuts):
+            times, values = wheel_t[w], wheel[w]
+            if not times.size:
+                x_w = np.empty((0, 4))
+            elif from_accelerometers:
+                x_w = motion.process(values[:, 0], values[:, 1])
+            else:
+                x_w = motion.process(values)
+            spans.append(WheelSpan(times / 1e9, x_w, accel_t[a] / 1e9, accel[a], motion.rejected))
+        return WheelRun(accelerations, spans)
