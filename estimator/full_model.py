@@ -59,7 +59,7 @@ class StateLayout:
     def size(self) -> int:
         return 13 + self.delay_order
 
-    @property
+    @cached_property
     def body(self) -> np.ndarray:
         """Indices of (x_c, ẋ_c, θ, θ̇, v)."""
         return np.array([4, 5, 6, 7, self.v])

@@ -17,6 +17,7 @@ Reports the body block like every estimator (x, P of (x_c, ẋ_c, θ, θ̇, v)) 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.stats import chi2
@@ -33,6 +34,21 @@ DIVERGENCE_FRAMES = 3
 #: The states reported beside the body, by name.
 REPORTED = ("x1", "x1_dot", "x2", "x2_dot", "bias_front", "bias_rear", "road_front", "road_rear")
 _TIME_EPS = 1e-12
+#: Discretisations and interval tables by (model, model speed, dt in ns[, steps]), shared by every
+#: filter of the process (a study builds a new filter per run); the oldest dropped beyond the bound.
+_DISCRETE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+_TABLES: dict[tuple, IntervalTable] = {}
+_CACHE_ENTRIES = 256
+
+
+@lru_cache(maxsize=256)
+def _divergence_threshold(dof: int) -> float:
+    return float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
+
+
+def _bound(cache: dict) -> None:
+    while len(cache) > _CACHE_ENTRIES:
+        cache.pop(next(iter(cache)))
 
 
 @dataclass
@@ -53,8 +69,6 @@ class KineticFull(Estimator):
         self.config = config if config is not None else KineticFullConfig()
         self.model: FullModel = self.config.model()
         self.layout = self.model.layout
-        self._discrete: dict[tuple[float, int], tuple[np.ndarray, np.ndarray]] = {}
-        self._tables: dict[tuple[float, int, int], IntervalTable] = {}
 
     @classmethod
     def from_settings(cls, settings) -> KineticFull:
@@ -72,6 +86,8 @@ class KineticFull(Estimator):
         self.t = float(t0)
         self.x = np.zeros(lay.size)
         self.x[lay.body] = cfg.initial_state
+        self._v_model: float | None = None
+        self._body_block = np.ix_(lay.body, lay.body)
         self.P = self.initial_covariance()
         self.diverged = False
         self._over = 0
@@ -81,7 +97,7 @@ class KineticFull(Estimator):
         """The wheels and roads at their stationary law under the road prior (at the initial speed);
         the body and v from the settings, the biases from `bias_sigma`; independent blocks."""
         cfg, lay = self.config, self.layout
-        P = self.model.stationary_covariance(self._model_speed(cfg.initial_state[4]))
+        P = self.model.stationary_covariance(self.model_speed())
         body = lay.body
         P[body, :] = 0.0
         P[:, body] = 0.0
@@ -95,12 +111,13 @@ class KineticFull(Estimator):
         accel = np.asarray(accel, dtype=float).reshape(-1, 2)
         if times.size == 0:
             return
-        at_state = times <= self.t + _TIME_EPS  # a sample at the state's time: an update only
-        for j in np.flatnonzero(at_state).tolist():
-            self._update_sample(accel[j])
-        times, accel = times[~at_state], accel[~at_state]
-        if times.size == 0:
-            return
+        if times[0] <= self.t + _TIME_EPS:  # samples at the state's time: an update only
+            at_state = times <= self.t + _TIME_EPS
+            for j in np.flatnonzero(at_state).tolist():
+                self._update_sample(accel[j])
+            times, accel = times[~at_state], accel[~at_state]
+            if times.size == 0:
+                return
         dt = float(times[0] - self.t)
         self._sample_dt = dt
         steps = np.diff(np.concatenate(([self.t], times)))
@@ -123,7 +140,7 @@ class KineticFull(Estimator):
             return self._report(frame.t, rejected)
         g = self.camera.geometry
         body = lay.body
-        x_b, P_b = self.x[body].copy(), np.ascontiguousarray(self.P[np.ix_(body, body)])
+        x_b, P_b = self.x[body], self.P[self._body_block]
         try:
             xb, Pb, iterations, innovation, nis, h_post, positive = body_iterated_update(
                 x_b, P_b, z, np.tile(self._r_xy, z.size // 2), rows, float(frame.t), g.focal_length, g.d0, g.l,
@@ -136,7 +153,7 @@ class KineticFull(Estimator):
             return self._report(frame.t, rejected)
         self.x, self.P = lift_body_update(self.x, self.P, body, xb, Pb)
         dof = z.size
-        self._over = self._over + 1 if nis > chi2.ppf(DIVERGENCE_QUANTILE, dof) else 0
+        self._over = self._over + 1 if nis > _divergence_threshold(dof) else 0
         if self._over >= DIVERGENCE_FRAMES:
             self.diverged = True
         report = self._report(frame.t, rejected)
@@ -147,28 +164,36 @@ class KineticFull(Estimator):
 
     # -- the model at the current speed ------------------------------------------------------------
     def _model_speed(self, v: float) -> float:
-        """The speed the model is evaluated at: v̂ rounded to `speed_step` (and at least one step)."""
+        """v̂ rounded to `speed_step` (and at least one step): the grid the model is evaluated on."""
         step = self.config.speed_step
         return max(step, round(float(v) / step) * step)
 
+    def model_speed(self) -> float:
+        """The speed the model is evaluated at: kept while the estimate stays within one `speed_step`
+        of it, else moved to the estimate's grid point (so the tables are rebuilt only when v̂ moves)."""
+        v = float(self.x[self.layout.v])
+        if self._v_model is None or abs(v - self._v_model) > self.config.speed_step:
+            self._v_model = self._model_speed(v)
+        return self._v_model
+
     def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(Φ, Q_d) over dt at the model speed (cached)."""
-        v = self._model_speed(self.x[self.layout.v])
-        key = (v, round(dt * 1e9))
-        hit = self._discrete.get(key)
+        """(Φ, Q_d) over dt at the model speed (cached, shared by filters with the same model)."""
+        key = (self.model, self.model_speed(), round(dt * 1e9))
+        hit = _DISCRETE.get(key)
         if hit is None:
-            hit = self._discrete[key] = self.model.discretize(v, dt)
+            hit = _DISCRETE[key] = self.model.discretize(key[1], dt)
+            _bound(_DISCRETE)
         return hit
 
     def table(self, dt: float, steps: int) -> IntervalTable:
-        """The interval table of `steps` samples dt apart at the model speed (cached)."""
-        v = self._model_speed(self.x[self.layout.v])
-        key = (v, round(dt * 1e9), steps)
-        hit = self._tables.get(key)
+        """The interval table of `steps` samples dt apart at the model speed (cached, shared)."""
+        key = (self.model, self.model_speed(), round(dt * 1e9), steps)
+        hit = _TABLES.get(key)
         if hit is None:
             Phi, Qd = self.discrete(dt)
-            hit = self._tables[key] = interval_table(Phi, Qd, self.model.accelerometer_rows,
-                                                     self.model.accelerometer_variance(dt), steps)
+            hit = _TABLES[key] = interval_table(Phi, Qd, self.model.accelerometer_rows,
+                                                self.model.accelerometer_variance(dt), steps)
+            _bound(_TABLES)
         return hit
 
     # -- steps ---------------------------------------------------------------------------------------
@@ -202,16 +227,21 @@ class KineticFull(Estimator):
 
     # -- reports and observations -----------------------------------------------------------------
     def _report(self, t: float, rejected: int) -> FullFrameReport:
-        lay, body = self.layout, self.layout.body
-        report = FullFrameReport(t=t, x=self.x[body].copy(), P=self.P[np.ix_(body, body)].copy(), rejected=rejected,
+        body = self.layout.body
+        report = FullFrameReport(t=t, x=self.x[body], P=self.P[self._body_block], rejected=rejected,
                                  diverged=self.diverged)
-        names = lay.names
-        rows = {name: np.eye(lay.size)[names.index(name)] for name in REPORTED[:7]}
-        rows["road_rear"] = self.model.road_rows[1]
-        for name in REPORTED:
-            r = rows[name]
-            report.states[name] = (float(r @ self.x), float(np.sqrt(max(r @ self.P @ r, 0.0))))
+        rows = self._reported_rows()
+        values, variances = rows @ self.x, np.einsum("ij,jk,ik->i", rows, self.P, rows)
+        for name, value, var in zip(REPORTED, values.tolist(), variances.tolist()):
+            report.states[name] = (value, float(np.sqrt(max(var, 0.0))))
         return report
+
+    def _reported_rows(self) -> np.ndarray:
+        """The rows giving the REPORTED states from the state (the rear road through the delay model)."""
+        if not hasattr(self, "_rows_reported"):
+            names, eye = self.layout.names, np.eye(self.layout.size)
+            self._rows_reported = np.array([eye[names.index(n)] for n in REPORTED[:7]] + [self.model.road_rows[1]])
+        return self._rows_reported
 
     def _usable(self, frame: Observation) -> tuple[np.ndarray, np.ndarray, int]:
         """(z, landmark rows, rejected): the observations whose id is in the map and whose X, Y are finite."""

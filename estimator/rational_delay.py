@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import lru_cache
 
 import numpy as np
 
@@ -32,6 +32,38 @@ def pade_coefficients(numerator: int, denominator: int) -> tuple[np.ndarray, np.
     return np.array(num), np.array(den)
 
 
+@lru_cache(maxsize=32)
+def unit_realisation(numerator_order: int, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(Â, B̂, Ĉ, D̂) of the [M/N] approximant of a unit delay in real modal form (read-only arrays):
+    poles from the denominator, residues num(p)/den'(p) of the strictly proper part."""
+    num, den = pade_coefficients(numerator_order, order)
+    p = np.roots(den[::-1])
+    d = num[-1] / den[-1] if num.size == den.size else 0.0  # the feed-through of an all-pass
+    proper_num = (num - d * den)[:-1] if num.size == den.size else num
+    r = np.polyval(proper_num[::-1], p) / np.polyval(np.polyder(den[::-1]), p)  # simple poles
+    A, B, C = np.zeros((order, order)), np.zeros(order), np.zeros(order)
+    i, used = 0, np.zeros(len(p), dtype=bool)
+    ranked = np.argsort(p.imag)  # conjugates in pairs: negative imaginary part first
+    for j in ranked:
+        if used[j]:
+            continue
+        used[j] = True
+        if abs(p[j].imag) < 1e-9 * max(1.0, abs(p[j])):
+            A[i, i], B[i], C[i] = p[j].real, 1.0, r[j].real
+            i += 1
+            continue
+        mate = next(m for m in ranked if not used[m] and abs(p[m] - np.conj(p[j])) < 1e-6 * abs(p[j]))
+        used[mate] = True
+        pole, res = p[j], r[j]
+        # z = zr + i zi with ż = p z + u; its contribution to y is 2 Re(r z)
+        A[i, i], A[i, i + 1], A[i + 1, i], A[i + 1, i + 1] = pole.real, -pole.imag, pole.imag, pole.real
+        B[i], C[i], C[i + 1] = 1.0, 2.0 * res.real, -2.0 * res.imag
+        i += 2
+    for a in (A, B, C):
+        a.setflags(write=False)
+    return A, B, C, float(d)
+
+
 @dataclass(frozen=True)
 class PadeDelay:
     """The [order − 1 / order] (strictly proper) or [order / order] (all-pass) approximant of a unit delay."""
@@ -43,52 +75,23 @@ class PadeDelay:
     def numerator_order(self) -> int:
         return self.order - 1 if self.proper else self.order
 
-    @cached_property
+    @property
     def unit_realisation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """(Â, B̂, Ĉ, D̂) of the unit-delay approximant in real modal form."""
-        num, den = pade_coefficients(self.numerator_order, self.order)
-        p = np.roots(den[::-1])
-
-        d = num[-1] / den[-1] if num.size == den.size else 0.0  # the feed-through of an all-pass
-        if num.size == den.size:
-            proper_num = (num - d * den)[:-1]
-        else:
-            proper_num = num
-        r = np.polyval(proper_num[::-1], p) / np.polyval(np.polyder(den[::-1]), p)  # simple poles
-        n = self.order
-        A, B, C = np.zeros((n, n)), np.zeros(n), np.zeros(n)
-        i, used = 0, np.zeros(len(p), dtype=bool)
-        order = np.argsort(p.imag)  # conjugates in pairs: negative imaginary part first
-        for j in order:
-            if used[j]:
-                continue
-            used[j] = True
-            if abs(p[j].imag) < 1e-9 * max(1.0, abs(p[j])):
-                A[i, i], B[i], C[i] = p[j].real, 1.0, r[j].real
-                i += 1
-                continue
-            mate = next(m for m in order if not used[m] and abs(p[m] - np.conj(p[j])) < 1e-6 * abs(p[j]))
-            used[mate] = True
-            pole, res = p[j], r[j]
-            # z = zr + i zi with ż = p z + u; contribution to y: 2 Re(r z)
-            A[i, i], A[i, i + 1], A[i + 1, i], A[i + 1, i + 1] = pole.real, -pole.imag, pole.imag, pole.real
-            B[i], C[i], C[i + 1] = 1.0, 2.0 * res.real, -2.0 * res.imag
-            i += 2
-        return A, B, C, float(d)
+        """(Â, B̂, Ĉ, D̂) of the unit-delay approximant (`unit_realisation`)."""
+        return unit_realisation(self.numerator_order, self.order)
 
     def response(self, omega: np.ndarray, tau: float) -> np.ndarray:
-        """P(jω) of the approximant of e^(−jωτ), from the realisation."""
+        """P(jω) of the approximant of e^(−jωτ), from the realisation (its eigen-decomposition)."""
         A, B, C, D = self.unit_realisation
-        s = 1j * np.asarray(omega, dtype=float) * tau
-        eye = np.eye(self.order)
-        return np.array([C @ np.linalg.solve(si * eye - A, B) + D for si in np.atleast_1d(s)])
+        lam, V = np.linalg.eig(A)
+        c, b = C @ V, np.linalg.solve(V, B)
+        s = 1j * np.atleast_1d(np.asarray(omega, dtype=float)) * tau
+        return (c * b / (s[:, None] - lam[None, :])).sum(axis=1) + D
 
-    @cached_property
+    @property
     def band_edge(self) -> float:
         """ω_N τ: the normalised frequency where |P(jω) − e^(−jωτ)| first reaches 1/2."""
-        w = np.linspace(1e-3, 4.0 * self.order + 8.0, 4000)
-        err = np.abs(self.response(w, 1.0) - np.exp(-1j * w))
-        return float(w[np.argmax(err >= 0.5)])
+        return _band_edge(self)
 
     @property
     def residual_factor(self) -> float:
@@ -96,4 +99,11 @@ class PadeDelay:
         return 1.0 + self.unit_realisation[3] ** 2
 
 
-__all__ = ["PadeDelay", "pade_coefficients"]
+@lru_cache(maxsize=32)
+def _band_edge(delay: PadeDelay) -> float:
+    w = np.linspace(1e-3, 4.0 * delay.order + 8.0, 4000)
+    err = np.abs(delay.response(w, 1.0) - np.exp(-1j * w))
+    return float(w[np.argmax(err >= 0.5)])
+
+
+__all__ = ["PadeDelay", "pade_coefficients", "unit_realisation"]

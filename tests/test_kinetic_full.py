@@ -1,0 +1,301 @@
+"""kinetic-full: the whole model against the half-car's own matrices and finite differences, the road
+prior against the recorder's road, the delay against /truth/road, the filter against a plain Kalman
+filter, and NEES on a matched model."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+from scipy.signal import welch
+from scipy.stats import chi2
+
+from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
+from ridelog.estimator.full_config import KineticFullConfig, load_kinetic_full
+from ridelog.estimator.kernels import camera_measurement
+from ridelog.estimator.kinetic_full import KineticFull
+from ridelog.estimator.rational_delay import PadeDelay, pade_coefficients
+from ridelog.estimator.road_prior import RoadPrior
+from ridelog.paths import ESTIMATOR_DIR
+from ridelog.recorder.roads import MarkovRoadGenerator, iso8608_markov_parameters
+from ridelog.vehicle.camera import CameraGeometry
+from ridelog.vehicle.discretize import foh_discretize
+from ridelog.vehicle.halfcar import HalfCarModel
+from ridelog.vehicle.parameters import VehicleParameters
+
+V = 13.45
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def model():
+    return KineticFullConfig().model()
+
+
+def test_body_block_reduces_to_the_papers_A_and_B(model):
+    """With the wheel motion known, the x_c and θ rows are eq (21) with A, B of (23)-(24)."""
+    for params in (VehicleParameters(), VehicleParameters().scaled(W_A=0.7, M_B=1.3, I_yy=0.6)):
+        m = dataclasses.replace(model, vehicle=params)
+        A = m.A(V)
+        A_body, B_body = HalfCarModel(params).body_matrices
+        body, wheels = [4, 5, 6, 7], [0, 1, 2, 3]
+        np.testing.assert_allclose(A[np.ix_(body, body)], A_body[:4, :4], rtol=1e-14, atol=1e-12)
+        np.testing.assert_allclose(A[np.ix_(body, wheels)], B_body[:4, :], rtol=1e-14, atol=1e-12)
+        A8, B8 = HalfCarModel(params).full_state_space
+        np.testing.assert_allclose(A[:8, :8], A8, rtol=1e-14, atol=1e-12)
+        np.testing.assert_allclose(A[:8, :] @ np.eye(m.layout.size)[:, [11]], B8[:, [0]] + 0.0 * A[:8, [11]],
+                                   rtol=1e-14, atol=1e-12)  # the front road enters as B8's first column (no feed-through)
+
+
+def test_accelerometer_rows_are_eq17_plus_bias(model):
+    rng = np.random.default_rng(1)
+    hc, lay = HalfCarModel(VehicleParameters()), model.layout
+    for _ in range(5):
+        x = rng.normal(size=lay.size)
+        x0 = model.road_rows @ x
+        qdd = hc.accelerations(x[[0, 2, 4, 6]], x[[1, 3, 5, 7]], x0)
+        np.testing.assert_allclose(model.accelerometer_rows @ x, qdd[:2] + x[lay.bias], rtol=1e-12)
+
+
+def test_velocity_jacobian_against_finite_differences(model):
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=model.layout.size)
+    h = 1e-4
+    numeric = (model.A(V + h) @ x - model.A(V - h) @ x) / (2 * h)
+    np.testing.assert_allclose(model.velocity_jacobian(x), numeric, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose((model.Qc(V + h) - model.Qc(V - h)) / (2 * h), model.Qc(1.0) - model.Qc(0.0), atol=1e-12)
+
+
+def test_discrete_road_is_the_recorders_ar1_and_the_stationary_law_is_invariant(model):
+    lay = model.layout
+    Phi, Qd = model.discretize(V, DT)
+    gen = MarkovRoadGenerator(0.012, 0.4, V * DT, np.random.default_rng(0))
+    assert Phi[lay.road_front, lay.road_front] == pytest.approx(gen.rho, rel=1e-12)
+    assert math.sqrt(Qd[lay.road_front, lay.road_front]) == pytest.approx(gen.innovation_sigma, rel=1e-9)
+    P = model.stationary_covariance(V)
+    keep = np.r_[0:8, lay.road_front:lay.size]
+    Qd_road = Qd.copy()
+    Qd_road[[1, 3, 5, 7], [1, 3, 5, 7]] = 0.0
+    # driven by the road alone, the stationary law is left unchanged by one step (up to the tiny halfcar noise)
+    model_road = dataclasses.replace(model, noise=dataclasses.replace(model.noise, halfcar=(0.0,) * 4))
+    Phi, Qd = model_road.discretize(V, DT)
+    np.testing.assert_allclose((Phi @ P @ Phi.T + Qd)[np.ix_(keep, keep)], P[np.ix_(keep, keep)], rtol=1e-6, atol=1e-12)
+
+
+def test_road_prior_spectrum_matches_the_recorders_road():
+    """Welch's PSD of a long road from the recorder's generator against the prior's PSD (and the ISO class)."""
+    for prior in (RoadPrior(0.012, 0.4), RoadPrior.iso8608("C", 0.011)):
+        ds = 0.05
+        road = MarkovRoadGenerator(prior.sigma, prior.a, ds, np.random.default_rng(5)).next(2_000_000)
+        n, G = welch(road, fs=1.0 / ds, nperseg=1 << 14)
+        band = (n > 0.05) & (n < 2.0)
+        ratio = G[band] / prior.spatial_psd(n[band])
+        assert abs(np.median(ratio) - 1.0) < 0.08
+        f = n[band] * V
+        np.testing.assert_allclose(prior.temporal_psd(f, V) * V, prior.spatial_psd(n[band]), rtol=1e-12)
+    assert RoadPrior.iso8608("E", 0.011) == RoadPrior(*iso8608_markov_parameters("E", 0.011))
+
+
+def test_pade_realisation_is_the_rational_function():
+    w = np.array([0.1, 0.5, 1.0, 3.0])
+    previous = np.inf
+    for order in (2, 4, 6, 8, 10):
+        for proper in (True, False):
+            d = PadeDelay(order, proper)
+            num, den = pade_coefficients(d.numerator_order, order)
+            s = 1j * w
+            rational = np.polyval(num[::-1], s) / np.polyval(den[::-1], s)
+            np.testing.assert_allclose(d.response(w, 1.0), rational, rtol=1e-6, atol=1e-9)
+            assert np.all(np.linalg.eigvals(d.unit_realisation[0]).real < 0)
+        err = abs(PadeDelay(order).response(np.array([3.0]), 1.0)[0] - np.exp(-3j))
+        assert err < previous or err < 1e-6  # better with the order, to the realisation's rounding
+        previous = err
+
+
+@pytest.fixture(scope="module")
+def rough_log(tmp_path_factory):
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
+
+    path = tmp_path_factory.mktemp("kf") / "rough.mcap"
+    record(load_scenario("rough-road", seed=11), path, progress=False)
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from kinetic_full_replay import read_log
+
+    return read_log(path)
+
+
+def test_delay_against_truth_road(rough_log):
+    """The Padé delay of /truth/road's front input predicts its rear input: error within the spectral
+    estimate (the residual the model carries), exact at low frequency."""
+    road = rough_log.road
+    x01, x02 = road[:, 0], road[:, 1]
+    prior = RoadPrior(0.012, 0.4)
+    rms = {}
+    for order in (4, 8):
+        d = PadeDelay(order)
+        A, B, C, D = d.unit_realisation
+        k = V / VehicleParameters().wheelbase
+        Phi, G0, G1 = foh_discretize(A * k, (B * k)[:, None], DT)
+        z = np.linalg.solve(-A, B) * x01[0]  # at rest on the first sample
+        pred = np.empty_like(x01)
+        for j in range(x01.size):
+            if j:
+                z = Phi @ z + G0[:, 0] * x01[j - 1] + G1[:, 0] * x01[j]
+            pred[j] = C @ z + D * x01[j]
+        err = (pred - x02)[500:]  # after the approximant's start-up
+        rms[order] = np.sqrt(np.mean(err**2))
+        # the residual model's variance q_r / (2 β) covers it
+        beta = d.band_edge * k
+        assert rms[order] < math.sqrt(d.residual_factor * prior.noise_density(V) / (2 * beta))
+        # below 2 Hz the error is small against the road
+        spec_e = welch(err, fs=1 / DT, nperseg=1024)
+        spec_r = welch(x02[500:], fs=1 / DT, nperseg=1024)
+        low = (spec_e[0] > 0) & (spec_e[0] < 2.0)
+        assert np.all(spec_e[1][low] < 0.05 * spec_r[1][low])
+    assert rms[8] < 0.85 * rms[4] < 0.85 * 0.012
+
+
+def _camera():
+    geometry = CameraGeometry(focal_length=0.18)
+    return CameraModel(geometry=geometry, cg_height=2.0)
+
+
+def _landmarks():
+    return LandmarkMap(ids=(5, 6, 7, 8), positions=np.array([[-29.5, -31.5, 45.0], [-31.6, -16.8, 42.0],
+                                                              [-32.5, 23.0, 46.0], [-23.95, 34.6, 43.25]]))
+
+
+def _started(config=None):
+    est = KineticFull(config or KineticFullConfig(initial_state=(0.0, 0.0, 0.0, 0.0, V)))
+    est.start(_landmarks(), _camera(), 0.0)
+    return est
+
+
+def test_interval_tables_equal_the_sample_by_sample_filter():
+    rng = np.random.default_rng(3)
+    fast, slow = _started(), _started()
+    t = 0.0
+    for _ in range(3):
+        times = t + DT * np.arange(1, 51)
+        accel = rng.normal(scale=2.0, size=(50, 2))
+        fast.propagate(times, accel)
+        slow.propagate(times[:1], accel[:1])
+        for j in range(1, 50):  # one sample a call: the generic path
+            slow._predict(times[j] - slow.t)
+            slow.t = times[j]
+            slow._update_sample(accel[j])
+        t = times[-1]
+    np.testing.assert_allclose(fast.x, slow.x, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(fast.P, slow.P, rtol=1e-6, atol=1e-12)
+
+
+def test_filter_equals_a_plain_kalman_filter():
+    """Accelerometer samples then one camera frame (one iteration: the EKF), against filterpy's
+    KalmanFilter on the whole state with the camera linearised at the prior."""
+    cfg = KineticFullConfig(initial_state=(0.0, 0.0, 0.0, 0.0, V), max_iterations=1)
+    est = _started(cfg)
+    kf = KalmanFilter(dim_x=est.layout.size, dim_z=2)
+    kf.x, kf.P = est.x.copy(), est.P.copy()
+    Phi, Qd = est.discrete(DT)
+    kf.F, kf.Q, kf.H = Phi, Qd, est.model.accelerometer_rows
+    kf.R = np.eye(2) * est.model.accelerometer_variance(DT)
+    rng = np.random.default_rng(4)
+    times = DT * np.arange(1, 51)
+    accel = rng.normal(scale=2.0, size=(50, 2))
+    est.propagate(times, accel)
+    for y in accel:
+        kf.predict()
+        kf.update(y)
+    # the accelerometers pin the tyre deflections to micrometres: the two formulas round differently
+    np.testing.assert_allclose(est.x, kf.x, rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(est.P, kf.P, rtol=1e-5, atol=1e-12)
+    kf.x, kf.P = est.x.copy(), est.P.copy()  # the camera update from the same prior
+    # a camera frame: z from a slightly different body state
+    t = times[-1]
+    body = est.layout.body
+    rows = _landmarks().positions - np.array([2.0, 0.0, 0.0])
+    g = _camera().geometry
+    h, H = np.empty(8), np.empty((8, 5))
+    true_body = est.x[body] + np.array([0.003, 0.0, 0.001, 0.0, 0.01])
+    camera_measurement(true_body, t, rows, g.focal_length, g.d0, g.l, h, H)
+    frame = Observation(t=t, ids=np.array([5, 6, 7, 8]), xy=h.reshape(-1, 2))
+    report = est.update(frame)
+    camera_measurement(kf.x[body].copy(), t, rows, g.focal_length, g.d0, g.l, h_prior := np.empty(8), H)
+    H_full = H @ est.model.body_selection
+    px, py = g.pixel_pitch
+    R = np.diag(np.tile([(0.58 * px) ** 2, (0.58 * py) ** 2], 4))
+    kf.update(frame.xy.reshape(-1) - h_prior + H_full @ kf.x, R=R, H=H_full)
+    np.testing.assert_allclose(est.x, kf.x, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(est.P, kf.P, rtol=1e-6, atol=1e-14)
+    np.testing.assert_allclose(report.x, kf.x[body], rtol=1e-7, atol=1e-10)
+    assert report.states["road_front"][0] == pytest.approx(kf.x[est.layout.road_front])
+
+
+def test_nees_on_a_matched_model_is_inside_its_band():
+    """Simulated from the filter's own discrete model (accelerometers only), the whole state's NEES
+    averaged over the runs lies inside its 95 % χ² band."""
+    runs, frames = 40, 8
+    est0 = _started()
+    n = est0.layout.size
+    Phi, Qd = est0.discrete(DT)
+    H, r = est0.model.accelerometer_rows, est0.model.accelerometer_variance(DT)
+    rng = np.random.default_rng(6)
+    w, V_ = np.linalg.eigh(Qd)
+    L0, Lq = np.linalg.cholesky(est0.P), V_ * np.sqrt(np.maximum(w, 0.0))
+    nees = np.zeros(frames)
+    for _ in range(runs):
+        est = _started()
+        x = est.x + L0 @ rng.standard_normal(n)
+        t = 0.0
+        for k in range(frames):
+            ys = np.empty((50, 2))
+            for j in range(50):
+                x = Phi @ x + Lq @ rng.standard_normal(n)
+                ys[j] = H @ x + math.sqrt(r) * rng.standard_normal(2)
+            times = t + DT * np.arange(1, 51)
+            est.propagate(times, ys)
+            t = times[-1]
+            e = est.x - x
+            nees[k] += e @ np.linalg.solve(est.P, e) / runs
+    lo, hi = chi2.ppf(0.025, runs * n) / runs, chi2.ppf(0.975, runs * n) / runs
+    assert np.mean((nees >= lo) & (nees <= hi)) >= 0.75, nees
+    assert 0.8 * n < nees.mean() < 1.2 * n
+
+
+def test_settings_files_load_and_reject_unknown_keys(tmp_path):
+    for path in sorted((ESTIMATOR_DIR / "kinetic-full").glob("*.toml")):
+        cfg = load_kinetic_full(path)
+        assert isinstance(cfg, KineticFullConfig)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[kinetic_full]\ndelay_order = 0\n")
+    from ridelog.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="kinetic_full"):
+        load_kinetic_full(bad)
+    bad.write_text("[kinetic_full]\nroad = { kind = 'iso8608', iso_class = 'E' }\nunknown = 1\n")
+    with pytest.raises(ConfigError, match="unknown"):
+        load_kinetic_full(bad)
+
+
+def test_same_log_same_result(rough_log):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from kinetic_full_replay import run_kinetic_full
+
+    cfg = load_kinetic_full(ESTIMATOR_DIR / "kinetic-full" / "rough-road-accelerometer.toml")
+    a, _ = run_kinetic_full(rough_log, cfg)
+    b, _ = run_kinetic_full(rough_log, cfg)
+    assert np.array_equal(a.err, b.err)
+    steady = slice(len(a.t) // 2, None)
+    rmse = np.sqrt(np.mean(a.err[steady] ** 2, axis=0))
+    # one log: far better than the kinetic filter with accelerometer.toml (0.011 m, 0.024 m/s, 0.00078, 0.0145)
+    assert np.all(rmse[:4] < np.array([0.006, 0.012, 0.0008, 0.009]))
