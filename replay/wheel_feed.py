@@ -90,7 +90,7 @@ class WheelFeed:
         last = max(frame_ns)
         accelerations = self.accelerations_until(last)
         accel_t, accel = accelerations
-        accel_cuts = accelerations.cuts(frame_ns)
+        accel_cuts = accelerations.cuts(frame_ns) if self.accelerations else [slice(0, 0)] * len(frame_ns)
         if self.source == "accelerometer":
             wheel_t, wheel, wheel_cuts = accel_t, accel, accel_cuts
         else:
