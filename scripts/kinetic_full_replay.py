@@ -132,13 +132,13 @@ def _result(log: LogArrays, reports: list, seconds: float, samples: int) -> RunR
 def run_kinetic(path: Path, settings: Path) -> RunResult:
     """The kinetic filter through the replay engine (accelerometer wheel motion, its settings)."""
     from ridelog.estimator.config import load_settings
+    from ridelog.estimator.registry import make_estimator
     from ridelog.replay.engine import replay_log
 
     log = read_log(path)
-    outcome = replay_log(path, ["kinetic"], load_settings(settings), progress=False)
-    rows = [r for r in outcome.rows if r["estimator"] == "kinetic"] if hasattr(outcome, "rows") else None
-    if rows is None:
-        raise RuntimeError("replay outcome without rows")
+    loaded = load_settings(settings)
+    outcome = replay_log(path, [make_estimator("kinetic", loaded)], loaded, progress=False)
+    rows = [r for r in outcome.rows if r["estimator"] == "kinetic"]
     t = np.array([r["t"] for r in rows])
     err = np.array([[r[f"err_{s}"] for s in BODY] for r in rows])
     return RunResult(t, err, np.array([r["nees"] for r in rows]), np.array([r["nis"] for r in rows]),
