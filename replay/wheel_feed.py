@@ -86,7 +86,7 @@ class WheelFeed:
         return self.take_frames([t_ns]).spans[0]
 
     def take_frames(self, frame_ns: list[int]) -> WheelRun:
-        """The wheel samples of a run of frames (times in ns, in order), as a take per frame would give them."""
+        """The wheel samples of a run of frames (their times in ns), as a take per frame would give them."""
         last = max(frame_ns)
         accelerations = self.accelerations_until(last)
         accel_t, accel = accelerations
