@@ -4,8 +4,11 @@ at λ(p), optionally as a consider (Schmidt-Kalman) filter over the parameters' 
 As a consider filter the state is augmented with p, held at its value with covariance Σ_p, and the
 cross-covariance of x and p is carried through the transition [[Φⁿ, ∂x/∂p], [0, I]], ∂x/∂p from the
 sensitivity system of eq (38) (`vehicle/derivatives.py`); the camera updates x (its gain sees the
-parameters' share of the uncertainty) but not p. The pass also gives the whitened innovations, the
-reference for the compiled calibration runs (`estimator/calibration_plan.py`).
+parameters' share of the uncertainty) but not p: the iterated update of eq (28) on the body marginal
+(`camera_iterated_update`, its stopping rule on the body's steps), lifted to [x; p] through the
+cross-covariance (`lift_marginal_update`), then p and P_pp reset to (p, Σ_p). The pass also gives
+the whitened innovations, the reference for the compiled calibration runs
+(`estimator/calibration_plan.py`).
 """
 
 from __future__ import annotations
@@ -19,8 +22,7 @@ from scipy.linalg import solve_triangular
 from ridelog.estimator.base import CameraModel, FrameReport
 from ridelog.estimator.buffered_log import BufferedLog
 from ridelog.estimator.divergence import NisWatch
-from ridelog.estimator.iterated_update import iterated_update
-from ridelog.estimator.kernels import IterationSettings
+from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
 from ridelog.estimator.measurement import measurement_function
 from ridelog.estimator.plant import LinearPlant
 from ridelog.estimator.schedule import CARRIED, HeldStep, segment_steps
@@ -51,6 +53,10 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
     final pass (a failed update flags divergence; the reports carry the updates); otherwise a
     calibration run (a failed update raises LinAlgError, the caller's infeasible parameters)."""
     k = 0 if consider is None else len(consider.log_scale)
+    body = np.arange(5)
+    g = camera.geometry
+    camera_args = CameraArgs(float(g.focal_length), float(g.d0), float(g.l))
+    cg = np.array([camera.cg_height, 0.0, 0.0])
     x, P = x0, P0
     if consider is not None:
         x = np.concatenate((x, consider.log_scale))
@@ -91,36 +97,32 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
                 x, P = advance(x, P, row(step.before), inputs[step.first:step.last], step.dt)
         report = FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], rejected=fr.rejected, diverged=diverged)
         if len(fr.z):
-            h5 = measurement_function(fr.positions, camera, fr.t)
-            if consider is None:
-                h_fn = h5
-            else:
-                def h_fn(xa, h5=h5):
-                    h, H = h5(xa[:5])
-                    return h, np.hstack((H, np.zeros((H.shape[0], k))))
             try:
-                h, H = h5(x[:5])
+                h, H = measurement_function(fr.positions, camera, fr.t)(x[:5])
                 L = np.linalg.cholesky(H @ P[:5, :5] @ H.T + np.diag(fr.r_diag))
                 residuals.append(solve_triangular(L, fr.z - h, lower=True))
-                x, P, iterations, innovation, nis, h_post = iterated_update(
-                    x, P, fr.z, fr.r_diag, h_fn, iteration.max_iterations, iteration.tolerance)
+                update = camera_iterated_update(x[:5].copy(), np.ascontiguousarray(P[:5, :5]), fr.z, fr.r_diag,
+                                                np.ascontiguousarray(fr.positions - cg), fr.t, camera_args, iteration)
             except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
                 if not reports:  # a calibration run: the caller treats the model as infeasible
                     raise np.linalg.LinAlgError("the filter failed at this parameter vector") from None
                 diverged = True  # the final pass: flag it and keep the prediction, as the kinetic filter does
                 out.append(FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], rejected=fr.rejected, diverged=True))
                 continue
-            if consider is not None:  # consider: p and its covariance stay
-                x = np.concatenate((x[:5], consider.log_scale))
-                P = P.copy()
+            if consider is None:
+                x, P = update.x, update.P
+            else:  # consider: the update lifted to [x; p], then p and its covariance stay
+                x, P = lift_marginal_update(x, P, body, update)
+                x[5:] = consider.log_scale
                 P[5:, 5:] = consider.covariance
             if reports:
                 dof = len(fr.z)
+                nis = float(update.nis)
                 exceeded = watch.exceeded(nis, dof)
-                diverged = diverged or exceeded or not np.isfinite(P).all()
-                report = FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], innovation=innovation, nis=nis, dof=dof,
-                                     iterations=iterations, landmarks=len(fr.positions), rejected=fr.rejected,
-                                     diverged=diverged, predicted_xy=h_post.reshape(-1, 2))
+                diverged = diverged or exceeded or not update.positive or not np.isfinite(P).all()
+                report = FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], innovation=update.innovation, nis=nis, dof=dof,
+                                     iterations=int(update.iterations), landmarks=len(fr.positions), rejected=fr.rejected,
+                                     diverged=diverged, predicted_xy=update.h.reshape(-1, 2))
         out.append(report)
     return FilterPass(residuals=np.concatenate(residuals) if residuals else np.empty(0), reports=out)
 

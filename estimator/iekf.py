@@ -12,7 +12,6 @@ from ridelog.estimator.base import CameraModel, Estimator, FrameReport, Landmark
 from ridelog.estimator.config import FilterConfig
 from ridelog.estimator.divergence import DIVERGENCE_FRAMES, DIVERGENCE_QUANTILE, NisWatch, divergence_threshold
 from ridelog.estimator.frame_batch import FrameBatch, PlantTables, TrackOutputs, covered_until, frame_batch, track_frames
-from ridelog.estimator.iterated_update import iterated_update
 from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, is_positive_definite
 from ridelog.estimator.measurement import measurement_function
 from ridelog.estimator.observations import LandmarkSelector, UsableObservations
@@ -286,4 +285,4 @@ class DirectIntegration(CameraFilter):
 
 
 __all__ = ["DIVERGENCE_FRAMES", "DIVERGENCE_QUANTILE", "CameraFilter", "DirectIntegration", "KinematicIEKF", "KineticIEKF",
-           "MeasurementUpdate", "divergence_threshold", "iterated_update", "kinematic_matrix"]
+           "MeasurementUpdate", "divergence_threshold", "kinematic_matrix"]

@@ -2,10 +2,13 @@
 with its analytic Jacobian, the iterated EKF update on it, and the plant's batched propagation.
 
 These are the per-frame hot path of every replay and study. Written in numpy/numba they do the
-same arithmetic as `estimator.measurement.measurement_function` and the generic-h
-`estimator.iterated_update.iterated_update` (which the tests compare them with), without numpy's
-per-call overhead on 5 × 5 matrices: one frame update with 2-3 Gauss-Newton iterations costs a few
-microseconds instead of ~100.
+same arithmetic as `estimator.measurement.measurement_function` and the generic-h iterated update of
+`tests/oracles.py` (which the tests compare them with), without numpy's per-call overhead on 5 × 5
+matrices: one frame update with 2-3 Gauss-Newton iterations costs a few microseconds instead of ~100.
+
+A state that holds the body (x_c, ẋ_c, θ, θ̇, v) beside other states (the consider pass's parameters,
+`kinetic-full`'s wheels and roads) is updated by the same iterated update on its body marginal,
+lifted to the whole state by `lift_marginal_update`.
 
 Compiled on first use and cached on disk (`cache=True`, in `__pycache__`), so only the first
 process after an install pays the compilation (a few seconds).
@@ -44,6 +47,8 @@ class IteratedUpdate(NamedTuple):
     nis: float  # νᵀ S⁻¹ ν
     h: np.ndarray  # h at the posterior
     positive: bool  # P is finite and positive definite
+    information_step: np.ndarray  # P̄⁻¹ (x − x̄): the step in information form (`lift_marginal_update`)
+    measured_information: np.ndarray  # Hᵀ S⁻¹ H = (I − K H)ᵀ Hᵀ R⁻¹ H at the last linearisation
 
 
 @njit(cache=True)
@@ -143,7 +148,8 @@ def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, camera, iterati
     |x_{i+1} − x_i| < tolerance · σ̄; NIS = νᵀR⁻¹ν − bᵀ M₀⁻¹ b (Woodbury), b = H₀ᵀ R⁻¹ ν; Joseph-form
     covariance at the last linearisation.
 
-    Returns an `IteratedUpdate`.
+    Returns an `IteratedUpdate`, with what `lift_marginal_update` needs when (x̄, P̄) is the body
+    marginal of a larger state.
     """
     f, d0, l_ = camera.focal_length, camera.d0, camera.l
     max_iterations, tolerance = iteration.max_iterations, iteration.tolerance
@@ -181,7 +187,35 @@ def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, camera, iterati
     I_KH = np.eye(n) - M_inv @ information
     P = I_KH @ P_prior @ I_KH.T + (K * r_diag) @ K.T
     P = 0.5 * (P + P.T)
-    return IteratedUpdate(x_prior + delta, P, iterations, innovation, nis, h, is_positive_definite(P))
+    return IteratedUpdate(x_prior + delta, P, iterations, innovation, nis, h, is_positive_definite(P),
+                          P_inv @ delta, I_KH.T @ information)
+
+
+@njit(cache=True)
+def lift_marginal_update(x, P, body, update):
+    """The whole state's posterior from the iterated update of its body marginal (x[body], P[body, body]),
+    for a measurement of the body only (eq 28), h̃(x) = h(x_b), H̃ = [H 0].
+
+    The Gauss-Newton iterates on the whole state keep the rest at its conditional mean given the body,
+    so the body part is the marginal's solution and the rest moves by P_rb P̄_bb⁻¹ δ_b; the covariance
+    is the standard update at the last linearisation, P − P H̃ᵀ S⁻¹ H̃ P = P − P_·b (Hᵀ S⁻¹ H) P_b·
+    (so P_rb becomes P_rb (I − K H)ᵀ), with the body block the marginal's (Joseph form)."""
+    n, k = P.shape[0], body.shape[0]
+    P_xb = np.empty((n, k))  # P_·b
+    for i in range(n):
+        for j in range(k):
+            P_xb[i, j] = P[i, body[j]]
+    x_new = x + P_xb @ update.information_step
+    P_new = P - P_xb @ update.measured_information @ P_xb.T
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (P_new[i, j] + P_new[j, i])
+    for i in range(k):
+        x_new[body[i]] = update.x[i]
+        for j in range(k):
+            out[body[i], body[j]] = update.P[i, j]
+    return x_new, out
 
 
 @njit(cache=True)

@@ -17,20 +17,18 @@ Reports the body block like every estimator (x, P of (x_c, ẋ_c, θ, θ̇, v)) 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
 
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.divergence import NisWatch
 from ridelog.estimator.full_config import KineticFullConfig
-from ridelog.estimator.full_kernels import body_iterated_update, combine_interval, interval_pass, lift_body_update
+from ridelog.estimator.full_kernels import combine_interval, interval_pass
 from ridelog.estimator.full_model import FullModel
 from ridelog.estimator.full_tables import IntervalTable, interval_table
+from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
+from ridelog.estimator.observations import LandmarkSelector
 
-#: NIS beyond this quantile of χ²(dof) on this many consecutive frames flags divergence (as the camera filters).
-DIVERGENCE_QUANTILE = 1.0 - 1e-9
-DIVERGENCE_FRAMES = 3
 #: The states reported beside the body, by name.
 REPORTED = ("x1", "x1_dot", "x2", "x2_dot", "bias_front", "bias_rear", "road_front", "road_rear")
 _TIME_EPS = 1e-12
@@ -39,11 +37,6 @@ _TIME_EPS = 1e-12
 _DISCRETE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _TABLES: dict[tuple, IntervalTable] = {}
 _CACHE_ENTRIES = 256
-
-
-@lru_cache(maxsize=256)
-def _divergence_threshold(dof: int) -> float:
-    return float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
 
 
 def _bound(cache: dict) -> None:
@@ -79,18 +72,22 @@ class KineticFull(Estimator):
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
         cfg, lay = self.config, self.layout
         self.landmarks, self.camera = landmarks, camera
-        self._index = landmarks.index()
+        self._selector = LandmarkSelector(landmarks)
         self._rows = np.ascontiguousarray(landmarks.positions - np.array([camera.cg_height, 0.0, 0.0]), dtype=float)
         px, py = camera.geometry.pixel_pitch
         self._r_xy = np.array([(cfg.pixel_sigma * px) ** 2, (cfg.pixel_sigma * py) ** 2])
+        g = camera.geometry
+        self._camera_args = CameraArgs(float(g.focal_length), float(g.d0), float(g.l))
+        self._iteration = IterationSettings(int(cfg.max_iterations), float(cfg.tolerance))
         self.t = float(t0)
         self.x = np.zeros(lay.size)
         self.x[lay.body] = cfg.initial_state
         self._v_model: float | None = None
+        self._body = np.asarray(lay.body, dtype=np.int64)
         self._body_block = np.ix_(lay.body, lay.body)
         self.P = self.initial_covariance()
         self.diverged = False
-        self._over = 0
+        self._nis = NisWatch()
         self._sample_dt = 1e-3  # the accelerometers' sample interval, from the samples' spacing
 
     def initial_covariance(self) -> np.ndarray:
@@ -134,32 +131,27 @@ class KineticFull(Estimator):
         if frame.t > self.t + _TIME_EPS:
             self._predict(frame.t - self.t)
             self.t = float(frame.t)
-        z, rows, rejected = self._usable(frame)
-        lay = self.layout
+        used = self._selector.usable(frame)
+        z, rejected = used.z, used.rejected
         if z.size == 0:
             return self._report(frame.t, rejected)
-        g = self.camera.geometry
-        body = lay.body
-        x_b, P_b = self.x[body], self.P[self._body_block]
-        try:
-            xb, Pb, iterations, innovation, nis, h_post, positive = body_iterated_update(
-                x_b, P_b, z, np.tile(self._r_xy, z.size // 2), rows, float(frame.t), g.focal_length, g.d0, g.l,
-                self.config.max_iterations, self.config.tolerance)
+        try:  # the iterated update of eq (28) on the body marginal, lifted to the whole state
+            update = camera_iterated_update(self.x[self._body], self.P[self._body_block], z, np.tile(self._r_xy, z.size // 2),
+                                            self._rows[used.landmarks], float(frame.t), self._camera_args, self._iteration)
         except (ValueError, ZeroDivisionError):
             self.diverged = True
             return self._report(frame.t, rejected)
-        if not positive:
+        if not update.positive:
             self.diverged = True
             return self._report(frame.t, rejected)
-        self.x, self.P = lift_body_update(self.x, self.P, body, xb, Pb)
+        self.x, self.P = lift_marginal_update(self.x, self.P, self._body, update)
         dof = z.size
-        self._over = self._over + 1 if nis > _divergence_threshold(dof) else 0
-        if self._over >= DIVERGENCE_FRAMES:
+        if self._nis.exceeded(float(update.nis), dof):
             self.diverged = True
         report = self._report(frame.t, rejected)
-        report.innovation, report.nis, report.dof = innovation, float(nis), dof
-        report.iterations, report.landmarks = int(iterations), dof // 2
-        report.predicted_xy = h_post.reshape(-1, 2)
+        report.innovation, report.nis, report.dof = update.innovation, float(update.nis), dof
+        report.iterations, report.landmarks = int(update.iterations), dof // 2
+        report.predicted_xy = update.h.reshape(-1, 2)
         return report
 
     # -- the model at the current speed ------------------------------------------------------------
@@ -225,7 +217,7 @@ class KineticFull(Estimator):
         self.x = self.x + K @ (y[ok] - H @ self.x)
         self.P = 0.5 * (P + P.T)
 
-    # -- reports and observations -----------------------------------------------------------------
+    # -- reports ---------------------------------------------------------------------------------------
     def _report(self, t: float, rejected: int) -> FullFrameReport:
         body = self.layout.body
         report = FullFrameReport(t=t, x=self.x[body], P=self.P[self._body_block], rejected=rejected,
@@ -242,14 +234,6 @@ class KineticFull(Estimator):
             names, eye = self.layout.names, np.eye(self.layout.size)
             self._rows_reported = np.array([eye[names.index(n)] for n in REPORTED[:7]] + [self.model.road_rows[1]])
         return self._rows_reported
-
-    def _usable(self, frame: Observation) -> tuple[np.ndarray, np.ndarray, int]:
-        """(z, landmark rows, rejected): the observations whose id is in the map and whose X, Y are finite."""
-        ids = np.asarray(frame.ids).tolist()
-        keep = np.array([i in self._index for i in ids], dtype=bool) & np.isfinite(frame.xy).all(axis=1)
-        index = [self._index[i] for i, k in zip(ids, keep.tolist()) if k]
-        rows = np.ascontiguousarray(self._rows[index].reshape(-1, 3))
-        return np.ascontiguousarray(frame.xy[keep].reshape(-1)), rows, len(ids) - len(index)
 
 
 __all__ = ["FullFrameReport", "KineticFull"]

@@ -10,11 +10,11 @@ from filterpy.kalman import ExtendedKalmanFilter
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
 from ridelog.estimator.config import FilterConfig
 from ridelog.estimator.iekf import KineticIEKF, kinematic_matrix
-from ridelog.estimator.iterated_update import iterated_update
 from ridelog.estimator.measurement import landmark_measurement
 from ridelog.estimator.plant import LinearPlant, van_loan_noise
 from ridelog.vehicle import CameraGeometry, HalfCarModel, VehicleParameters
 from ridelog.vehicle.camera import project_landmarks
+from tests.oracles import iterated_update
 
 TABLE2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
 CAMERA = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
@@ -191,6 +191,42 @@ def test_compiled_iterated_update_equals_reference(max_iterations):
     np.testing.assert_allclose(got.nis, ref[4], rtol=1e-8)
     np.testing.assert_allclose(got.h, ref[5], rtol=1e-12, atol=1e-15)  # h at the result
     assert got.positive  # P positive definite
+
+
+@pytest.mark.parametrize("max_iterations,tolerance", [(1, 1e-6), (2, 1e-6), (50, 1e-12)])
+def test_lifted_marginal_update_equals_the_update_of_the_whole_state(max_iterations, tolerance):
+    """The iterated update on the body marginal, lifted through the cross-covariance
+    (`lift_marginal_update`), against the generic update of the whole state with h̃(x) = h(x_b),
+    H̃ = [H 0] (the body scattered through a 9-state, correlated with the rest)."""
+    from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
+
+    _, landmarks, frames, _, _ = _setup()
+    frame = frames[-1]
+    body = np.array([1, 3, 4, 6, 8])
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(9, 9)) * 0.05
+    P_prior = A @ A.T + np.diag(np.full(9, 1e-4))
+    P_prior[np.ix_(body, body)] += np.diag([0.02, 0.2, 0.02, 0.2, 3.0]) ** 2
+    x_prior = rng.normal(size=9)
+    x_prior[body] = [0.02, 0.05, -0.01, 0.1, 11.0]
+    r_diag = np.full(8, 0.58e-3 ** 2)
+    z = frame.xy.reshape(-1)
+
+    def h_fn(x):
+        h, H_b = landmark_measurement(x[body], frame.t, landmarks.positions, CAMERA)
+        H = np.zeros((h.size, 9))
+        H[:, body] = H_b
+        return h, H
+
+    ref = iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations, tolerance)
+    g = CAMERA.geometry
+    update = camera_iterated_update(x_prior[body], P_prior[np.ix_(body, body)], z, r_diag, _rows(landmarks.positions), frame.t,
+                                    CameraArgs(g.focal_length, g.d0, g.l), IterationSettings(max_iterations, tolerance))
+    x, P = lift_marginal_update(x_prior, P_prior, body, update)
+    np.testing.assert_allclose(x, ref[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(P, ref[1], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(update.nis, ref[4], rtol=1e-8)
+    assert np.array_equal(P, P.T)
 
 
 @pytest.mark.parametrize("P,expected", [

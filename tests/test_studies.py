@@ -11,7 +11,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ridelog.estimator.iekf import iterated_update
 from ridelog.estimator.plant import LinearPlant
 from ridelog.paths import PAPER_DIR
 from ridelog.studies.mismatch import run_mismatch
@@ -20,6 +19,7 @@ from ridelog.studies.pcrlb import pcrlb
 from ridelog.studies.runs import RunSpec, cached_run, default_settings_path
 from ridelog.studies.sensitivity import PARAMETERS, finite_difference, sensitivity, wheel_motion_of
 from ridelog.vehicle import HalfCarModel, VehicleParameters
+from tests.oracles import iterated_update
 
 ROOT = Path(__file__).resolve().parents[1]
 ALL = ("kinetic", "kinematic", "direct")
