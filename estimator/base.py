@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -85,6 +85,17 @@ class Estimator(ABC):
     #: An offline estimator (a smoother) revises its estimates at the end: the engine then calls
     #: `finish()`, which returns one FrameReport per frame, replacing those of `update`.
     offline: bool = False
+    #: The table of the settings file that configures the class (`from_settings`), inherited by its
+    #: subclasses: `KineticIEKF` → `[kinetic]`, so a variant of it takes `[kinetic]` too. None: no table.
+    settings_table: ClassVar[str | None] = None
+
+    @classmethod
+    def from_settings(cls, settings) -> Estimator:
+        """The estimator configured from the replay's `EstimatorSettings`: `cls(settings.<settings_table>)`,
+        or `cls()` for a class without a settings table. A class with other arguments overrides this."""
+        if cls.settings_table is None:
+            return cls()
+        return cls(getattr(settings, cls.settings_table))
 
     @abstractmethod
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:

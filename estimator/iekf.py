@@ -250,6 +250,7 @@ class KineticIEKF(CameraFilter):
     parameters, wheel motion x_w as the control input, camera measurements (28)."""
 
     name = "kinetic"
+    settings_table = "kinetic"
 
     def make_plant(self) -> LinearPlant:
         A, B = HalfCarModel(self.config.vehicle).body_matrices
@@ -267,6 +268,7 @@ class KinematicIEKF(CameraFilter):
     """The kinematic baseline, eqs (31)-(32): the same filter with a constant-velocity plant."""
 
     name = "kinematic"
+    settings_table = "kinematic"
     uses_wheel_motion = False
 
     def make_plant(self) -> LinearPlant:
@@ -277,6 +279,7 @@ class DirectIntegration(CameraFilter):
     """Open-loop integration of (21) with the wheel motion as input and no camera (Figs 4, 9)."""
 
     name = "direct"
+    settings_table = "direct"
     uses_camera = False
 
     def make_plant(self) -> LinearPlant:

@@ -55,6 +55,7 @@ class KineticFull(Estimator):
     """The kinetic IEKF on the whole model, fed by the wheel accelerometers."""
 
     name = "kinetic-full"
+    settings_table = "kinetic_full"
     #: What the engine passes to `propagate`: the raw accelerometer samples (n, 2), not x_w.
     wheel_input = "accelerations"
 
@@ -66,7 +67,7 @@ class KineticFull(Estimator):
     @classmethod
     def from_settings(cls, settings) -> KineticFull:
         """From the settings' `kinetic_full` table (the defaults if the settings have none)."""
-        return cls(getattr(settings, "kinetic_full", None))
+        return cls(getattr(settings, cls.settings_table, None))
 
     # -- Estimator interface -----------------------------------------------------------------
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:

@@ -2,9 +2,10 @@
 point group, or any class named as `module:Class` (docs/plugins.md).
 
 How a class is built from the settings, one rule for built-ins and plug-ins alike: with its
-`from_settings(settings)` classmethod if it has one (its own or inherited), else from the settings
-table of its nearest built-in ancestor (`SETTINGS_TABLES`), else with no arguments. So a subclass of a
-built-in is built as its parent is: `class MyKinetic(KineticIEKF): name = "my-kinetic"` takes `[kinetic]`.
+`from_settings(settings)` classmethod, its own or inherited. The base class's builds it from the
+settings table the class declares (`Estimator.settings_table`, inherited), or with no arguments. So a
+subclass of a built-in is built as its parent is: `class MyKinetic(KineticIEKF): name = "my-kinetic"`
+takes `[kinetic]`.
 """
 
 from __future__ import annotations
@@ -28,9 +29,6 @@ ESTIMATORS: dict[str, type[Estimator]] = {
     "kinetic-smoother": KineticSmoother,
     "kinetic-adaptive": KineticAdaptive,
 }
-#: The table of the settings file that configures each built-in class and its subclasses
-#: (`kinetic-ukf` and `kinetic-smoother` are kinetic filters; `kinetic-adaptive` has `from_settings`).
-SETTINGS_TABLES: dict[type[Estimator], str] = {KineticIEKF: "kinetic", KinematicIEKF: "kinematic", DirectIntegration: "direct"}
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"
 
@@ -72,18 +70,13 @@ def _estimator_class(name: str, cls: object, where: str) -> type[Estimator]:
 
 
 def settings_table(cls: type) -> str | None:
-    """The settings table of the class's nearest built-in ancestor (itself included), if any."""
-    return next((SETTINGS_TABLES[c] for c in cls.__mro__ if c in SETTINGS_TABLES), None)
+    """The settings table the class declares or inherits (`Estimator.settings_table`), if any."""
+    return getattr(cls, "settings_table", None)
 
 
 def build_estimator(cls: type[Estimator], settings: EstimatorSettings) -> Estimator:
     """An instance of the class configured from the settings, by the rule of this module's docstring."""
-    if hasattr(cls, "from_settings"):
-        estimator = cls.from_settings(settings)
-    elif (table := settings_table(cls)) is not None:
-        estimator = cls(getattr(settings, table))
-    else:
-        estimator = cls()
+    estimator = cls.from_settings(settings) if hasattr(cls, "from_settings") else cls()
     if not isinstance(estimator, Estimator):
         raise ConfigError(f"estimator {cls.__module__}.{cls.__qualname__} is not a ridelog Estimator (subclass ridelog.Estimator)")
     return estimator
