@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ridelog.estimator.schedule import CARRIED, HeldStep, StepRun
@@ -88,3 +90,30 @@ def iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations: int, tole
     I_KH = np.eye(len(x_prior)) - M_inv @ information  # I - K H
     P = I_KH @ P_prior @ I_KH.T + (K * r_diag) @ K.T
     return x_prior + delta, 0.5 * (P + P.T), iterations, innovation, nis, h_new
+
+
+def reference_measurement(landmarks: np.ndarray, camera, t: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """h(x), H of eq (28) in plain Python floats: the reference for `estimator.kernels.camera_measurement`.
+    With dx = X0 − x_c − h, dz = Z0 − v t, eq (27): N_X = cos θ dx − sin θ dz − d0, N_Y = Y0,
+    D = sin θ dx + cos θ dz − l; eq (28): X = f N_X / D, Y = f N_Y / D."""
+    g = camera.geometry
+    f, d0, l_ = g.focal_length, g.d0, g.l
+    rows = [(float(p[0]) - camera.cg_height, float(p[1]), float(p[2])) for p in landmarks]
+    x_c, theta, vt = float(x[0]), float(x[2]), float(x[4]) * t
+    c, s = math.cos(theta), math.sin(theta)
+    h: list[float] = []
+    H: list[tuple[float, ...]] = []
+    for X0h, Y0, Z0 in rows:
+        dx, dz = X0h - x_c, Z0 - vt
+        NX = c * dx - s * dz - d0
+        D = s * dx + c * dz - l_
+        inv_D = 1.0 / D
+        fD2 = f * inv_D * inv_D
+        dD_dth = c * dx - s * dz  # ∂D/∂θ; ∂NX/∂θ = -s dx - c dz; ∂(NX, D)/∂x_c = (-c, -s); ∂/∂v = (s t, -c t)
+        fY = fD2 * Y0
+        h += (f * NX * inv_D, f * Y0 * inv_D)
+        H += (
+            (fD2 * (NX * s - c * D), 0.0, fD2 * ((-s * dx - c * dz) * D - NX * dD_dth), 0.0, fD2 * t * (s * D + c * NX)),
+            (fY * s, 0.0, -fY * dD_dth, 0.0, fY * c * t),
+        )
+    return np.array(h), np.array(H).reshape(-1, 5)

@@ -14,7 +14,7 @@ from ridelog.estimator.measurement import landmark_measurement
 from ridelog.estimator.plant import LinearPlant, van_loan_noise
 from ridelog.vehicle import CameraGeometry, HalfCarModel, VehicleParameters
 from ridelog.vehicle.camera import project_landmarks
-from tests.oracles import iterated_update
+from tests.oracles import iterated_update, reference_measurement
 
 TABLE2 = np.loadtxt("data/paper/table2_landmarks.csv", delimiter=",", skiprows=1)
 CAMERA = CameraModel(CameraGeometry(focal_length=0.18), cg_height=2.0)
@@ -147,7 +147,7 @@ def test_iterations_converge_to_the_map_estimate():
     assert np.linalg.norm(gradient) < 1e-6 * np.linalg.norm(np.linalg.solve(P_prior, x - x_prior))
 
 
-# -- the compiled kernels (estimator/kernels.py) against the plain-Python reference versions -------
+# -- the compiled kernels (estimator/kernels.py) against the plain-Python references (tests/oracles.py)
 def _rows(landmarks: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(landmarks - np.array([CAMERA.cg_height, 0.0, 0.0]))
 
@@ -160,7 +160,7 @@ def test_compiled_measurement_equals_reference(x, t):
     from ridelog.estimator.kernels import camera_measurement
 
     landmarks = TABLE2[:, 1:]
-    h_ref, H_ref = landmark_measurement(x, t, landmarks, CAMERA)
+    h_ref, H_ref = reference_measurement(landmarks, CAMERA, t, x)
     h, H = np.empty(h_ref.size), np.full(H_ref.shape, np.nan)
     g = CAMERA.geometry
     camera_measurement(x, t, _rows(landmarks), g.focal_length, g.d0, g.l, h, H)
@@ -178,7 +178,7 @@ def test_compiled_iterated_update_equals_reference(max_iterations):
     P_prior = np.diag([0.02, 0.2, 0.02, 0.2, 3.0]) ** 2 + 1e-6  # correlated
     r_diag = np.full(8, 0.58e-3 ** 2)
     z = frame.xy.reshape(-1)
-    h_fn = lambda x: landmark_measurement(x, frame.t, landmarks.positions, CAMERA)  # noqa: E731
+    h_fn = lambda x: reference_measurement(landmarks.positions, CAMERA, frame.t, x)  # noqa: E731
     ref = iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations, 1e-6)
     g = CAMERA.geometry
     got = camera_iterated_update(x_prior, P_prior, z, r_diag, _rows(landmarks.positions), frame.t,
@@ -213,7 +213,7 @@ def test_lifted_marginal_update_equals_the_update_of_the_whole_state(max_iterati
     z = frame.xy.reshape(-1)
 
     def h_fn(x):
-        h, H_b = landmark_measurement(x[body], frame.t, landmarks.positions, CAMERA)
+        h, H_b = reference_measurement(landmarks.positions, CAMERA, frame.t, x[body])
         H = np.zeros((h.size, 9))
         H[:, body] = H_b
         return h, H
