@@ -9,16 +9,17 @@ a Dask cluster and are cached on disk.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from ridelog.callable_module import make_callable
-from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator
+from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator, resolve
 from ridelog.recorder.scenario import load_scenario
 from ridelog.studies.consistency import consistency, error_curves, nees_band, steady_rmse, steady_window
+from ridelog.studies.generating_bound import PCRLB, generating_bound
 from ridelog.studies.matched import matched_run, scenario_geometry
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.pcrlb import camera_information, pcrlb
@@ -32,6 +33,11 @@ def spawn_seeds(root_seed: int, runs: int) -> list[int]:
     return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(root_seed).spawn(runs)]
 
 
+#: A steady RMSE / √bound below this is flagged: an estimator cannot beat the generating model's bound,
+#: so a ratio below it (allowing for the sampling error of a small study) is a modelling error to find.
+BELOW_BOUND = 0.9
+
+
 @dataclass(frozen=True, eq=False)
 class MonteCarloResult:
     scenario: str
@@ -39,9 +45,54 @@ class MonteCarloResult:
     curves: pd.DataFrame  # per (estimator, t): bias, RMSE, mean NEES / NIS
     steady: pd.DataFrame  # mean RMSE over the steady window, per estimator
     consistency: pd.DataFrame
-    bounds: pd.DataFrame  # per t: √PCRLB and RMSE / √PCRLB of the kinetic filter
+    bounds: pd.DataFrame  # per t: √bound of the generating model (bound_*), √PCRLB of the kinetic filter's model (filter_pcrlb_*)
     t_steady: float
     matched: bool
+    ratios: pd.DataFrame = field(default_factory=pd.DataFrame)  # per (estimator, t): ratio_*, filter_ratio_*
+    bound_kind: str = ""  # PCRLB | best linear (generating_bound), or "" when no bound applies
+    bound_what: str = ""  # the model the bound is for, one line
+
+    @property
+    def bound_label(self) -> str:
+        return f"RMSE / √bound (generating model: {self.bound_kind})"
+
+    def steady_ratios(self) -> pd.DataFrame:
+        """Steady-window mean RMSE / √bound per estimator, with the states below BELOW_BOUND flagged."""
+        if self.ratios.empty:
+            return pd.DataFrame()
+        steady = self.ratios[self.ratios["t"] >= self.t_steady]
+        table = steady.groupby("estimator", sort=False)[[f"ratio_{s}" for s in BODY_STATE]].mean()
+        table.columns = list(BODY_STATE)
+        table["below the bound"] = [", ".join(f"{s} {row[s]:.3g}" for s in BODY_STATE if row[s] < BELOW_BOUND)
+                                    for _, row in table.iterrows()]
+        return table
+
+    def upper_ratio(self, name: str, state: str) -> float:
+        """The steady ratio's 95 % upper limit from the spread of the runs: each run's steady mean
+        squared error is one independent sample (however correlated its frames), so
+        MSE ± 2 sd(per-run MSE) / √runs bounds the study's MSE, and the ratio scales with its root."""
+        rows = self.runs[(self.runs["estimator"] == name) & (self.runs["t"] >= self.t_steady)]
+        per_run = rows.groupby("seed")[f"err_{state}"].apply(lambda e: float(np.mean(np.square(e)))).to_numpy()
+        if len(per_run) < 2 or per_run.mean() == 0.0:
+            return float("inf")
+        rel = 2.0 * per_run.std(ddof=1) / np.sqrt(len(per_run)) / per_run.mean()
+        return float(self.steady_ratios().loc[name, state] * np.sqrt(1.0 + rel))
+
+    def flags(self) -> list[str]:
+        """One line per steady ratio below BELOW_BOUND: a modelling error, not a result; with the
+        sampling note when the ratio's 95 % upper limit (`upper_ratio`) reaches BELOW_BOUND."""
+        table = self.steady_ratios()
+        runs = self.runs["seed"].nunique()
+        lines = []
+        for name, row in table.iterrows():
+            for s in BODY_STATE:
+                if row[s] < BELOW_BOUND:
+                    line = f"{name}: {s} {row[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result"
+                    upper = self.upper_ratio(name, s)
+                    if upper >= BELOW_BOUND:
+                        line += f" (or sampling: {runs} runs, 95 % upper limit {upper:.3g}; more runs to tell)"
+                    lines.append(line)
+        return lines
 
 
 def study(
@@ -84,38 +135,95 @@ def run_montecarlo(
 def summarize(scenario: str, df: pd.DataFrame, spec: RunSpec, matched: bool) -> MonteCarloResult:
     curves = error_curves(df)
     t_steady = steady_window(df["t"].to_numpy())
+    bounds, ratios, kind, what = study_bounds(df, spec, curves, matched)
     return MonteCarloResult(
         scenario=scenario, runs=df, curves=curves, steady=steady_rmse(curves, t_steady),
-        consistency=consistency(df), bounds=kinetic_bounds(df, spec, curves, matched), t_steady=t_steady, matched=matched,
+        consistency=consistency(df), bounds=bounds, t_steady=t_steady, matched=matched, ratios=ratios,
+        bound_kind=kind, bound_what=what,
     )
 
 
-def kinetic_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched: bool) -> pd.DataFrame:
-    """√PCRLB per state at each frame for the kinetic filter's model, and RMSE / √PCRLB."""
-    name = f"{spec.estimators[0]} (matched)" if matched else "kinetic"
+def camera_estimators(df: pd.DataFrame, spec: RunSpec, matched: bool) -> list[str]:
+    """The study's estimators that use the camera (`Estimator.uses_camera`), as named in the results."""
+    if matched:
+        return [f"{spec.estimators[0]} (matched)"]
+    present = set(df["estimator"].unique())
+    return [name for name in spec.estimators if name in present and getattr(resolve(name), "uses_camera", True)]
+
+
+def _body_truth(df: pd.DataFrame, name: str, times: np.ndarray) -> tuple[list[int], np.ndarray]:
+    """(seeds in run order, true body state (runs, frames, 5)) from one estimator's rows."""
     rows = df[df["estimator"] == name]
-    if rows.empty:
-        return pd.DataFrame()
-    sc = load_scenario(spec.scenario, list(spec.overrides), seed=spec.seed)
+    seeds = list(dict.fromkeys(rows["seed"].tolist()))
+    truth = np.empty((len(seeds), len(times), 5))
+    for r, (_, g) in enumerate(rows.groupby("seed", sort=False)):
+        g = g.set_index("t")
+        truth[r] = g.loc[times, [f"true_{s}" for s in BODY_STATE]].to_numpy()
+    return seeds, truth
+
+
+def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched: bool) -> tuple[pd.DataFrame, pd.DataFrame, str, str]:
+    """(bounds per t, ratios per (estimator, t), kind, what) for the study's camera estimators.
+
+    The bound is that of the model that generated the logs (`studies.generating_bound`), from the
+    scenario each run's log carries (`load_scenario(spec.scenario, overrides, seed)`, the recorder's
+    attachment) and the data the estimators use (`wheel_motion.source`). Beside it, for the kinetic
+    filter, the filter-model PCRLB: the same recursion under the filter's own plant, Q and R
+    (`pcrlb`), which bounds nothing on these logs. On a matched study the filter's model is the
+    generating one, and the two coincide.
+    """
+    names = camera_estimators(df, spec, matched)
+    if not names:
+        return pd.DataFrame(), pd.DataFrame(), "", ""
     settings = settings_for(spec)
+    times = np.sort(df[df["estimator"] == names[0]]["t"].unique())
+    seeds, truth = _body_truth(df, names[0], times)
+    sc = load_scenario(spec.scenario, list(spec.overrides), seed=seeds[0])
+    out = pd.DataFrame({"t": times})
+    filter_sd = None
+    if matched or "kinetic" in names:
+        filter_sd = filter_model_pcrlb(sc, settings, times, truth)
+        for i, s in enumerate(BODY_STATE):
+            out[f"filter_pcrlb_{s}"] = filter_sd[:, i]
+    if matched:
+        sd, kind, what = filter_sd, PCRLB, "matched: the kinetic filter's own model generated the data"
+    else:
+        scenarios = [load_scenario(spec.scenario, list(spec.overrides), seed=seed) for seed in seeds]
+        bound = generating_bound(scenarios, settings.wheel_motion.source, times, truth, settings.kinetic.initial_sigma[4])
+        sd, kind, what = bound.sd, bound.kind, bound.what
+    for i, s in enumerate(BODY_STATE):
+        out[f"bound_{s}"] = sd[:, i]
+    ratios = []
+    for name in names:
+        rmse = curves[curves["estimator"] == name].set_index("t").loc[times]
+        part = pd.DataFrame({"estimator": name, "t": times})
+        for i, s in enumerate(BODY_STATE):
+            part[f"ratio_{s}"] = rmse[f"rmse_{s}"].to_numpy() / sd[:, i]
+            if filter_sd is not None and (matched or name == "kinetic"):
+                part[f"filter_ratio_{s}"] = rmse[f"rmse_{s}"].to_numpy() / filter_sd[:, i]
+        ratios.append(part)
+    return out, pd.concat(ratios, ignore_index=True), kind, what
+
+
+def filter_model_pcrlb(sc, settings, times: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """√PCRLB (frames, 5) under the kinetic filter's own model (plant, Q, pixel σ, P0), the camera's
+    information averaged over the runs' true states (`pcrlb`): the bound of the data the filter
+    assumes, not of the data it is given."""
     cfg = settings.kinetic
     plant = make_estimator("kinetic", settings).plant
     landmarks, camera = scenario_geometry(sc)
     px, py = camera.geometry.pixel_pitch
     r_xy = np.array([(cfg.pixel_sigma * px) ** 2, (cfg.pixel_sigma * py) ** 2])
-    times = np.sort(rows["t"].unique())
-    truth = {t: g[[f"true_{s}" for s in BODY_STATE]].to_numpy() for t, g in rows.groupby("t")}
     wheel_rate = sc.wheel_state.rate_hz if settings.wheel_motion.source == "wheel-state" else sc.accelerometer.rate_hz
     bound = pcrlb(
         times, np.diag(np.square(cfg.initial_sigma)), plant, 1.0 / wheel_rate,
-        lambda k: camera_information(truth[times[k]], times[k], landmarks.positions, camera, r_xy),
+        lambda k: camera_information(truth[:, k], times[k], landmarks.positions, camera, r_xy),
     )
-    kinetic_curves = curves[curves["estimator"] == name].set_index("t").loc[times]
-    out = pd.DataFrame({"t": times})
-    for i, s in enumerate(BODY_STATE):
-        out[f"pcrlb_{s}"] = np.sqrt(bound[:, i, i])
-        out[f"ratio_{s}"] = kinetic_curves[f"rmse_{s}"].to_numpy() / out[f"pcrlb_{s}"].to_numpy()
-    return out
+    return np.sqrt(np.diagonal(bound, axis1=1, axis2=2))
+
+
+def _state_list(values, digits: str = ".3g") -> str:
+    return ", ".join(f"{s} {values[i]:{digits}}" for i, s in enumerate(BODY_STATE))
 
 
 def format_summary(result: MonteCarloResult) -> str:
@@ -130,12 +238,28 @@ def format_summary(result: MonteCarloResult) -> str:
         "Consistency (share of frames whose run-averaged NEES / NIS is inside its 95 % χ² band):",
         result.consistency.to_string(float_format=lambda v: f"{v:.3g}"),
     ]
-    if not result.bounds.empty:
-        steady = result.bounds[result.bounds["t"] >= result.t_steady]
-        ratio = steady[[f"ratio_{s}" for s in BODY_STATE]].mean()
-        lines += ["", "Kinetic RMSE / √PCRLB (steady-window mean): "
-                  + ", ".join(f"{s} {ratio[f'ratio_{s}']:.3g}" for s in BODY_STATE)]
+    lines += bound_lines(result)
     return "\n".join(lines)
+
+
+def bound_lines(result: MonteCarloResult) -> list[str]:
+    """The bound's part of the summary: what it is, √bound, the ratios, the filter-model PCRLB, flags."""
+    if result.bounds.empty:
+        return []
+    steady = result.bounds[result.bounds["t"] >= result.t_steady]
+    sd = steady[[f"bound_{s}" for s in BODY_STATE]].mean().to_numpy()
+    lines = ["", f"Bound: {result.bound_kind} of the generating model ({result.bound_what}); "
+             f"√bound, steady-window mean: {_state_list(sd, '.4g')}",
+             f"{result.bound_label}, steady-window mean:",
+             result.steady_ratios().to_string(float_format=lambda v: f"{v:.3g}")]
+    if not result.matched and "filter_ratio_x_c" in result.ratios:
+        kinetic = result.ratios[(result.ratios["estimator"] == "kinetic") & (result.ratios["t"] >= result.t_steady)]
+        ratio = kinetic[[f"filter_ratio_{s}" for s in BODY_STATE]].mean().to_numpy()
+        lines += ["Kinetic RMSE / √(filter-model PCRLB) (the filter's own Q and R; not a bound on these logs), "
+                  f"steady-window mean: {_state_list(ratio)}"]
+    flags = result.flags()
+    lines += [""] + flags if flags else [f"Every steady ratio is at least {BELOW_BOUND:g}."]
+    return lines
 
 
 def write_report(result: MonteCarloResult, directory: Path) -> Path:
@@ -145,6 +269,8 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
     tables = {"steady_rmse": result.steady, "consistency": result.consistency, "curves": result.curves.set_index(["estimator", "t"])}
     if not result.bounds.empty:
         tables["pcrlb"] = result.bounds.set_index("t")
+        tables["bound_ratios"] = result.ratios.set_index(["estimator", "t"])
+        tables["steady_bound_ratio"] = result.steady_ratios()
     write_tables(tables, directory)
     body = list(BODY_STATE[:4])
     figures = [
@@ -156,8 +282,13 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
     figures.append(plot_curves(nees, "value", ["nees"], directory / "nees.png", "Run-averaged NEES and its 95 % band",
                                bands={"nees": (lo, hi)}))
     if not result.bounds.empty:
-        b = result.bounds.assign(estimator="kinetic RMSE / √PCRLB")
-        figures.append(plot_curves(b, "ratio", body, directory / "pcrlb_ratio.png", "Kinetic RMSE / √PCRLB"))
+        floor = {s: (BELOW_BOUND, 1.0) for s in body}
+        figures.append(plot_curves(result.ratios, "ratio", body, directory / "pcrlb_ratio.png",
+                                   f"{result.bound_label}; dashed: {BELOW_BOUND:g} and 1", bands=floor))
+        if "filter_ratio_x_c" in result.ratios and not result.matched:
+            kinetic = result.ratios[result.ratios["estimator"] == "kinetic"]
+            figures.append(plot_curves(kinetic, "filter_ratio", body, directory / "filter_pcrlb_ratio.png",
+                                       "Kinetic RMSE / √(filter-model PCRLB): the filter's own Q, R (not a bound on these logs)"))
     text = [
         f"# Monte Carlo study: {result.scenario}",
         "",
@@ -172,12 +303,33 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
         markdown_table(result.consistency),
         "",
     ]
+    if not result.bounds.empty:
+        steady = result.bounds[result.bounds["t"] >= result.t_steady]
+        sd = steady[[f"bound_{s}" for s in BODY_STATE]].mean().to_frame("√bound, steady mean").T
+        text += [
+            f"## The bound: {result.bound_kind} of the generating model",
+            "",
+            f"{result.bound_what} (`studies/generating_bound.py`).",
+            "",
+            markdown_table(sd),
+            "",
+            f"### {result.bound_label}, steady-window mean",
+            "",
+            markdown_table(result.steady_ratios()),
+            "",
+        ]
+        flags = result.flags()
+        text += [f"- **{line}**" for line in flags] if flags else [f"Every steady ratio is at least {BELOW_BOUND:g}."]
+        text += [""]
+        if "filter_ratio_x_c" in result.ratios and not result.matched:
+            text += ["The filter-model PCRLB (the kinetic filter's own Q and R, `filter_pcrlb_*` in pcrlb.csv) bounds the "
+                     "data that filter assumes, not these logs: its ratio is in filter_pcrlb_ratio.png.", ""]
     text += [f"![{f.stem}]({f.name})" for f in figures]
     path = directory / "report.md"
     path.write_text("\n".join(text) + "\n", encoding="utf-8")
     return path
 
 
-__all__ = ["MonteCarloResult", "format_summary", "run_montecarlo", "spawn_seeds", "study", "write_report"]
+__all__ = ["BELOW_BOUND", "MonteCarloResult", "format_summary", "run_montecarlo", "spawn_seeds", "study", "write_report"]
 
 make_callable(__name__, f"{__name__}:study")

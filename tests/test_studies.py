@@ -49,7 +49,7 @@ def test_matched_model_nees_inside_its_chi2_band():
     assert c["NEES inside"] >= 0.85, result.consistency
     assert 4.0 < c["mean NEES"] < 6.0  # 5 states
     assert c["NIS inside"] >= 0.85
-    ratio = result.bounds[result.bounds["t"] >= result.t_steady][[f"ratio_{s}" for s in ("x_c", "theta")]].mean()
+    ratio = result.ratios[result.ratios["t"] >= result.t_steady][[f"ratio_{s}" for s in ("x_c", "theta")]].mean()
     assert (ratio > 0.7).all() and (ratio < 2.0).all(), ratio  # near-efficient, and the bound is a bound
 
 
