@@ -191,30 +191,36 @@ def camera_iterated_update(x_prior, P_prior, z, r_diag, rows, t, camera, iterati
                           P_inv @ delta, I_KH.T @ information)
 
 
-@njit(cache=True)
-def lift_marginal_update(x, P, body, update):
+def lift_marginal_update(x, P, body, update: IteratedUpdate):
     """The whole state's posterior from the iterated update of its body marginal (x[body], P[body, body]),
     for a measurement of the body only (eq 28), h̃(x) = h(x_b), H̃ = [H 0].
 
     The Gauss-Newton iterates on the whole state keep the rest at its conditional mean given the body,
     so the body part is the marginal's solution and the rest moves by P_rb P̄_bb⁻¹ δ_b; the covariance
     is the standard update at the last linearisation, P − P H̃ᵀ S⁻¹ H̃ P = P − P_·b (Hᵀ S⁻¹ H) P_b·
-    (so P_rb becomes P_rb (I − K H)ᵀ), with the body block the marginal's (Joseph form)."""
+    (so P_rb becomes P_rb (I − K H)ᵀ), with the body block the marginal's (Joseph form).
+    Returns (x, P) of the whole state."""
+    return _lift(x, P, body, update.x, update.P, update.information_step, update.measured_information)
+
+
+@njit(cache=True)
+def _lift(x, P, body, x_body, P_body, information_step, measured_information):
+    """`lift_marginal_update` on the update's arrays (a named tuple costs more to pass than to lift)."""
     n, k = P.shape[0], body.shape[0]
     P_xb = np.empty((n, k))  # P_·b
     for i in range(n):
         for j in range(k):
             P_xb[i, j] = P[i, body[j]]
-    x_new = x + P_xb @ update.information_step
-    P_new = P - P_xb @ update.measured_information @ P_xb.T
+    x_new = x + P_xb @ information_step
+    P_new = P - P_xb @ measured_information @ P_xb.T
     out = np.empty((n, n))
     for i in range(n):
         for j in range(n):
             out[i, j] = 0.5 * (P_new[i, j] + P_new[j, i])
     for i in range(k):
-        x_new[body[i]] = update.x[i]
+        x_new[body[i]] = x_body[i]
         for j in range(k):
-            out[body[i], body[j]] = update.P[i, j]
+            out[body[i], body[j]] = P_body[i, j]
     return x_new, out
 
 
