@@ -8,7 +8,6 @@ no Q, R or P0: docs/estimators.md says how the values were chosen.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
@@ -18,6 +17,7 @@ from pydantic.dataclasses import dataclass
 
 from ridelog.errors import ConfigError
 from ridelog.paths import DATA_DIR
+from ridelog.toml_files import read_toml
 from ridelog.validation import describe_validation_error
 from ridelog.vehicle.parameters import VehicleParameters
 
@@ -128,12 +128,7 @@ def settings_path_for(scenario_name: str | None) -> Path:
 
 def load_settings(path: str | Path) -> EstimatorSettings:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: estimator settings file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "estimator settings file")
     try:
         return EstimatorSettings(**data)
     except pydantic.ValidationError as exc:

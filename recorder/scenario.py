@@ -18,7 +18,8 @@ from pydantic.dataclasses import dataclass
 
 from ridelog.errors import ConfigError
 from ridelog.paths import SCENARIO_DIR
-from ridelog.validation import describe_validation_error
+from ridelog.toml_files import read_toml
+from ridelog.validation import describe_validation_error, validation_error_key
 from ridelog.vehicle.camera import CameraGeometry
 from ridelog.vehicle.parameters import VehicleParameters
 
@@ -222,9 +223,9 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     """A built-in scenario name or a path to a TOML file."""
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
+        if not path.exists():
             raise ConfigError(f"{path}: scenario file not found")
-        return path
+        return path  # a directory or an unreadable file: read_toml says which
     builtin = SCENARIO_DIR / f"{name_or_path}.toml"
     if not builtin.is_file():
         raise ConfigError(
@@ -238,7 +239,7 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     key, sep, text = item.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise ConfigError(f"--set {item!r}: expected key=value")
+        raise ConfigError(f"--set {item}: expected key=value")
     try:
         value = tomllib.loads(f"v = {text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
@@ -255,7 +256,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         for k in keys[:-1]:
             child = node.setdefault(k, {})
             if not isinstance(child, dict):
-                raise ConfigError(f"--set {item!r}: '{k}' is not a table")
+                raise ConfigError(f"--set {item}: '{k}' is not a table")
             node = child
         node[keys[-1]] = value
     return data
@@ -271,24 +272,50 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
         raise ConfigError(f"{source}: {exc}") from None
 
 
+def scenario_with_overrides(data: dict, overrides: dict[str, str], source: str) -> Scenario:
+    """Validate `data` with `overrides` ({item: how the user gave it}) applied; an error the overrides
+    cause names the option that gave it (`--set camera.rate_hz=abc: ...`), not the file."""
+    merged = apply_overrides(data, list(overrides))
+    try:
+        return Scenario(**merged)
+    except (pydantic.ValidationError, TypeError) as exc:
+        error = exc
+    message = describe_validation_error(error) if isinstance(error, pydantic.ValidationError) else str(error)
+    key = validation_error_key(error) if isinstance(error, pydantic.ValidationError) else ""
+    culprits = [label for item, label in overrides.items() if key and _related(key, parse_override(item)[0])]
+    if not culprits and overrides and _valid(data):
+        culprits = list(overrides.values())  # the file alone is valid: the options together are not
+    raise ConfigError(f"{', '.join(culprits) if culprits else source}: {message}") from None
+
+
+def _related(key: str, override: list[str]) -> bool:
+    """Whether an error at dotted `key` concerns the override of the dotted key `override`."""
+    a, b = key.split("."), override
+    n = min(len(a), len(b))
+    return a[:n] == b[:n]
+
+
+def _valid(data: dict) -> bool:
+    try:
+        Scenario(**data)
+    except (pydantic.ValidationError, TypeError):
+        return False
+    return True
+
+
 def load_scenario(
     name_or_path: str | Path, overrides: list[str] = (), seed: int | None = None,
     duration: float | None = None,
 ) -> Scenario:
     """Read, override and validate a scenario."""
     path = resolve_scenario_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from None
-    extra = list(overrides)
+    data = read_toml(path, "scenario file")
+    extra = {item: f"--set {item}" for item in overrides}
     if seed is not None:
-        extra.append(f"seed={seed}")
+        extra[f"seed={seed}"] = f"--seed {seed}"
     if duration is not None:
-        extra.append(f"duration={duration!r}")
-    return scenario_from_dict(apply_overrides(data, extra), str(path))
+        extra[f"duration={duration!r}"] = f"--duration {duration:g}"
+    return scenario_with_overrides(data, extra, str(path))
 
 
 def scenario_to_dict(scenario: Scenario) -> dict:

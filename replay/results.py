@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridelog.errors import RidelogError
+from ridelog.errors import RidelogFailure, UsageError
+from ridelog.outputs import write_reason
 from ridelog.vehicle.halfcar import BODY_STATE
 
 
@@ -67,16 +68,18 @@ def format_comparison(table: pd.DataFrame) -> str:
 def write_results(df: pd.DataFrame, path: str | Path) -> Path:
     """Parquet for .parquet, CSV for .csv; written to a temporary name, then renamed."""
     path = Path(path)
+    if path.suffix not in (".parquet", ".csv"):
+        raise UsageError(f"{path}: results must end in .parquet or .csv")
     tmp = path.with_name(path.name + ".part")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix == ".parquet":
             df.to_parquet(tmp, index=False)
-        elif path.suffix == ".csv":
-            df.to_csv(tmp, index=False, float_format="%.17g")
         else:
-            raise RidelogError(f"{path}: results must end in .parquet or .csv")
-        tmp.replace(path)
+            df.to_csv(tmp, index=False, float_format="%.17g")
+        tmp.replace(path)  # an existing `path` is replaced only by a complete file
     except OSError as exc:
-        raise RidelogError(f"{path}: cannot write results: {exc.strerror or exc}") from None
+        if tmp.is_file():
+            tmp.unlink()
+        raise RidelogFailure(f"{path}: cannot write results: {write_reason(exc, tmp, path)}") from None
     return path

@@ -26,7 +26,9 @@ _LAZY = {
     "EstimatorSettings": "ridelog.estimator.config",
     "load_settings": "ridelog.estimator.config",
     "RidelogError": "ridelog.errors",
+    "UsageError": "ridelog.errors",
     "ConfigError": "ridelog.errors",
+    "RidelogFailure": "ridelog.errors",
     "LogError": "ridelog.errors",
 }
 #: Modules and sub-packages imported on first use.

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ridelog.errors import RidelogError
+from ridelog.errors import RidelogFailure, UsageError
+from ridelog.outputs import check_output_file, write_reason
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -47,16 +48,16 @@ def record(
 
 def _with_overrides(scenario: Scenario, seed: int | None, duration: float | None, overrides) -> Scenario:
     """A `Scenario` with a seed, duration and overrides applied, validated again."""
-    from ridelog.recorder.scenario import apply_overrides, scenario_from_dict, scenario_to_dict
+    from ridelog.recorder.scenario import scenario_to_dict, scenario_with_overrides
 
-    extra = override_items(overrides)
+    extra = {item: f"--set {item}" for item in override_items(overrides)}
     if seed is not None:
-        extra.append(f"seed={seed}")
+        extra[f"seed={seed}"] = f"--seed {seed}"
     if duration is not None:
-        extra.append(f"duration={duration!r}")
+        extra[f"duration={duration!r}"] = f"--duration {duration:g}"
     if not extra:
         return scenario
-    return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), extra), f"scenario {scenario.name}")
+    return scenario_with_overrides(scenario_to_dict(scenario), extra, f"scenario {scenario.name}")
 
 
 def override_items(overrides: Mapping[str, Any] | Iterable[str] | None) -> list[str]:
@@ -178,15 +179,18 @@ class _RerunOutput:
 
         partial = None
         if rrd:
-            rrd = Path(rrd)
-            if rrd.suffix != ".rrd":
-                raise RidelogError(f"{rrd}: a Rerun recording must end in .rrd")
+            rrd = check_output_file(rrd, "", (".rrd",))
             partial = rrd.with_name(rrd.name + ".part")
             try:
                 rrd.parent.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise RidelogError(f"{rrd}: cannot write: {exc.strerror or exc}") from None
-        stream = open_stream(f"ridelog-{log.stem}", rrd=partial, spawn=spawn, connect=connect)
+                raise UsageError(f"{rrd}: cannot write: {exc.strerror or exc}") from None
+        try:
+            stream = open_stream(f"ridelog-{log.stem}", rrd=partial, spawn=spawn, connect=connect)
+        except (OSError, RuntimeError) as exc:  # Rerun reports a file it cannot create as a RuntimeError
+            if partial is None or str(partial) not in str(exc):
+                raise
+            raise UsageError(f"{rrd}: cannot write: {write_reason(exc, partial, rrd)}") from None
         try:
             settings_text = settings_path.read_text(encoding="utf-8") if settings_path else ""
         except OSError:
@@ -200,7 +204,12 @@ class _RerunOutput:
         self.stream.flush()
         self.stream.disconnect()
         if self.partial is not None:
-            self.partial.replace(self.rrd)
+            try:
+                self.partial.replace(self.rrd)
+            except OSError as exc:
+                if self.partial.is_file():
+                    self.partial.unlink()  # the recording just made, not the user's file
+                raise RidelogFailure(f"{self.rrd}: cannot write: {write_reason(exc, self.partial, self.rrd)}") from None
 
 
 __all__ = ["DEFAULT_ESTIMATORS", "Replay", "record", "replay"]

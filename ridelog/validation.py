@@ -10,10 +10,15 @@ import pydantic
 _UNION_TAGS = ("bump", "markov", "iso8608", "flat")
 
 
+def validation_error_key(exc: pydantic.ValidationError) -> str:
+    """The dotted key of the first error ('' for an error of the whole table)."""
+    return ".".join(str(p) for p in exc.errors()[0]["loc"] if not _is_union_tag(p))
+
+
 def describe_validation_error(exc: pydantic.ValidationError) -> str:
     """The first error as 'dotted.key: message', with a count of the others."""
     err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"] if not _is_union_tag(p))
+    loc = validation_error_key(exc)
     kind, msg = err["type"], err["msg"]
     if kind in ("extra_forbidden", "unexpected_keyword_argument"):
         msg = "unknown key"

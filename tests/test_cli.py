@@ -66,7 +66,7 @@ def test_info_of_a_non_mcap_file(tmp_path):
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"hello, not an mcap file")
     res = run("info", str(junk))
-    assert res.returncode == 2 and "not an MCAP file" in res.stderr and "Traceback" not in res.stderr
+    assert res.returncode == 1 and "not an MCAP file" in res.stderr and "Traceback" not in res.stderr  # a failure, not a usage error
 
 
 def test_unwritable_output_keeps_existing_data(tmp_path):

@@ -77,3 +77,35 @@ def test_an_unknown_table_is_named(tmp_path):
     path.write_text("[kinetic-adaptive]\nprior_sigma = 0.5\n")
     with pytest.raises(ConfigError, match=r"bad.toml: kinetic-adaptive: unknown key$"):
         load_settings(path)
+
+
+@pytest.mark.parametrize("make,expected", [
+    (lambda p: None, r"settings.toml: estimator settings file not found$"),
+    (lambda p: p.mkdir(), r"settings.toml: is a directory, not an estimator settings file$"),
+    (lambda p: p.write_bytes(b"\x00\x9f\x92\x96"), r"settings.toml: not a TOML text file \(not UTF-8 at byte 1\)$"),
+    (lambda p: p.write_text("[kinetic\n"), r"settings.toml: not valid TOML: .*\(at line 1, column 9\)$"),
+])
+def test_an_unreadable_settings_file_is_one_line_naming_it(tmp_path, make, expected):
+    path = tmp_path / "settings.toml"
+    make(path)
+    with pytest.raises(ConfigError, match=expected) as info:
+        load_settings(path)
+    assert "\n" not in str(info.value)
+
+
+def test_one_toml_loader_below_everything():
+    """Scenarios and settings read TOML through ridelog.toml_files, which needs nothing of ridelog but its errors."""
+    import ast
+    import inspect
+
+    import ridelog.estimator.config
+    import ridelog.recorder.scenario
+    import ridelog.toml_files
+
+    tree = ast.parse(inspect.getsource(ridelog.toml_files))
+    imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    imported |= {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+    assert {name for name in imported if name.startswith("ridelog")} == {"ridelog.errors"}
+    for module in (ridelog.estimator.config, ridelog.recorder.scenario):
+        source = inspect.getsource(module)
+        assert "read_toml(" in source and ".read_text(" not in source and "tomllib.load(" not in source

@@ -80,14 +80,22 @@ def test_overrides():
         (["noequals"], "expected key=value"),
     ],
 )
-def test_bad_values_name_the_key_and_file(overrides, expected):
+def test_bad_overrides_name_the_option_and_key(overrides, expected):
     with pytest.raises(ConfigError) as info:
         load_scenario("bump", overrides)
     message = str(info.value)
     assert expected in message
     assert "\n" not in message
-    if "=" in overrides[0]:
-        assert "bump.toml" in message
+    assert message.startswith(f"--set {overrides[0]}: ") and "bump.toml" not in message
+
+
+def test_a_bad_value_in_the_file_names_the_file(tmp_path):
+    bad = tmp_path / "s.toml"
+    bad.write_text("name = 's'\nseed = -3\n[landmarks]\npositions = [[1, 0.0, 0.0, 5.0]]\n")
+    with pytest.raises(ConfigError, match=r"s.toml: seed: Input should be greater than or equal to 0"):
+        load_scenario(bad, ["camera.rate_hz=20"])
+    with pytest.raises(ConfigError, match=r"^--seed -1: seed: "):
+        load_scenario("bump", seed=-1)
 
 
 def test_bad_files(tmp_path):
@@ -97,6 +105,12 @@ def test_bad_files(tmp_path):
         load_scenario(bad)
     with pytest.raises(ConfigError, match=r"missing.toml: scenario file not found"):
         load_scenario(tmp_path / "missing.toml")
+    with pytest.raises(ConfigError, match=r"is a directory, not a scenario file"):
+        load_scenario(tmp_path)
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"name = '\xff'\n")
+    with pytest.raises(ConfigError, match=r"binary.toml: not a TOML text file \(not UTF-8 at byte 8\)"):
+        load_scenario(binary)
     with pytest.raises(ConfigError, match=r"unknown scenario 'nope'"):
         load_scenario("nope")
     nolandmarks = tmp_path / "nolandmarks.toml"

@@ -1,5 +1,10 @@
 """The `ridelog` command line, a layer over the Python API (`ridelog.api`, the studies): record scenarios,
-inspect logs, replay them through estimators, run studies. Bad input is one line on stderr and exit code 2."""
+inspect logs, replay them through estimators, run studies.
+
+Conventions (docs/cli.md): results on stdout, errors and warnings on stderr; an error is one line
+``ridelog: error: ...`` and exit status 2 for a usage error (bad option, file or path: checked before the
+work starts), 1 for a failure (a damaged log, a write that fails after the work); 130 when interrupted.
+"""
 
 from __future__ import annotations
 
@@ -7,20 +12,41 @@ import argparse
 import sys
 from pathlib import Path
 
+from ridelog import __version__
 from ridelog.cli.studies import add_parsers as add_study_parsers
-from ridelog.errors import RidelogError
+from ridelog.errors import LogError, RidelogError, RidelogFailure, UsageError
+from ridelog.outputs import check_output_file
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
+    if args.output:
+        check_output_file(args.output, "-o")
     from ridelog.api import record
     from ridelog.recorder.scenario import load_scenario
     from ridelog.replay.logfile import read_summary
 
     scenario = load_scenario(args.scenario, args.set or [], seed=args.seed, duration=args.duration)
-    out = record(scenario, args.output or f"{scenario.name}.mcap", progress=False if args.no_progress else None)
-    messages = sum(channel.count for channel in read_summary(out).channels.values())
-    print(f"wrote {out} ({messages} messages, {out.stat().st_size / 1e3:.1f} kB)")
+    out = Path(args.output) if args.output else check_output_file(f"{scenario.name}.mcap", "")
+    out = record(scenario, out, progress=_progress(args))
+    if not args.quiet:
+        messages = sum(channel.count for channel in read_summary(out).channels.values())
+        print(f"wrote {out} ({messages} messages, {out.stat().st_size / 1e3:.1f} kB)")
     return 0
+
+
+def _progress(args: argparse.Namespace) -> bool | None:
+    """Progress bars: none with --no-progress or -q, else shown when stderr is a terminal."""
+    return False if args.no_progress or args.quiet else None
+
+
+def _check_input_file(path: str | Path, what: str) -> Path:
+    """An input file named on the command line exists (a usage error if not, before any work)."""
+    path = Path(path)
+    if not path.exists():
+        raise UsageError(f"{path}: no such file")
+    if path.is_dir():
+        raise UsageError(f"{path}: is a directory, not {what}")
+    return path
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -28,7 +54,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
     target = args.target
     if Path(target).suffix == ".mcap" or (Path(target).exists() and not target.endswith(".toml")):
-        print(log_info(target))
+        print(log_info(_check_input_file(target, "an MCAP log")))
         return 0
     from ridelog.recorder.scenario import load_scenario
 
@@ -41,12 +67,15 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    log = _check_input_file(args.log, "an MCAP log")
+    out = check_output_file(args.output or log.with_suffix(".results.parquet"), "-o" if args.output else "", (".parquet", ".csv"))
+    if args.rrd:
+        check_output_file(args.rrd, "--rrd", (".rrd",))
     from ridelog.api import DEFAULT_ESTIMATORS, replay
     from ridelog.replay.results import format_comparison, write_results
 
-    log = Path(args.log)
     run = replay(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
-                 rrd=args.rrd, spawn=args.spawn, connect=args.connect, progress=False if args.no_progress else None)
+                 rrd=args.rrd, spawn=args.spawn, connect=args.connect, progress=_progress(args))
     outcome, df = run.outcome, run.results
     if not run.complete:
         print(
@@ -55,11 +84,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         if args.strict:
-            raise RidelogError(f"{log}: incomplete log (--strict)")
-    out = Path(args.output) if args.output else log.with_suffix(".results.parquet")
+            raise LogError(f"{log}: incomplete log (--strict)")
     write_results(df, out)
-    print(f"replay {log} through {', '.join(run.estimators)} "
-          f"(settings {run.settings_path}, wheel motion from {run.settings.wheel_motion.source})")
+    if not args.quiet:
+        print(f"replay {log} through {', '.join(run.estimators)} "
+              f"(settings {run.settings_path}, wheel motion from {run.settings.wheel_motion.source})")
     print(format_comparison(run.comparison))
     flagged = sorted(df.loc[df["diverged"], "estimator"].unique()) if not df.empty else []
     if flagged:
@@ -68,6 +97,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if outcome.wheel_rejected or rejected or outcome.map_rejected:
         print(f"rejected: {outcome.wheel_rejected} wheel samples, {rejected} landmark observations, "
               f"{outcome.map_rejected} map landmarks (non-finite or unknown)")
+    if outcome.time_rejected:
+        print(f"rejected: {outcome.time_rejected} samples or frames whose log time repeats or goes back")
+    if args.quiet:
+        print(f"results digest {run.digest}")
+        return 0
     print(f"wrote {out} ({len(df)} rows); results digest {run.digest}")
     if run.rrd:
         print(f"wrote {run.rrd} (open it with: ridelog view {args.rrd})")
@@ -77,22 +111,36 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     import subprocess
 
-    path = Path(args.rrd)
-    if not path.is_file():
-        raise RidelogError(f"{path}: no such file")
+    path = _check_input_file(args.rrd, "a Rerun recording")
     if path.suffix not in (".rrd", ".mcap"):
-        raise RidelogError(f"{path}: expected a Rerun .rrd recording (or an .mcap log)")
+        raise UsageError(f"{path}: expected a Rerun .rrd recording (or an .mcap log)")
     try:
         return subprocess.call([sys.executable, "-m", "rerun", str(path)])
     except OSError as exc:
-        raise RidelogError(f"cannot start the Rerun viewer: {exc}") from None
+        raise RidelogFailure(f"cannot start the Rerun viewer: {exc}") from None
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error, like every other ridelog error (exit status 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"ridelog: error: {message} (see: {self.prog} --help)\n")
+
+
+def _quiet_option(parser: argparse.ArgumentParser, default=False) -> None:
+    parser.add_argument("-q", "--quiet", action="store_true", default=default,
+                        help="no progress bars and no 'wrote ...' notes: only results, warnings and errors")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ridelog",
         description="Record half-car bounce/pitch scenarios as MCAP logs, inspect them, replay them through estimators.",
+        epilog="Exit status: 0 done, 1 the work failed (a damaged log, a write error), 2 a usage error "
+               "(a bad option, file or path, reported before the work starts), 130 interrupted. See docs/cli.md.",
     )
+    parser.add_argument("--version", action="version", version=f"ridelog {__version__}")
+    _quiet_option(parser)
     sub = parser.add_subparsers(dest="command", required=True)
 
     rec = sub.add_parser("record", help="simulate a scenario and write an MCAP log")
@@ -128,7 +176,22 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="describe a log (topics, counts, rates, scenario, modes) or a scenario")
     info.add_argument("target", help="an .mcap log, or a scenario name / .toml")
     info.set_defaults(func=_cmd_info)
+
+    for command in _subparsers(parser):  # -q after the command too (`ridelog record bump -q`)
+        _quiet_option(command, default=argparse.SUPPRESS)
+        if not any(action.dest == "no_progress" for action in command._actions):
+            command.set_defaults(no_progress=False)
     return parser
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """Every command's parser, nested ones (`study montecarlo`) included."""
+    found = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):
+                found += [child, *_subparsers(child)]
+    return found
 
 
 def main(argv: list[str] | None = None) -> int:

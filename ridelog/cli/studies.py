@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from ridelog.errors import ConfigError
+from ridelog.outputs import check_output_dir, check_output_file, writing
 from ridelog.paths import RUN_CACHE_DIR
 
 DEFAULT_CACHE = str(RUN_CACHE_DIR)
@@ -65,35 +66,61 @@ def _check_runs(args) -> None:
         raise ConfigError(f"--jobs must be at least 1 (got {args.jobs})")
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Every output option can be written, before the study runs (a usage error otherwise)."""
+    if getattr(args, "report", None):
+        check_output_dir(args.report, "--report")
+    if getattr(args, "rrd", None):
+        check_output_file(args.rrd, "--rrd", (".rrd",))
+    if getattr(args, "keep_logs", None):
+        check_output_dir(args.keep_logs, "--keep-logs")
+    if not getattr(args, "no_cache", True):
+        check_output_dir(args.cache, "--cache")
+
+
 def _runs_options(args: argparse.Namespace) -> dict:
-    """The keyword arguments every run-based study takes from the common options."""
+    """The keyword arguments every run-based study takes from the common options, checked with the
+    outputs and the settings file before any run starts."""
     _check_runs(args)
+    _check_outputs(args)
+    if args.config:
+        from ridelog.estimator.config import load_settings
+
+        load_settings(args.config)
     return dict(settings=args.config, seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
-                cache=None if args.no_cache else args.cache, progress=False if args.no_progress else None)
+                cache=None if args.no_cache else args.cache, progress=False if args.no_progress or args.quiet else None)
+
+
+def _wrote(args: argparse.Namespace, path: Path, write) -> None:
+    """Write an output after the study (a failure names `path`), then say so unless -q."""
+    with writing(path):
+        written = write()
+    if not args.quiet:
+        print(f"wrote {written}")
 
 
 def _montecarlo(args: argparse.Namespace) -> int:
+    options = _runs_options(args)
     from ridelog.estimator.registry import DEFAULT_ESTIMATORS
     from ridelog.studies import montecarlo
 
-    options = _runs_options(args)
     result = montecarlo.study(args.scenario, args.runs, tuple(args.estimator or DEFAULT_ESTIMATORS),
                               keep_logs=args.keep_logs, matched=args.matched, **options)
     print(montecarlo.format_summary(result))
     if args.report:
-        print(f"wrote {montecarlo.write_report(result, Path(args.report))}")
+        _wrote(args, Path(args.report), lambda: montecarlo.write_report(result, Path(args.report)))
     if args.rrd:
         from ridelog.studies.rerun_curves import write_curves
 
-        print(f"wrote {write_curves(result, Path(args.rrd))}")
+        _wrote(args, Path(args.rrd), lambda: write_curves(result, Path(args.rrd)))
     return 0
 
 
 def _mismatch(args: argparse.Namespace) -> int:
+    options = _runs_options(args)
     from ridelog.studies import mismatch
     from ridelog.vehicle.derivatives import PARAMETERS
 
-    options = _runs_options(args)
     variants = mismatch.PAPER_VARIANTS
     if args.param:
         for p in args.param:
@@ -106,25 +133,27 @@ def _mismatch(args: argparse.Namespace) -> int:
     print(f"Average steady-window RMSE, {args.runs} runs, model mismatched, truth nominal (ours | paper's kinetic):")
     print(mismatch.format_mismatch(table))
     if args.report:
-        print(f"wrote {mismatch.write_mismatch_report(table, Path(args.report), args.runs, args.scenario)}")
+        _wrote(args, Path(args.report), lambda: mismatch.write_mismatch_report(table, Path(args.report), args.runs, args.scenario))
     return 0
 
 
 def _latency(args: argparse.Namespace) -> int:
-    from ridelog.studies import latency
-
     options = _runs_options(args)
     if any(lat < 0 for lat in args.latencies):
         raise ConfigError("--latencies must be >= 0")
+    from ridelog.studies import latency
+
     table = latency.study(args.scenario, args.runs, tuple(args.latencies), estimator=args.estimator, **options)
     print(f"Steady-window RMSE of {args.estimator}, {args.runs} runs: camera latency handled (exposure time) or ignored (arrival time)")
     print(table.to_string(float_format=lambda v: f"{v:.4g}"))
     if args.report:
-        print(f"wrote {latency.write_latency_report(table, Path(args.report), args.runs, args.scenario)}")
+        _wrote(args, Path(args.report), lambda: latency.write_latency_report(table, Path(args.report), args.runs, args.scenario))
     return 0
 
 
 def _sensitivity(args: argparse.Namespace) -> int:
+    if args.report:
+        check_output_dir(args.report, "--report")
     from ridelog.studies import sensitivity
 
     result = sensitivity.study(args.scenario, seed=args.seed)
@@ -133,5 +162,5 @@ def _sensitivity(args: argparse.Namespace) -> int:
     print("Rank of each parameter per state (1 = most sensitive), raw S and normalised λ·S:")
     print(result.ranks.to_string())
     if args.report:
-        print(f"wrote {sensitivity.write_sensitivity_report(result, Path(args.report))}")
+        _wrote(args, Path(args.report), lambda: sensitivity.write_sensitivity_report(result, Path(args.report)))
     return 0
