@@ -10,6 +10,10 @@ into wheel motion x_w once, shared by all estimators, each estimator propagates 
 updates with the frame, and one results row per estimator is kept (`replay.rows`), with the truth
 at the frame time where the log has it. A frame only ever takes samples at or before its own time,
 so buffering the rest of a block first changes nothing.
+
+A sample whose log time repeats or goes back from the last one kept on its channel, and a camera
+frame whose time does not come after the previous frame's, is dropped before the estimators see it
+and counted (`ReplayOutcome.time_rejected`): each channel reaches the filters strictly in time order.
 """
 
 from __future__ import annotations
@@ -73,7 +77,11 @@ class _Engine:
         self.frame_at_arrival = settings.replay.frame_time == "arrival"
         self.rows: list[dict] = []
         self.counts: dict[str, int] = {}
+        self.kept: dict[str, int] = {}  # samples kept per channel
+        self.last_ns: dict[str, int] = {}  # the log time of the last sample kept per channel
+        self.last_frame_ns = -1  # the time of the last camera frame kept
         self.map_rejected = 0
+        self.time_rejected = 0
         self.offline = [e for e in estimators if getattr(e, "offline", False)]
         self.frames_seen: list[SeenFrame] = []  # kept only for offline estimators
 
@@ -90,7 +98,7 @@ class _Engine:
             if topic in _ONE_BY_ONE:
                 events.update(dict.fromkeys(rows.tolist(), topic))
             else:
-                self._samples(topic, block, rows, before)
+                self._samples(topic, block, self._in_time_order(topic, rows, block.log_time[rows]))
         # A frame is processed before the first later message past its time (flush_frames_before):
         # the positions where that can happen are all there is to visit besides the events.
         stops = set(events)
@@ -119,8 +127,23 @@ class _Engine:
             topic = self.channel_topics[cid] = ch.topic if ch else ""
         return topic
 
-    def _samples(self, topic: str, block: MessageBlock, rows: np.ndarray, before: int) -> None:
-        """Decode and buffer a sample channel's rows of a block (`before`: its messages so far)."""
+    def _in_time_order(self, topic: str, rows: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """The rows of a sample channel whose log time comes after every earlier one kept; the others are counted."""
+        last = self.last_ns.get(topic, -1)
+        if times[0] > last and (times.size == 1 or bool(np.all(times[1:] > times[:-1]))):
+            self.last_ns[topic] = int(times[-1])
+            return rows
+        keep = times > np.maximum.accumulate(np.concatenate(([last], times[:-1])))
+        self.time_rejected += int(keep.size - np.count_nonzero(keep))
+        self.last_ns[topic] = max(last, int(times.max()))
+        return rows[keep]
+
+    def _samples(self, topic: str, block: MessageBlock, rows: np.ndarray) -> None:
+        """Decode and buffer a sample channel's rows of a block (those in time order)."""
+        if not rows.size:
+            return
+        before = self.kept.get(topic, 0)  # the channel's samples kept so far
+        self.kept[topic] = before + rows.size
         times = block.log_time[rows]
         if topic in (T.WHEEL_FRONT_ACCEL.topic, T.WHEEL_REAR_ACCEL.topic):
             if self.wheel.accelerations:
@@ -148,8 +171,13 @@ class _Engine:
     def handle_message(self, topic: str, data: bytes, log_time: int, publish_time: int) -> None:
         """A camera frame, camera info or map message."""
         if topic == T.CAMERA_LANDMARKS.topic:
+            t_ns = log_time if self.frame_at_arrival else publish_time
+            if t_ns <= self.last_frame_ns:  # a frame repeated, or out of time order
+                self.time_rejected += 1
+                return
+            self.last_frame_ns = t_ns
             msg = decode_message(pb.LandmarkFrame, data, log_time, topic, self.path)
-            self.pending.append(observation(msg, (log_time if self.frame_at_arrival else publish_time) / 1e9))
+            self.pending.append(observation(msg, t_ns / 1e9))
         elif topic == T.CAMERA_INFO.topic:
             self.camera = camera_model(decode_message(pb.CameraInfo, data, log_time, topic, self.path), self.path)
         elif topic == T.MAP_LANDMARKS.topic:
@@ -277,11 +305,13 @@ class _Engine:
                     shown = t
             self.flush_frames_before(None)
             self.process_ready()
+            if not (self.started or status.complete):
+                raise LogError(f"{self.path}: no camera frame before the damage ({status.problem})")
             self._finish_offline()
             self._drain_sinks()
         return ReplayOutcome(
             rows=self.rows, summary=summary, status=status, counts=self.counts,
-            wheel_rejected=self.wheel.rejected, map_rejected=self.map_rejected,
+            wheel_rejected=self.wheel.rejected, map_rejected=self.map_rejected, time_rejected=self.time_rejected,
         )
 
 
@@ -314,7 +344,12 @@ def replay_log(
 ) -> ReplayOutcome:
     """Replay one log through the estimators, in one pass; sinks watch it happen."""
     summary = read_summary(path)
-    check_channels(summary, required_topics(estimators, settings))
+    try:
+        check_channels(summary, required_topics(estimators, settings))
+    except LogError as exc:
+        if summary.complete:
+            raise
+        raise LogError(f"{exc} ({summary.problem})") from None
     return _Engine(Path(path), estimators, settings, tuple(sinks)).run(summary, progress)
 
 

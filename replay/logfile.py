@@ -1,22 +1,31 @@
 """Open a ridelog MCAP log safely: CRCs checked, truncation detected, errors named.
 
-A complete log is read through its summary section. A log without one (the recorder was killed)
-is scanned record by record with mcap's StreamReader, which yields every complete chunk before
-the cut; what was lost is reported (docs/log-format.md).
+A complete log is read through its summary section, once its CRC (in the footer) checks. A log
+without one (the recorder was killed), or whose summary is damaged, is scanned record by record
+with mcap's StreamReader, which yields every complete chunk before the first damaged byte; what
+was lost is reported (docs/log-format.md).
 """
 
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zstandard
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from ridelog.errors import LogError
+
+#: What parsing a damaged record's bytes raises (mcap's record classes, struct, zstd, strings, numpy
+#: indexing). Caught where records are parsed: each means the file is damaged there, not a bug.
+RECORD_ERRORS = (McapError, zstandard.ZstdError, struct.error, ValueError, IndexError, KeyError, EOFError)
 
 
 @dataclass
@@ -78,16 +87,36 @@ def check_file(path: str | Path) -> Path:
     return path
 
 
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offset start, summary CRC
+
+
+def summary_intact(f, size: int) -> bool:
+    """Whether the file ends in a footer whose summary CRC (if it has one) matches the summary section."""
+    if size < 8 + _FOOTER.size + 8:
+        return False
+    f.seek(size - 8 - _FOOTER.size)
+    opcode, length, start, _, crc = _FOOTER.unpack(f.read(_FOOTER.size))
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - 9 or start >= size - 8 - _FOOTER.size:
+        return False
+    if crc == 0 or start == 0:
+        return True
+    f.seek(start)
+    return zlib.crc32(f.read(size - 8 - 4 - start)) == crc
+
+
 def read_summary(path: str | Path) -> LogSummary:
-    """Summary of a log; falls back to a salvage scan when the summary section is missing."""
+    """Summary of a log; falls back to a salvage scan when the summary section is missing or damaged."""
     path = check_file(path)
     size = path.stat().st_size
     with open(path, "rb") as f:
         try:
-            reader = make_reader(f, validate_crcs=True)
-            header = reader.get_header()
-            summary = reader.get_summary()
-        except (McapError, ValueError, EOFError, OSError):
+            summary = None
+            if summary_intact(f, size):
+                f.seek(0)
+                reader = make_reader(f, validate_crcs=True)
+                header = reader.get_header()
+                summary = reader.get_summary()
+        except (*RECORD_ERRORS, OSError):
             summary = None  # no usable summary section: the file was cut short, or is damaged
         if summary is None or summary.statistics is None:
             return scan(path)
@@ -105,8 +134,8 @@ def read_summary(path: str | Path) -> LogSummary:
                 out.metadata[m.name] = dict(m.metadata)
             for a in reader.iter_attachments():
                 out.attachments[a.name] = a.data
-        except (McapError, ValueError) as exc:
-            raise LogError(f"{path}: damaged metadata or attachment: {exc}") from None
+        except RECORD_ERRORS as exc:
+            raise LogError(f"{path}: damaged metadata or attachment ({type(exc).__name__}: {exc})") from None
     return out
 
 
@@ -117,7 +146,7 @@ def scan(path: str | Path) -> LogSummary:
     schemas: dict[int, Schema] = {}
     by_id: dict[int, ChannelInfo] = {}
     with open(path, "rb") as f:
-        reader = StreamReader(f, validate_crcs=True)
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=out.size)
         try:
             for record in reader.records:
                 if isinstance(record, Schema):
@@ -136,18 +165,16 @@ def scan(path: str | Path) -> LogSummary:
                     out.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Attachment):
                     out.attachments[record.name] = record.data
+                elif isinstance(record, Header):
+                    out.library = record.library
                 out.readable_bytes = f.tell()
             else:
-                out.complete = True  # a complete file that merely had no summary
-        except (McapError, ValueError, EOFError) as exc:
+                out.complete = True  # a complete file that merely had no summary, or a damaged one
+        except RECORD_ERRORS as exc:
             out.problem = (
                 f"cut short or damaged after byte {out.readable_bytes} of {out.size} "
                 f"({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})"
             )
-        try:
-            out.library = reader.header.library if getattr(reader, "header", None) else ""
-        except Exception:  # noqa: BLE001 - the header is informative only
-            out.library = ""
     firsts = [c.first_ns for c in out.channels.values() if c.first_ns is not None]
     lasts = [c.last_ns for c in out.channels.values() if c.last_ns is not None]
     out.start_ns, out.end_ns = (min(firsts), max(lasts)) if firsts else (0, 0)

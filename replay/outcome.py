@@ -19,6 +19,7 @@ class ReplayOutcome:
     counts: dict[str, int] = field(default_factory=dict)  # messages read per topic
     wheel_rejected: int = 0
     map_rejected: int = 0
+    time_rejected: int = 0  # samples and camera frames whose log time repeats or goes back, dropped
 
     @property
     def lost_seconds(self) -> float:

@@ -5,9 +5,13 @@ by default silently returns corrupted chunks). Each decompressed chunk is walked
 (`replay.records`): the headers of its messages on the wanted channels become columns, their
 payloads stay in the chunk's bytes. Chunks whose time ranges overlap are merged in groups and sorted
 by log time (stable: equal times keep file order), so a `MessageBlock` holds one group in log-time
-order whatever the writer did, and memory holds one group (one chunk for ridelog's own logs). A file
-with no summary (a killed recorder) is read the same way up to its first incomplete record; the
-damage is reported, not raised. A corrupt chunk raises a LogError naming the file and the byte offset.
+order whatever the writer did, and memory holds one group (one chunk for ridelog's own logs).
+
+Damage (docs/log-format.md): a file cut short, or whose records stop fitting together (a length,
+opcode or record that cannot be right), is read up to the last intact record before it and the
+damage is reported in the `StreamStatus`, not raised; so is a chunk repeated (skipped) or one whose
+messages come after later ones were read (those messages dropped). A chunk that fails its CRC or does
+not decompress raises a LogError naming the file and the byte offset.
 """
 
 from __future__ import annotations
@@ -24,26 +28,41 @@ import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Schema
+from mcap.records import Channel, Chunk, Header, Schema
 from mcap.stream_reader import CRCValidationError
 
 from ridelog.errors import LogError
-from ridelog.replay.logfile import check_file
+from ridelog.replay.logfile import RECORD_ERRORS, check_file
 from ridelog.replay.records import ChunkRecords, walk_chunk
 
 
 @dataclass
 class StreamStatus:
-    """Filled while streaming: how far the file was readable."""
+    """Filled while streaming: how far the file was readable, and what was damaged.
+
+    `complete`: read to its footer with nothing damaged, skipped or dropped; `problem`: what was
+    not (each problem, in file order, joined by "; ")."""
 
     complete: bool = False
     problem: str = ""
     readable_bytes: int = 0
     messages: int = 0
     last_ns: int = 0
+    duplicate_chunks: int = 0  # chunks identical to one already read, skipped
+    out_of_order: int = 0  # messages older than ones already read (a chunk out of place), dropped
+    unknown_channel: int = 0  # messages on a channel whose record had not been read, dropped
+    first_lost_ns: int | None = None  # the earliest log time of a message dropped (None: none)
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     wanted_ids: set[int] = field(default_factory=set)
+
+    def lost_at(self, log_ns: int) -> None:
+        """A message at log_ns was dropped."""
+        self.first_lost_ns = log_ns if self.first_lost_ns is None else min(self.first_lost_ns, log_ns)
+
+    def note(self, problem: str) -> None:
+        """Record a problem (the log is then not complete)."""
+        self.problem = f"{self.problem}; {problem}" if self.problem else problem
 
 
 class LogMessage(NamedTuple):
@@ -88,13 +107,20 @@ _COLUMNS = ("channel_id", "sequence", "log_time", "publish_time", "offset", "len
 _ZSTD = zstandard.ZstdDecompressor()
 
 
+#: Opcodes MCAP defines (0x01-0x0F) or leaves to extensions (0x80-0xFF): any other is a damaged record header.
+_KNOWN_OPCODES = frozenset(range(0x01, 0x10)) | frozenset(range(0x80, 0x100))
+
+
 def _decompress(chunk: Chunk) -> bytes:
     if chunk.compression == "zstd":
         data = _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     elif chunk.compression == "lz4":
         import lz4.frame
 
-        data = lz4.frame.decompress(chunk.data)
+        try:
+            data = lz4.frame.decompress(chunk.data)
+        except RuntimeError as exc:  # lz4's only error type
+            raise ValueError(f"lz4: {exc}") from None
     elif chunk.compression == "":
         data = chunk.data
     else:
@@ -113,31 +139,49 @@ class _Piece(NamedTuple):
     columns: tuple[np.ndarray, ...]  # as _COLUMNS
 
 
+class _ChunkPiece(NamedTuple):
+    """A chunk's wanted messages, and the log-time range of all its messages (None if it has none)."""
+
+    piece: _Piece
+    times: tuple[int, int] | None
+
+
+def _read_exactly(cls, body: bytes | memoryview):
+    """A record of class `cls` that fills its body exactly; ValueError if it does not."""
+    stream = ReadDataStream(io.BytesIO(body))
+    record = cls.read(stream)
+    if stream.count != len(body):
+        raise ValueError(f"{cls.__name__} record of {len(body)} bytes holds {stream.count}")
+    return record
+
+
 class _Reader:
     """Keeps which channels are wanted, and turns chunks into pieces of wanted messages."""
 
     def __init__(self, status: StreamStatus, topics: set[str] | None) -> None:
         self.status, self.topics = status, topics
         self.wanted = np.zeros(1 << 16, dtype=np.bool_)  # by channel id
+        self.known = np.zeros(1 << 16, dtype=np.bool_)  # by channel id: its Channel record was read
 
     def register(self, opcode: int, body: bytes | memoryview) -> int | None:
         """Parse and register a Schema or Channel record; the channel id if it is newly wanted."""
-        stream = ReadDataStream(io.BytesIO(body))
         if opcode == Opcode.SCHEMA:
-            record = Schema.read(stream)
+            record = _read_exactly(Schema, body)
             self.status.schemas[record.id] = record
             return None
-        record = Channel.read(stream)
+        record = _read_exactly(Channel, body)
         self.status.channels[record.id] = record
+        self.known[record.id] = True
         if (self.topics is None or record.topic in self.topics) and record.id not in self.status.wanted_ids:
             self.status.wanted_ids.add(record.id)
             return record.id
         return None
 
-    def chunk_piece(self, chunk: Chunk) -> _Piece:
+    def chunk_piece(self, chunk: Chunk) -> _ChunkPiece:
         """The chunk's messages on wanted channels (all if no topics); its schemas and channels registered.
 
         A channel registered inside the chunk is wanted from its record on, as when walking it in order.
+        The time range is that of the messages themselves (the chunk's header is not covered by its CRC).
         """
         data = np.frombuffer(_decompress(chunk), dtype=np.uint8)
         recs: ChunkRecords = walk_chunk(data)
@@ -147,16 +191,21 @@ class _Reader:
                 cid = self.register(opcode, data[start:end].tobytes())
                 if cid is not None:
                     from_record[cid] = index
+        times = (int(recs.log_time.min()), int(recs.log_time.max())) if recs.log_time.size else None
+        unknown = ~self.known[recs.channel_id]
+        if unknown.any():  # messages before their channel's record (a chunk out of place): lost
+            self.status.unknown_channel += int(np.count_nonzero(unknown))
+            self.status.lost_at(int(recs.log_time[unknown].min()))
         columns = (recs.channel_id, recs.sequence, recs.log_time, recs.publish_time, recs.offset, recs.length)
         if self.topics is None:
-            return _Piece(data, columns)
+            return _ChunkPiece(_Piece(data, columns), times)
         keep = self.wanted[recs.channel_id]
         for cid, index in from_record.items():
             keep |= (recs.channel_id == cid) & (recs.record_index > index)
             self.wanted[cid] = True
         if keep.all():
-            return _Piece(data, columns)
-        return _Piece(data, tuple(c[keep] for c in columns))
+            return _ChunkPiece(_Piece(data, columns), times)
+        return _ChunkPiece(_Piece(data, tuple(c[keep] for c in columns)), times)
 
     def sync(self) -> None:
         for cid in self.status.wanted_ids:
@@ -207,11 +256,62 @@ def _block(pieces: list[_Piece], status: StreamStatus) -> MessageBlock | None:
     return block
 
 
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start and end time, uncompressed size and CRC, compression length
+
+
+def _read_chunk(body: bytes) -> Chunk:
+    """A Chunk record that fills its body exactly (its records not copied); ValueError if it does not."""
+    start, end, size, crc, name_length = _CHUNK_HEAD.unpack_from(body)
+    name_end = _CHUNK_HEAD.size + name_length
+    (length,) = struct.unpack_from("<Q", body, name_end)
+    if name_end + 8 + length != len(body):
+        raise ValueError(f"chunk record of {len(body)} bytes holds {name_end + 8 + length}")
+    compression = str(body[_CHUNK_HEAD.size : name_end], "utf-8")
+    return Chunk(compression=compression, data=memoryview(body)[name_end + 8 :], message_end_time=end,
+                 message_start_time=start, uncompressed_crc=crc, uncompressed_size=size)
+
+
+class _Damage(Exception):
+    """The record at `offset` cannot be right: the file is read up to it."""
+
+    def __init__(self, offset: int, why: str) -> None:
+        super().__init__(why)
+        self.offset, self.why = offset, why
+
+
+def _records(f, size: int) -> Iterator[tuple[int, int, bytes]]:
+    """(offset, opcode, body) of each record after the magic, up to and including the footer.
+
+    Raises `_Damage` where a record header cannot be right: cut short, an opcode MCAP does not
+    define, a length past the end of the file, a first record that is not the header, a footer that
+    does not end the file."""
+    offset = 8
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            raise _Damage(offset, "no footer")
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if opcode not in _KNOWN_OPCODES:
+            raise _Damage(offset, f"unknown record opcode 0x{opcode:02x}")
+        if length > size - offset - 9:
+            raise _Damage(offset, f"record of {length} bytes")
+        if (offset == 8) != (opcode == Opcode.HEADER):
+            raise _Damage(offset, "no header record" if offset == 8 else "a second header record")
+        if opcode == Opcode.FOOTER and offset + 9 + length != size - 8:
+            raise _Damage(offset, "a footer before the end of the file")
+        yield offset, opcode, f.read(length)
+        offset += 9 + length
+        if opcode == Opcode.FOOTER:
+            return
+
+
 def iter_log_blocks(path: str | Path, status: StreamStatus, topics: set[str] | None = None) -> Iterator[MessageBlock]:
     """The messages of the log (on `topics`, or all) in log-time order, one block per chunk group.
 
     The records are walked directly (opcode, length): message indexes and the summary are skipped by
     their length, chunks are checked against their CRC and walked by `replay.records.walk_chunk`.
+    Reading stops at the first damaged record (`status.problem` says where); a chunk repeated is
+    skipped, the messages of a chunk older than ones already yielded are dropped (both noted).
     """
     path = check_file(path)
     size = path.stat().st_size
@@ -219,62 +319,93 @@ def iter_log_blocks(path: str | Path, status: StreamStatus, topics: set[str] | N
     loose = _Loose()
     group: list[_Piece] = []
     group_end = -1
+    yielded_end: int | None = None  # the last log time of the blocks yielded
+    seen: set[tuple[int, int, int, int]] = set()  # (CRC, size, start, end) of the chunks read
+    first_repeat = first_older = 0  # the byte of the first chunk repeated, and of the first out of order
+    footer = False
     with open(path, "rb") as f:
         f.read(8)  # magic, checked by check_file
-        offset = 8
-        while True:
-            head = f.read(9)
-            if len(head) < 9:
-                status.problem = f"cut short or damaged after byte {offset} of {size} (no footer)"
-                break
-            opcode, length = _RECORD_HEAD.unpack(head)
-            if length > size - offset - 9:
-                status.problem = f"cut short or damaged after byte {offset} of {size} (record of {length} bytes)"
-                break
-            body = f.read(length)
-            if opcode != Opcode.MESSAGE:
-                piece = loose.piece()  # the unchunked messages before this record, in file order
-                if piece is not None:
-                    group.append(piece)
-            if opcode == Opcode.CHUNK:
-                try:
-                    chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-                    piece = reader.chunk_piece(chunk)
-                except Exception as exc:  # noqa: BLE001 - zstd/lz4/CRC/record errors all mean a corrupt chunk
-                    raise LogError(f"{path}: corrupt chunk at byte {offset} ({type(exc).__name__}: {exc})") from None
-                if group and chunk.message_start_time > group_end:
-                    block = _block(group, status)
-                    group = []
-                    if block is not None:
-                        yield block
-                group.append(piece)
-                group_end = max(group_end, chunk.message_end_time)
-            elif opcode == Opcode.MESSAGE:  # an unchunked file
-                if length < _MESSAGE_HEAD.size:
-                    raise LogError(f"{path}: corrupt record at byte {offset} (message shorter than its header)")
-                cid, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
-                if topics is None or cid in status.wanted_ids:
-                    loose.add(body)
-                group_end = max(group_end, log_time)
-            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                try:
-                    reader.register(opcode, body)
-                except Exception as exc:  # noqa: BLE001
-                    raise LogError(f"{path}: corrupt record at byte {offset} ({type(exc).__name__})") from None
-                reader.sync()
-            elif opcode == Opcode.FOOTER:
-                status.complete = True
-                offset += 9 + length
-                status.readable_bytes = offset
-                break
-            offset += 9 + length
-            status.readable_bytes = offset
+        try:
+            for offset, opcode, body in _records(f, size):
+                if opcode != Opcode.MESSAGE:
+                    piece = loose.piece()  # the unchunked messages before this record, in file order
+                    if piece is not None:
+                        group.append(piece)
+                if opcode == Opcode.CHUNK:
+                    try:
+                        chunk = _read_chunk(body)
+                    except RECORD_ERRORS as exc:
+                        raise _Damage(offset, f"damaged chunk record: {exc}") from None
+                    key = (chunk.uncompressed_crc, chunk.uncompressed_size, chunk.message_start_time, chunk.message_end_time)
+                    if chunk.uncompressed_crc and key in seen:
+                        status.duplicate_chunks += 1
+                        first_repeat = first_repeat or offset
+                    else:
+                        seen.add(key)
+                        try:
+                            piece, times = reader.chunk_piece(chunk)
+                        except RECORD_ERRORS as exc:  # CRC, zstd/lz4, records that do not fit, Schema/Channel
+                            raise LogError(f"{path}: corrupt chunk at byte {offset} ({type(exc).__name__}: {exc})") from None
+                        if times is not None:
+                            if yielded_end is not None and times[0] <= yielded_end:
+                                piece = _drop_older(piece, yielded_end, status)
+                                first_older = first_older or offset
+                            if group and times[0] > group_end:
+                                block = _block(group, status)
+                                group = []
+                                yielded_end = group_end
+                                if block is not None:
+                                    yield block
+                            group_end = max(group_end, times[1])
+                        group.append(piece)
+                elif opcode == Opcode.MESSAGE:  # an unchunked file
+                    if len(body) < _MESSAGE_HEAD.size:
+                        raise _Damage(offset, "a message record shorter than its header")
+                    cid, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
+                    if topics is None or cid in status.wanted_ids:
+                        loose.add(body)
+                    group_end = max(group_end, log_time)
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    try:
+                        reader.register(opcode, body)
+                    except RECORD_ERRORS as exc:
+                        raise _Damage(offset, f"damaged {'schema' if opcode == Opcode.SCHEMA else 'channel'} record: {exc}") from None
+                    reader.sync()
+                elif opcode == Opcode.HEADER:
+                    try:
+                        _read_exactly(Header, body)
+                    except RECORD_ERRORS as exc:
+                        raise _Damage(offset, f"damaged header record: {exc}") from None
+                elif opcode == Opcode.FOOTER:
+                    footer = True
+                status.readable_bytes = offset + 9 + len(body)
+        except _Damage as damage:
+            status.note(f"cut short or damaged after byte {damage.offset} of {size} ({damage.why})")
+    if status.duplicate_chunks:
+        status.note(f"repeated chunks skipped: {status.duplicate_chunks} (the first at byte {first_repeat})")
+    if status.out_of_order:
+        status.note(f"messages older than ones already read dropped: {status.out_of_order} "
+                    f"(a chunk out of place, the first at byte {first_older})")
+    if status.unknown_channel:
+        status.note(f"messages before the record of their channel dropped: {status.unknown_channel}")
+    status.complete = footer and not status.problem
     piece = loose.piece()
     if piece is not None:
         group.append(piece)
     block = _block(group, status)
     if block is not None:
         yield block
+
+
+def _drop_older(piece: _Piece, yielded_end: int, status: StreamStatus) -> _Piece:
+    """The piece without its messages at or before `yielded_end` (they belong to blocks already yielded)."""
+    log_time = piece.columns[2]
+    keep = log_time > yielded_end
+    dropped = int(keep.size - np.count_nonzero(keep))
+    if dropped:
+        status.out_of_order += dropped
+        status.lost_at(int(log_time[~keep].min()))
+    return _Piece(piece.data, tuple(c[keep] for c in piece.columns))
 
 
 def iter_log_messages(path: str | Path, status: StreamStatus, topics: set[str] | None = None) -> Iterator[LogMessage]:

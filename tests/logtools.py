@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import NamedTuple
@@ -34,12 +35,14 @@ def rewrite(
     src: Path, dst: Path, messages: Callable[[list], Iterable] | None = None,
     schema_name: Callable[[str], str] | None = None, drop_topics: tuple[str, ...] = (),
     chunk_size: int = 1 << 20, flush_every: int | None = None, payload: Callable[[str, object], bytes] | None = None,
+    log_time: Callable[[str, object], int] | None = None,
 ) -> Path:
     """Copy a log, letting the caller reorder/replace messages, change payloads and rename schemas.
 
     `messages` maps the list of mcap Message records (file order) to the records to write, in the
     order to write them; `payload(topic, message)` gives the data to write for a message (changed
-    or its own); `flush_every` closes a chunk after that many messages.
+    or its own); `log_time(topic, message)` the log time to write it with (changed or its own);
+    `flush_every` closes a chunk after that many messages.
     """
     log = read_records(src)
     schemas, channels, msgs = log.schemas, log.channels, log.messages
@@ -64,8 +67,27 @@ def rewrite(
             if m.channel_id not in channel_ids:
                 continue
             data = payload(channels[m.channel_id].topic, m) if payload else m.data
-            w.add_message(channel_ids[m.channel_id], m.log_time, data, m.publish_time, m.sequence)
+            t = log_time(channels[m.channel_id].topic, m) if log_time else m.log_time
+            w.add_message(channel_ids[m.channel_id], t, data, m.publish_time, m.sequence)
             if flush_every and (i + 1) % flush_every == 0:
                 w.flush()
         w.finish()
     return dst
+
+
+class FileRecord(NamedTuple):
+    """One top-level record of an MCAP file: where it starts, its opcode, and its bytes (header included)."""
+
+    offset: int
+    opcode: int
+    raw: bytes
+
+
+def file_records(data: bytes) -> tuple[list[FileRecord], bytes]:
+    """The records between the leading magic and the trailing one, and that trailing magic."""
+    records, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        records.append(FileRecord(pos, opcode, data[pos : pos + 9 + length]))
+        pos += 9 + length
+    return records, data[pos:]

@@ -143,7 +143,7 @@ def test_truncated_log_replays_what_is_readable(rough_log, tmp_path):
     res = _cli("replay", str(cut), "-o", str(tmp_path / "r.csv"), "--no-progress")
     assert res.returncode == 0 and "warning" in res.stderr and "lost" in res.stderr
     res = _cli("replay", str(cut), "-o", str(tmp_path / "r2.csv"), "--strict")
-    assert res.returncode == 2 and "incomplete" in res.stderr
+    assert res.returncode == LogError.exit_code and "incomplete" in res.stderr
 
 
 def test_corrupt_chunk_names_file_and_offset(rough_log, tmp_path):
@@ -158,7 +158,7 @@ def test_corrupt_chunk_names_file_and_offset(rough_log, tmp_path):
     with pytest.raises(LogError, match=r"bad.mcap: corrupt (chunk|data) at byte \d+"):
         run(bad, scenario="rough-road")
     res = _cli("replay", str(bad))
-    assert res.returncode == 2 and "Traceback" not in res.stderr and "corrupt" in res.stderr
+    assert res.returncode == LogError.exit_code and "Traceback" not in res.stderr and "corrupt" in res.stderr
 
 
 def test_missing_channel_is_named(tmp_path):
