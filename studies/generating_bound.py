@@ -24,9 +24,8 @@ model is linear and Gaussian at its internal rate (1 kHz) except for the camera:
 - the camera at each frame, eq (28) linearised at the true state (`camera_information`, the
   landmarks in view), pixel variance tracking σ² + 1/12 px² (quantisation to the pixel as a uniform
   error, independent of the tracking error): the Gaussian-equivalent of the quantised Gaussian
-  tracker. (The exact Fisher information of a quantised Gaussian with σ = 0.5 px averages 0.93 of
-  the unquantised one over the sub-pixel position, against 0.75 for the Gaussian-equivalent: so a
-  nonlinear estimator exploiting the pixel grid could in principle go a little below this bound.)
+  tracker. (At σ = 0.5 px the exact Fisher information of the quantised Gaussian, averaged over the
+  sub-pixel position, is 0.751 of the unquantised one, the Gaussian-equivalent's 0.750.)
 
 The prior at the log start is the model's own covariance after the run-in: the recorder starts the
 road register from its stationary law N(0, σ² ρ^|i−j|) and the car at rest on it

@@ -68,12 +68,15 @@ class MonteCarloResult:
         return table
 
     def upper_ratio(self, name: str, state: str) -> float:
-        """The steady ratio's 95 % upper limit from the spread of the runs: each run's steady mean
-        squared error is one independent sample (however correlated its frames), so
-        MSE ± 2 sd(per-run MSE) / √runs bounds the study's MSE, and the ratio scales with its root."""
+        """The steady ratio's 95 % upper limit from the spread of the runs. Each run's steady mean of
+        (error / √bound)² is one independent sample, however correlated its frames (a constant state
+        such as v gives about one degree of freedom a run), so its mean ± 2 sd / √runs bounds the
+        study's; the ratio scales with the root of the relative upper limit."""
         rows = self.runs[(self.runs["estimator"] == name) & (self.runs["t"] >= self.t_steady)]
-        per_run = rows.groupby("seed")[f"err_{state}"].apply(lambda e: float(np.mean(np.square(e)))).to_numpy()
-        if len(per_run) < 2 or per_run.mean() == 0.0:
+        bound = self.bounds.set_index("t")[f"bound_{state}"]
+        scaled = (rows[f"err_{state}"].to_numpy() / bound.loc[rows["t"]].to_numpy()) ** 2
+        per_run = pd.Series(scaled).groupby(rows["seed"].to_numpy()).mean().to_numpy()
+        if len(per_run) < 2 or not np.isfinite(per_run).all() or per_run.mean() == 0.0:
             return float("inf")
         rel = 2.0 * per_run.std(ddof=1) / np.sqrt(len(per_run)) / per_run.mean()
         return float(self.steady_ratios().loc[name, state] * np.sqrt(1.0 + rel))

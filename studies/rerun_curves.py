@@ -67,7 +67,7 @@ def _bound_curves(result, rec: rr.RecordingStream, has_filter: bool) -> None:
     times = result.bounds["t"].to_numpy()
     for s in BODY_STATE[:4]:
         for level, shade in ((BELOW_BOUND, (200, 60, 60)), (1.0, (150, 150, 150))):
-            entity = f"/bound_ratio/{s}/level {level:g}"
+            entity = f"/bound_ratio/{s}/level_{level:g}"
             rr.log(entity, rr.SeriesLines(colors=[shade], names=[f"{level:g}"]), static=True, recording=rec)
             rr.send_columns(entity, indexes=[rr.TimeColumn("time", duration=times)],
                             columns=rr.Scalars.columns(scalars=[level] * len(times)), recording=rec)
