@@ -20,7 +20,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from tqdm import tqdm
 
 import ridelog
-from ridelog.errors import RidelogError
+from ridelog.errors import RidelogError, RidelogFailure
 from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.logformat.encoding import DoubleMessageEncoder
@@ -280,4 +280,4 @@ def record(scenario: Scenario, out: str | Path, progress: bool | None = None) ->
     try:
         return Recorder(scenario, Path(out), progress).run()
     except OSError as exc:
-        raise RidelogError(f"{out}: cannot write: {exc.strerror or exc}") from None
+        raise RidelogFailure(f"{out}: cannot write: {exc.strerror or exc}") from None
