@@ -35,6 +35,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from tables import format_table  # benchmarks/tables.py, beside this script
+
 SCENARIO = "rough-road"
 DEFAULT_MINUTES = (1.0, 10.0, 60.0)
 QUICK_MINUTES = (0.5, 2.0)
@@ -246,13 +248,6 @@ def record_sample(tmp: Path) -> Path:
 
 
 # -- report ---------------------------------------------------------------------------------------
-def format_table(headers: list[str], rows: list[list[str]]) -> str:
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)), "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
-    return "\n".join(lines)
-
-
 def runs_table(rows: list[Row]) -> str:
     headers = ["sim min", "messages", "wall s", "samples/s", "sim s/wall s", "file MB",
                "RSS base MB", "RSS peak MB", "increase MB"]

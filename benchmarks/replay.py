@@ -88,11 +88,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tables import format_table  # benchmarks/tables.py, beside this script
+
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.config import ESTIMATOR_DIR, EstimatorSettings, load_settings, settings_path_for
 
 ROOT = Path(__file__).resolve().parent.parent
-
-from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation  # noqa: E402
-from ridelog.estimator.config import ESTIMATOR_DIR, EstimatorSettings, load_settings, settings_path_for  # noqa: E402
 
 SCENARIO = "rough-road"
 DEFAULT_SECONDS = 600.0
@@ -531,13 +532,6 @@ def measure_updates(settings: EstimatorSettings, calls: int) -> tuple[list[Updat
 
 
 # -- report ---------------------------------------------------------------------------------------
-def format_table(headers: list[str], rows: list[list[str]]) -> str:
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)), "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
-    return "\n".join(lines)
-
-
 def logs_table(logs: list[LogInfo]) -> str:
     return format_table(["log", "overrides", "sim s", "messages", "file MB", "record s"], [
         [l.label, " ".join(l.overrides) or "-", f"{l.duration_s:g}", f"{l.messages:,}", f"{l.file_mb:.1f}",

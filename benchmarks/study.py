@@ -65,6 +65,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tables import format_table  # benchmarks/tables.py, beside this script
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -283,13 +284,6 @@ class Row:
     runs_per_s: float
     cpu_s: float  # CPU seconds of the process, all threads, and of its worker processes
     note: str = ""
-
-
-def format_table(headers: list[str], rows: list[list[str]]) -> str:
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)), "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
-    return "\n".join(lines)
 
 
 def rows_table(rows: list[Row]) -> str:
