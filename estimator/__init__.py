@@ -1,8 +1,10 @@
 """Estimators of the body state x = (x_c, ẋ_c, θ, θ̇, v), eq (20), behind one small interface.
 
 An estimator never touches MCAP: the replay engine (replay/) gives it the landmark map and camera
-model, batches of wheel motion x_w (eq 22) and camera frames, in time order. The interface and every
-built-in class are attributes of this package, loaded on first use (the filters compile with numba).
+model, batches of wheel motion x_w (eq 22), or of the raw wheel accelerations for an estimator that
+declares `wheel_input = "accelerations"` (`kinetic-full`), and camera frames, in time order. The
+interface and every built-in class are attributes of this package, loaded on first use (the filters
+compile with numba).
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ _EXPORTS = {
     "Estimator": "base", "CameraModel": "base", "FrameReport": "base", "LandmarkMap": "base", "Observation": "base",
     "KineticIEKF": "iekf", "KinematicIEKF": "iekf", "DirectIntegration": "iekf",
     "KineticUKF": "ukf", "KineticSmoother": "smoother", "KineticAdaptive": "adaptive",
-    "EstimatorSettings": "config", "FilterConfig": "config", "load_settings": "config",
+    "KineticFull": "kinetic_full", "FullFrameReport": "kinetic_full",
+    "EstimatorSettings": "config", "FilterConfig": "config", "KineticFullConfig": "full_config", "load_settings": "config",
     "make_estimator": "registry", "resolve": "registry",
 }
 

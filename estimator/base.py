@@ -42,8 +42,16 @@ class Observation:
     xy: np.ndarray  # (m, 2)
 
 
+#: What an estimator's `propagate` takes (`Estimator.wheel_input`): the wheel motion x_w (n, 4) of
+#: eq (22), from the wheel-motion source of the settings; or the raw wheel accelerometer samples (n, 2),
+#: front and rear [m/s²], for an estimator with the accelerometers in its model (eq 17).
+WHEEL_MOTION, ACCELERATIONS = "x_w", "accelerations"
+WHEEL_INPUTS = (WHEEL_MOTION, ACCELERATIONS)
+
+
 class FrameStep(NamedTuple):
-    """One step of `Estimator.track`: the wheel-motion samples x_w (n, 4) at their times (n,) [s], then the frame."""
+    """One step of `Estimator.track`: the wheel samples at their times (n,) [s], then the frame. The
+    samples are the estimator's `wheel_input`: x_w (n, 4), or the accelerations (n, 2)."""
 
     times: np.ndarray
     x_w: np.ndarray
@@ -72,16 +80,23 @@ class Estimator(ABC):
     """One estimator of the body state. Subclasses are one class each (kinetic, kinematic, ...).
 
     The replay engine calls, in order: `start` once, then `track` with runs of frames, each with
-    the wheel-motion samples before it; `track` calls `propagate` (the samples, in time order) and
-    `update` (the frame) in turn, so a new estimator implements those two.
+    the wheel samples before it (x_w, or the accelerations: `wheel_input`); `track` calls
+    `propagate` (the samples, in time order) and `update` (the frame) in turn, so a new estimator
+    implements those two.
     """
 
     #: Name used on the command line and in result tables.
     name: str = "estimator"
     #: Whether the estimator uses camera frames (direct integration does not).
     uses_camera: bool = True
-    #: Whether the estimator needs the wheel motion x_w.
+    #: Whether the estimator needs the wheel motion x_w (or, with `wheel_input` "accelerations", the
+    #: accelerometers).
     uses_wheel_motion: bool = True
+    #: What `propagate` is given (`WHEEL_INPUTS`): "x_w", the wheel motion (n, 4) of eq (22) from the
+    #: settings' wheel-motion source (the default: the paper's filters); or "accelerations", the raw
+    #: front and rear accelerometer samples (n, 2) [m/s²] at their own times, whatever the wheel-motion
+    #: source (the engine then reads the accelerometer channels for it).
+    wheel_input: ClassVar[str] = WHEEL_MOTION
     #: An offline estimator (a smoother) revises its estimates at the end: the engine then calls
     #: `finish()`, which returns one FrameReport per frame, replacing those of `update`.
     offline: bool = False
@@ -103,14 +118,15 @@ class Estimator(ABC):
 
     @abstractmethod
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
-        """Advance through wheel-motion samples x_w (n, 4) at increasing times (n,)."""
+        """Advance through the wheel samples at increasing times (n,): x_w (n, 4), or with
+        `wheel_input` "accelerations" the accelerometer samples (n, 2)."""
 
     @abstractmethod
     def update(self, frame: Observation) -> FrameReport:
         """Process one camera frame at frame.t (after the samples up to frame.t were propagated)."""
 
     def track(self, steps: list[tuple[np.ndarray, np.ndarray, Observation]]) -> list[FrameReport]:
-        """For each (wheel times, x_w, frame) in order: `propagate` through the samples, then `update`
+        """For each (wheel times, wheel samples, frame) in order: `propagate` through the samples, then `update`
         on the frame; one report per frame. The engine hands over every frame it can process in one
         go; an estimator may override this with a batched equivalent (the camera filters do)."""
         reports = []

@@ -1,9 +1,10 @@
 """Estimator settings (data/estimators/*.toml): Q, R, P0, the initial estimate, iterations.
 
 One file per scenario (chosen by the log's scenario name, `default.toml` otherwise); each has a
-`[wheel_motion]` table shared by all estimators, one table per estimator and `[calibration]`, how
-`kinetic-adaptive` calibrates its parameters (it filters with `[kinetic]`'s tuning). The paper gives
-no Q, R or P0: docs/estimators.md says how the values were chosen.
+`[wheel_motion]` table shared by all estimators, one table per estimator (`[kinetic_full]`: the
+whole-model filter's, `estimator.full_config`) and `[calibration]`, how `kinetic-adaptive` calibrates
+its parameters (it filters with `[kinetic]`'s tuning). The paper gives no Q, R or P0:
+docs/estimators.md and docs/kinetic-full.md say how the values were chosen.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 from pydantic.dataclasses import dataclass
 
 from ridelog.errors import ConfigError
+from ridelog.estimator.full_config import KineticFullConfig
 from ridelog.paths import DATA_DIR
 from ridelog.toml_files import read_toml
 from ridelog.validation import describe_validation_error
@@ -57,11 +59,17 @@ class FilterConfig:
 
     @model_validator(mode="after")
     def _signs(self) -> FilterConfig:
-        if any(s <= 0 for s in self.initial_sigma):
-            raise ValueError("initial_sigma values must be > 0")
-        if any(q < 0 for q in self.process_noise):
-            raise ValueError("process_noise values must be >= 0")
-        return self
+        return check_tuning_signs(self)
+
+
+def check_tuning_signs(tuning):
+    """The signs of a filter's tuning (`FilterConfig`, `KineticFullConfig`): every initial σ of P0 > 0,
+    every process-noise density of Q ≥ 0. Returns the tuning (a pydantic "after" model validator)."""
+    if any(s <= 0 for s in tuning.initial_sigma):
+        raise ValueError("initial_sigma values must be > 0")
+    if any(q < 0 for q in tuning.process_noise):
+        raise ValueError("process_noise values must be >= 0")
+    return tuning
 
 
 #: The parameters `kinetic-adaptive` can calibrate: those the paper's Section 5 found the filter most
@@ -113,6 +121,7 @@ class EstimatorSettings:
     kinetic: FilterConfig = FilterConfig()
     kinematic: FilterConfig = FilterConfig()
     direct: FilterConfig = FilterConfig()
+    kinetic_full: KineticFullConfig = KineticFullConfig()
     calibration: CalibrationSettings = CalibrationSettings()
     description: str = ""
 

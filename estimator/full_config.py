@@ -2,25 +2,23 @@
 
 The road prior, the delay model, the accelerometers' noise and the process noise are the filter's
 own assumptions, written in the settings (never read from the log's truth). docs/kinetic-full.md
-says how each default was chosen.
+says how each default was chosen. The table is read with the others (`estimator.config.load_settings`:
+`EstimatorSettings.kinetic_full`). The filter's model is imported only when built (`model()`), so
+loading settings does not load the compiled filters.
 """
 
 from __future__ import annotations
 
-import tomllib
-from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
-import pydantic
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
-from ridelog.errors import ConfigError
-from ridelog.estimator.full_model import FullModel, NoiseSettings
-from ridelog.estimator.rational_delay import PadeDelay
-from ridelog.estimator.road_prior import RoadPrior
-from ridelog.validation import describe_validation_error
 from ridelog.vehicle.parameters import VehicleParameters
+
+if TYPE_CHECKING:
+    from ridelog.estimator.full_model import FullModel
+    from ridelog.estimator.road_prior import RoadPrior
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 Vector4 = tuple[float, float, float, float]
@@ -36,6 +34,8 @@ class MarkovRoadPrior:
     a: float = Field(0.40, gt=0.0, description="a [1/m]")
 
     def prior(self) -> RoadPrior:
+        from ridelog.estimator.road_prior import RoadPrior
+
         return RoadPrior(self.sigma, self.a)
 
 
@@ -48,6 +48,8 @@ class Iso8608RoadPrior:
     cutoff: float = Field(0.011, gt=0.0, description="n_c [cycles/m]")
 
     def prior(self) -> RoadPrior:
+        from ridelog.estimator.road_prior import RoadPrior
+
         return RoadPrior.iso8608(self.iso_class, self.cutoff)
 
 
@@ -76,34 +78,19 @@ class KineticFullConfig:
 
     @model_validator(mode="after")
     def _signs(self) -> KineticFullConfig:
-        if any(s <= 0 for s in self.initial_sigma):
-            raise ValueError("initial_sigma values must be > 0")
-        if any(q < 0 for q in self.process_noise):
-            raise ValueError("process_noise values must be >= 0")
-        return self
+        # the settings' own check (estimator.config imports this module, so it is looked up here)
+        from ridelog.estimator.config import check_tuning_signs
+
+        return check_tuning_signs(self)
 
     def model(self) -> FullModel:
         """The filter's whole model (`estimator.full_model`)."""
+        from ridelog.estimator.full_model import FullModel, NoiseSettings
+        from ridelog.estimator.rational_delay import PadeDelay
+
         noise = NoiseSettings(self.accel_noise_density, tuple(self.process_noise), self.speed_noise, self.bias_drift)
         delay = PadeDelay(self.delay_order) if self.delay == "pade" else None
         return FullModel(self.vehicle, self.road.prior(), noise, delay)
 
 
-def load_kinetic_full(path: str | Path) -> KineticFullConfig:
-    """The `[kinetic_full]` table of a settings file (defaults if it has none); other tables ignored."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: estimator settings file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    try:
-        return KineticFullConfig(**data.get("kinetic_full", {}))
-    except pydantic.ValidationError as exc:
-        raise ConfigError(f"{path}: kinetic_full: {describe_validation_error(exc)}") from None
-    except TypeError as exc:
-        raise ConfigError(f"{path}: kinetic_full: {exc}") from None
-
-
-__all__ = ["Iso8608RoadPrior", "KineticFullConfig", "MarkovRoadPrior", "load_kinetic_full"]
+__all__ = ["Iso8608RoadPrior", "KineticFullConfig", "MarkovRoadPrior"]

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from ridelog.estimator.divergence import NisWatch
 from ridelog.estimator.full_config import KineticFullConfig
 from ridelog.estimator.full_kernels import combine_interval, interval_pass
@@ -57,7 +57,7 @@ class KineticFull(Estimator):
     name = "kinetic-full"
     settings_table = "kinetic_full"
     #: What the engine passes to `propagate`: the raw accelerometer samples (n, 2), not x_w.
-    wheel_input = "accelerations"
+    wheel_input = ACCELERATIONS
 
     def __init__(self, config: KineticFullConfig | None = None) -> None:
         self.config = config if config is not None else KineticFullConfig()

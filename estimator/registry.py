@@ -18,6 +18,7 @@ from ridelog.estimator.adaptive import KineticAdaptive
 from ridelog.estimator.base import Estimator
 from ridelog.estimator.config import EstimatorSettings
 from ridelog.estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
+from ridelog.estimator.kinetic_full import KineticFull
 from ridelog.estimator.smoother import KineticSmoother
 from ridelog.estimator.ukf import KineticUKF
 
@@ -28,6 +29,7 @@ ESTIMATORS: dict[str, type[Estimator]] = {
     "kinetic-ukf": KineticUKF,
     "kinetic-smoother": KineticSmoother,
     "kinetic-adaptive": KineticAdaptive,
+    "kinetic-full": KineticFull,
 }
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"

@@ -2,6 +2,7 @@
 reading the log's channels directly; steady RMSE per body state and NEES over the runs.
 
     .venv/bin/python scripts/kinetic_full_replay.py --seeds 3001-3010 [--config FILE] [--scenario rough-road]
+    .venv/bin/python scripts/kinetic_full_replay.py --scenario bump --config data/estimators/bump-accelerometer.toml
     .venv/bin/python scripts/kinetic_full_replay.py --log X.mcap
 
 Logs are recorded into a temporary directory (`--keep DIR` to keep them). The steady window is the
@@ -18,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ridelog.estimator.full_config import KineticFullConfig, load_kinetic_full
+from ridelog.estimator.config import load_settings
+from ridelog.estimator.full_config import KineticFullConfig
 from ridelog.estimator.kinetic_full import KineticFull
 from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
@@ -131,7 +133,6 @@ def _result(log: LogArrays, reports: list, seconds: float, samples: int) -> RunR
 
 def run_kinetic(path: Path, settings: Path) -> RunResult:
     """The kinetic filter through the replay engine (accelerometer wheel motion, its settings)."""
-    from ridelog.estimator.config import load_settings
     from ridelog.estimator.registry import make_estimator
     from ridelog.replay.engine import replay_log
 
@@ -194,13 +195,14 @@ def main() -> None:
     ap.add_argument("--seeds", default="3001-3010")
     ap.add_argument("--scenario", default="rough-road")
     ap.add_argument("--set", action="append", default=[], help="scenario override, e.g. duration=20")
-    ap.add_argument("--config", default=str(ESTIMATOR_DIR / "kinetic-full" / "rough-road-accelerometer.toml"))
+    ap.add_argument("--config", default=str(ESTIMATOR_DIR / "accelerometer.toml"),
+                    help="settings file whose [kinetic_full] table configures kinetic-full (the bump: bump-accelerometer.toml)")
     ap.add_argument("--kinetic-config", default=str(ESTIMATOR_DIR / "accelerometer.toml"),
                     help="settings of the kinetic filter compared with ('' to skip it)")
     ap.add_argument("--log", action="append", default=[], help="replay these logs instead of recording")
     ap.add_argument("--keep", default="")
     args = ap.parse_args()
-    config = load_kinetic_full(args.config)
+    config = load_settings(args.config).kinetic_full
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep or tmp)
         out.mkdir(parents=True, exist_ok=True)

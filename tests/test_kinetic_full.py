@@ -14,7 +14,8 @@ from scipy.signal import welch
 from scipy.stats import chi2
 
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
-from ridelog.estimator.full_config import KineticFullConfig, load_kinetic_full
+from ridelog.estimator.config import load_settings
+from ridelog.estimator.full_config import KineticFullConfig
 from ridelog.estimator.kernels import camera_measurement
 from ridelog.estimator.kinetic_full import KineticFull
 from ridelog.estimator.rational_delay import PadeDelay, pade_coefficients
@@ -270,18 +271,25 @@ def test_nees_on_a_matched_model_is_inside_its_band():
 
 
 def test_settings_files_load_and_reject_unknown_keys(tmp_path):
-    for path in sorted((ESTIMATOR_DIR / "kinetic-full").glob("*.toml")):
-        cfg = load_kinetic_full(path)
-        assert isinstance(cfg, KineticFullConfig)
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[kinetic_full]\ndelay_order = 0\n")
+    """The `[kinetic_full]` tables of the accelerometer settings files, read with the others; bad
+    values named by their dotted key, in one line."""
     from ridelog.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="kinetic_full"):
-        load_kinetic_full(bad)
-    bad.write_text("[kinetic_full]\nroad = { kind = 'iso8608', iso_class = 'E' }\nunknown = 1\n")
-    with pytest.raises(ConfigError, match="unknown"):
-        load_kinetic_full(bad)
+    rough, bump = (load_settings(ESTIMATOR_DIR / name).kinetic_full for name in ("accelerometer.toml", "bump-accelerometer.toml"))
+    assert (rough.delay, rough.road.a, bump.delay, bump.road.a) == ("pade", 0.4, "none", 10.0)
+    assert load_settings(ESTIMATOR_DIR / "default.toml").kinetic_full == KineticFullConfig()  # no table: the defaults
+    bad = tmp_path / "bad.toml"
+    for text, expected in (
+        ("[kinetic_full]\ndelay_order = 0\n", "kinetic_full.delay_order: Input should be greater than or equal to 1 (got 0)"),
+        ("[kinetic_full]\nroad = { kind = 'iso8608', iso_class = 'E' }\nunknown = 1\n", "kinetic_full.unknown: unknown key"),
+        ("[kinetic_full]\ninitial_sigma = [0.1, 0.1, 0.0, 0.1, 0.1]\n", "kinetic_full: initial_sigma values must be > 0"),
+        ("[kinetic_full.road]\nkind = 'iso8608'\niso_class = 'Z'\n", "kinetic_full.road.iso_class: "),
+    ):
+        bad.write_text(text)
+        with pytest.raises(ConfigError) as info:
+            load_settings(bad)
+        assert str(info.value).startswith(f"{bad}: {expected}"), str(info.value)
+        assert "\n" not in str(info.value)
 
 
 def test_same_log_same_result(rough_log):
@@ -291,7 +299,7 @@ def test_same_log_same_result(rough_log):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     from kinetic_full_replay import run_kinetic_full
 
-    cfg = load_kinetic_full(ESTIMATOR_DIR / "kinetic-full" / "rough-road-accelerometer.toml")
+    cfg = load_settings(ESTIMATOR_DIR / "accelerometer.toml").kinetic_full
     a, _ = run_kinetic_full(rough_log, cfg)
     b, _ = run_kinetic_full(rough_log, cfg)
     assert np.array_equal(a.err, b.err)
