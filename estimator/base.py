@@ -97,6 +97,10 @@ class Estimator(ABC):
     #: front and rear accelerometer samples (n, 2) [m/s²] at their own times, whatever the wheel-motion
     #: source (the engine then reads the accelerometer channels for it).
     wheel_input: ClassVar[str] = WHEEL_MOTION
+    #: States beyond the body the estimator reports with their σ, by name: its reports then carry
+    #: `states` (name → (value, σ), `kinetic_full.FullFrameReport`), which become results columns
+    #: (with truth and error where the log has them) and Rerun series.
+    reported_states: ClassVar[tuple[str, ...]] = ()
     #: An offline estimator (a smoother) revises its estimates at the end: the engine then calls
     #: `finish()`, which returns one FrameReport per frame, replacing those of `update`.
     offline: bool = False

@@ -58,6 +58,7 @@ class KineticFull(Estimator):
     settings_table = "kinetic_full"
     #: What the engine passes to `propagate`: the raw accelerometer samples (n, 2), not x_w.
     wheel_input = ACCELERATIONS
+    reported_states = REPORTED
 
     def __init__(self, config: KineticFullConfig | None = None) -> None:
         self.config = config if config is not None else KineticFullConfig()

@@ -3,20 +3,26 @@
 from __future__ import annotations
 
 from ridelog.errors import LogError
-from ridelog.estimator.base import Estimator
+from ridelog.estimator.base import ACCELERATIONS, Estimator
 from ridelog.estimator.config import EstimatorSettings
 from ridelog.logformat import topics as T
 from ridelog.replay.logfile import LogSummary
 
 
 def required_topics(estimators: list[Estimator], settings: EstimatorSettings) -> list[T.ChannelSpec]:
-    """The channels the estimators cannot do without (the wheel ones by the wheel-motion source)."""
+    """The channels the estimators cannot do without: the wheel ones by the wheel-motion source, and the
+    accelerometers for an estimator that takes them (`Estimator.wheel_input` "accelerations")."""
     specs = [T.CAMERA_INFO, T.MAP_LANDMARKS, T.CAMERA_LANDMARKS]
-    if any(e.uses_wheel_motion for e in estimators):
+    wheel = [e for e in estimators if e.uses_wheel_motion]
+    on_accelerations = [getattr(e, "wheel_input", None) == ACCELERATIONS for e in wheel]
+    accelerometers = any(on_accelerations)
+    if not all(on_accelerations):  # an estimator of x_w
         if settings.wheel_motion.source == "accelerometer":
-            specs += [T.WHEEL_FRONT_ACCEL, T.WHEEL_REAR_ACCEL]
+            accelerometers = True
         else:
             specs += [T.WHEEL_STATE]
+    if accelerometers:
+        specs += [T.WHEEL_FRONT_ACCEL, T.WHEEL_REAR_ACCEL]
     return specs
 
 
@@ -36,14 +42,15 @@ def check_channels(summary: LogSummary, specs: list[T.ChannelSpec]) -> None:
             )
 
 
-def read_topics(wheel_source: str, accelerations: bool, sinks: bool) -> set[str]:
+def read_topics(wheel_source: str, accelerations: bool, sinks: bool, road: bool = False) -> set[str]:
     """The topics a replay reads; the others are skipped without being decoded. `accelerations`: the
-    accelerometer samples are wanted (by the wheel-motion source or the sinks); `sinks`: someone watches."""
+    accelerometer samples are wanted (by the wheel-motion source, an estimator or the sinks); `sinks`:
+    someone watches; `road`: the road's truth is wanted (for an estimator that reports the road)."""
     wanted = {T.CAMERA_INFO.topic, T.MAP_LANDMARKS.topic, T.CAMERA_LANDMARKS.topic, T.TRUTH_STATE.topic}
     if accelerations:
         wanted |= {T.WHEEL_FRONT_ACCEL.topic, T.WHEEL_REAR_ACCEL.topic}
     if wheel_source == "wheel-state":
         wanted.add(T.WHEEL_STATE.topic)
-    if sinks:
+    if sinks or road:
         wanted.add(T.TRUTH_ROAD.topic)
     return wanted

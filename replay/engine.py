@@ -6,10 +6,13 @@ appends the rows to per-channel buffers (`replay.buffers`, `replay.wheel_feed`);
 messages (camera frames, camera info, map) are handled one by one at their place in the order. A
 camera frame is held until the stream has passed its timestamp (so messages with equal timestamps
 are all in, whatever their order in the file); then the wheel samples up to the frame are turned
-into wheel motion x_w once, shared by all estimators, each estimator propagates through them and
+into wheel motion x_w once, shared by all estimators, each estimator propagates through them (or,
+one that declares `wheel_input = "accelerations"`, through the accelerometer samples themselves) and
 updates with the frame, and one results row per estimator is kept (`replay.rows`), with the truth
-at the frame time where the log has it. A frame only ever takes samples at or before its own time,
-so buffering the rest of a block first changes nothing.
+at the frame time where the log has it (for the states beyond the body an estimator reports,
+`Estimator.reported_states`: the wheel states, the road under each tyre and the accelerometer
+biases). A frame only ever takes samples at or before its own time, so buffering the rest of a
+block first changes nothing.
 
 A sample whose log time repeats or goes back from the last one kept on its channel, and a camera
 frame whose time does not come after the previous frame's, is dropped before the estimators see it
@@ -25,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ridelog.errors import LogError
-from ridelog.estimator.base import CameraModel, Estimator, FrameStep, LandmarkMap, Observation
+from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameStep, LandmarkMap, Observation
 from ridelog.estimator.config import EstimatorSettings
 from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
@@ -36,7 +39,7 @@ from ridelog.replay.logfile import LogSummary, read_summary
 from ridelog.replay.messages import camera_model, check_decoded, decode_message, decode_rows, landmark_map, observation, undecodable
 from ridelog.replay.outcome import ReplayOutcome
 from ridelog.replay.reports import EstimatorRun
-from ridelog.replay.rows import result_rows
+from ridelog.replay.rows import StateTruth, result_rows
 from ridelog.replay.sinks import FrameRun, ReplaySink, SinkSamples
 from ridelog.replay.source import MessageBlock, StreamStatus, iter_log_blocks
 from ridelog.replay.wheel_feed import WheelFeed, WheelRun, WheelSpan, wheel_sample_interval
@@ -64,7 +67,13 @@ class _Engine:
         self.settings = settings
         self.sinks = sinks
         self.wheel_source = settings.wheel_motion.source
-        self.wheel = WheelFeed(self.wheel_source, accelerations=self.wheel_source == "accelerometer" or bool(sinks))
+        # which estimators propagate through the accelerometer samples instead of x_w
+        self.on_accelerations = [getattr(e, "wheel_input", None) == ACCELERATIONS for e in estimators]
+        self.wheel = WheelFeed(self.wheel_source, accelerations=self.wheel_source == "accelerometer" or bool(sinks)
+                               or any(self.on_accelerations))
+        # the truth of the states beyond the body, wanted if an estimator reports them
+        self.state_truth: StateTruth | None = None
+        self.road_truth = TruthBuffer(3) if any(getattr(e, "reported_states", ()) for e in estimators) else None
         self.truth_every = max((s.truth_decimation for s in sinks), default=0)
         self.landmarks: LandmarkMap | None = None
         self.camera: CameraModel | None = None
@@ -160,6 +169,8 @@ class _Engine:
                 check_decoded(decoded, kept, times, topic, self.path)
                 self.truth_samples.extend(times[kept], decoded.values[kept])
         elif topic == T.TRUTH_ROAD.topic:
+            if self.road_truth is not None:
+                self.road_truth.extend(times, _ROAD.decode(block.data, block.offset[rows], block.length[rows]), before)
             if self.truth_every:
                 kept = rows[self._decimated(rows.size, before)]
                 self.road_samples.extend(block.log_time[kept], decode_rows(_ROAD, block, kept, topic, self.path).values)
@@ -217,8 +228,13 @@ class _Engine:
         wheel = self.wheel.take_frames(frame_ns)
         truths = [self._truth_at(t_ns) for t_ns in frame_ns]
         steps = [FrameStep(span.times, span.x_w, frame) for span, frame in zip(wheel.spans, frames)]
-        tracked = [EstimatorRun.of(e.name, e.track(steps)) for e in self.estimators]
-        self._keep_rows(tracked, frames, truths, [span.rejected for span in wheel.spans])
+        if any(self.on_accelerations):
+            accel_steps = [FrameStep(span.accel_t, span.accel, frame) for span, frame in zip(wheel.spans, frames)]
+            tracked = [EstimatorRun.of(e.name, e.track(accel_steps if a else steps))
+                       for e, a in zip(self.estimators, self.on_accelerations)]
+        else:
+            tracked = [EstimatorRun.of(e.name, e.track(steps)) for e in self.estimators]
+        self._keep_rows(tracked, frames, truths, [span.rejected for span in wheel.spans], frame_ns)
         if self.offline:
             self.frames_seen.extend(map(SeenFrame, frames, truths))
         if self.sinks:
@@ -226,9 +242,10 @@ class _Engine:
             self._show(frames, frame_ns, truths, wheel, online)
 
     def _keep_rows(self, tracked: list[EstimatorRun], frames: list[Observation], truths: list[np.ndarray | None],
-                   wheel_rejected: list[int]) -> None:
+                   wheel_rejected: list[int], frame_ns: list[int]) -> None:
         """The run's results rows: frame by frame, the estimators in order within a frame."""
-        rows = [result_rows(run, frames, truths, wheel_rejected) for run in tracked]
+        states = self._state_truths(truths, frame_ns) if self.road_truth is not None else None
+        rows = [result_rows(run, frames, truths, wheel_rejected, states) for run in tracked]
         for k in range(len(frames)):
             self.rows.extend(rows_of_e[k] for rows_of_e in rows)
 
@@ -250,6 +267,18 @@ class _Engine:
             for k, (frame, span, part) in enumerate(zip(frames, wheel.spans, parts)):
                 _give_samples(sink, span, part)
                 sink.frame(frame, truths[k], [(run.name, run.reports[k]) for run in online])
+
+    def _state_truths(self, truths: list[np.ndarray | None], frame_ns: list[int]) -> list[dict[str, float]]:
+        """The truth of the states beyond the body at each frame (`StateTruth.at`)."""
+        if self.state_truth is None:
+            self.state_truth = StateTruth.of_run(self.summary.metadata.get(T.RUN_METADATA, {}))
+        out = []
+        for truth, t_ns in zip(truths, frame_ns):
+            road = self.road_truth.at(t_ns)
+            if road is not None and road.error is not None:
+                raise undecodable(self.path, T.TRUTH_ROAD.topic, road.log_ns, road.error)
+            out.append(self.state_truth.at(truth, road.row if road is not None else None))
+        return out
 
     def _sink_samples_until(self, t_ns: int) -> SinkSamples:
         return SinkSamples(self.truth_samples.take_until(t_ns), self.road_samples.take_until(t_ns))
@@ -295,7 +324,7 @@ class _Engine:
         bar = tqdm(total=round(total, 3), unit="s", desc=f"replay {self.path.name}",
                    disable=None if progress is None else not progress, leave=False)
         shown = 0.0
-        topics = read_topics(self.wheel_source, self.wheel.accelerations, bool(self.sinks))
+        topics = read_topics(self.wheel_source, self.wheel.accelerations, bool(self.sinks), road=self.road_truth is not None)
         with bar:
             for block in iter_log_blocks(self.path, status, topics):
                 self.handle_block(block)

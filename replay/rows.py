@@ -1,6 +1,14 @@
-"""The results rows of a replay: one per (frame, estimator), with the errors and NEES where the log has truth."""
+"""The results rows of a replay: one per (frame, estimator), with the errors and NEES where the log has truth.
+
+An estimator that reports states beyond the body (`Estimator.reported_states`: `kinetic-full`'s wheels,
+accelerometer biases and roads) gets columns `<state>`, `sd_<state>` and, where the log has the
+state's truth (`StateTruth`), `true_<state>`, `err_<state>`; the other estimators' rows have none of
+them (NaN in a table that mixes both).
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,12 +25,47 @@ _ROW_KEYS = ("t", "estimator", *BODY_STATE, *(f"sd_{name}" for name in BODY_STAT
              "landmarks", "observed", "rejected", "diverged", "wheel_rejected")
 _TRUE_NAMES = tuple(f"true_{name}" for name in BODY_STATE)
 _ERR_NAMES = tuple(f"err_{name}" for name in BODY_STATE)
+_TRUTH_FIELDS = BlockDecoder(pb.TruthState).field_names
+#: The wheel states of eq (17) in a TruthState row, and the road under each tyre in a RoadInput row.
+WHEEL_TRUTH = {name: _TRUTH_FIELDS.index(name) for name in ("x1", "x1_dot", "x2", "x2_dot")}
+ROAD_TRUTH = {"road_front": BlockDecoder(pb.RoadInput).field_names.index("x01"),
+              "road_rear": BlockDecoder(pb.RoadInput).field_names.index("x02")}
+#: The accelerometers' constant biases, in the log's run metadata (the recorder's draw).
+BIAS_TRUTH = {"bias_front": "truth.accel_bias_front", "bias_rear": "truth.accel_bias_rear"}
+
+
+@dataclass(frozen=True)
+class StateTruth:
+    """The truth of the states beyond the body a log has: the wheel states (/truth/state), the road
+    under each tyre (/truth/road) and the accelerometer biases (run metadata)."""
+
+    biases: dict[str, float]
+
+    @classmethod
+    def of_run(cls, run_metadata: dict[str, str]) -> StateTruth:
+        biases = {}
+        for name, key in BIAS_TRUTH.items():
+            try:
+                biases[name] = float(run_metadata[key])
+            except (KeyError, ValueError):
+                continue
+        return cls(biases)
+
+    def at(self, truth: np.ndarray | None, road: np.ndarray | None) -> dict[str, float]:
+        """The true values at a frame, given its TruthState and RoadInput rows (None where none)."""
+        out = dict(self.biases)
+        if truth is not None:
+            out.update({name: float(truth[i]) for name, i in WHEEL_TRUTH.items()})
+        if road is not None:
+            out.update({name: float(road[i]) for name, i in ROAD_TRUTH.items()})
+        return out
 
 
 def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.ndarray | None],
-                wheel_rejected: list[int]) -> list[dict]:
+                wheel_rejected: list[int], state_truths: list[dict[str, float]] | None = None) -> list[dict]:
     """The rows of one estimator's reports on these frames, given the truth at each frame (TruthState
-    fields, None where none) and the wheel samples rejected so far; computed for all frames at once."""
+    fields, None where none), the wheel samples rejected so far and, for an estimator reporting states
+    beyond the body, their truth at each frame (`StateTruth.at`); computed for all frames at once."""
     reports, X = run.reports, run.x
     SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
     rows = [
@@ -44,4 +87,11 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
             for true_name, err_name, t_value, error in zip(_TRUE_NAMES, _ERR_NAMES, t_row, e_row):
                 row[true_name], row[err_name] = t_value, error
             row["nees"] = value
+    if reports and getattr(reports[0], "states", None) is not None:  # states beyond the body
+        for k, (row, r) in enumerate(zip(rows, reports)):
+            true = state_truths[k] if state_truths is not None else {}
+            for name, (value, sigma) in r.states.items():
+                row[name], row[f"sd_{name}"] = value, sigma
+                if name in true:
+                    row[f"true_{name}"], row[f"err_{name}"] = true[name], value - true[name]
     return rows

@@ -1,0 +1,118 @@
+"""kinetic-full through the replay engine, the CLI and `ridelog.replay`: fed the accelerometer samples
+(`wheel_input = "accelerations"`) beside estimators fed x_w, its wheel, bias and road estimates as
+results columns with their truth, and the same numbers as the filter driven by hand."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import ridelog
+from ridelog.estimator.base import ACCELERATIONS, WHEEL_MOTION
+from ridelog.estimator.config import load_settings
+from ridelog.estimator.kinetic_full import REPORTED, KineticFull
+from ridelog.estimator.registry import ESTIMATORS, make_estimator
+from ridelog.logformat import topics as T
+from ridelog.paths import ESTIMATOR_DIR
+from ridelog.replay.channels import required_topics
+from ridelog.replay.engine import replay_log
+from ridelog.replay.logfile import read_summary
+from ridelog.replay.results import digest, results_frame
+
+ACCEL_SETTINGS = ESTIMATOR_DIR / "accelerometer.toml"
+STATE_COLUMNS = [c for name in REPORTED for c in (name, f"sd_{name}", f"true_{name}", f"err_{name}")]
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory):
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
+
+    path = tmp_path_factory.mktemp("kfr") / "rough.mcap"
+    record(load_scenario("rough-road", overrides=["duration=1.0"], seed=21), path, progress=False)
+    return path
+
+
+def test_registered_and_declares_its_input():
+    import ridelog.estimator
+
+    assert ESTIMATORS["kinetic-full"] is KineticFull and ridelog.estimator.KineticFull is KineticFull
+    assert KineticFull.wheel_input == ACCELERATIONS and ESTIMATORS["kinetic"].wheel_input == WHEEL_MOTION
+    settings = load_settings(ACCEL_SETTINGS)
+    assert make_estimator("kinetic-full", settings).config == settings.kinetic_full
+
+
+def test_required_topics_ask_for_the_accelerometers():
+    """With wheel-state settings the accelerometers are still needed for kinetic-full, and only for it."""
+    settings = load_settings(ESTIMATOR_DIR / "rough-road.toml")
+    assert settings.wheel_motion.source == "wheel-state"
+    accelerometers = {T.WHEEL_FRONT_ACCEL.topic, T.WHEEL_REAR_ACCEL.topic}
+    kinetic, full = make_estimator("kinetic", settings), make_estimator("kinetic-full", settings)
+    only_full = {s.topic for s in required_topics([full], settings)}
+    assert accelerometers <= only_full and T.WHEEL_STATE.topic not in only_full
+    both = {s.topic for s in required_topics([kinetic, full], settings)}
+    assert accelerometers | {T.WHEEL_STATE.topic} <= both
+    assert not accelerometers & {s.topic for s in required_topics([kinetic], settings)}
+
+
+def test_engine_feeds_the_accelerations_and_reports_the_states(short_log):
+    """Beside the kinetic filter (fed x_w, its rows unchanged), kinetic-full gets the accelerometer
+    samples and its states become columns, with truth (wheels, roads, biases) and error."""
+    settings = load_settings(ACCEL_SETTINGS)
+    alone = results_frame(replay_log(short_log, [make_estimator("kinetic", settings)], settings, progress=False).rows)
+    both = results_frame(replay_log(short_log, [make_estimator(n, settings) for n in ("kinetic", "kinetic-full")],
+                                    settings, progress=False).rows)
+    kinetic = both[both["estimator"] == "kinetic"]
+    assert kinetic[STATE_COLUMNS].isna().all().all()  # only kinetic-full's rows carry them
+    assert digest(kinetic.dropna(axis=1, how="all").reset_index(drop=True)) == digest(alone)
+    full = both[both["estimator"] == "kinetic-full"]
+    assert len(full) == len(alone) and full[STATE_COLUMNS].notna().all().all()
+    for name in REPORTED:
+        np.testing.assert_array_equal(full[f"err_{name}"], full[name] - full[f"true_{name}"])
+        assert (full[f"sd_{name}"] > 0).all()
+    run = read_summary(short_log).metadata[T.RUN_METADATA]
+    assert (full["true_bias_front"] == float(run["truth.accel_bias_front"])).all()
+    assert (full["true_bias_rear"] == float(run["truth.accel_bias_rear"])).all()
+    # the estimates are good: the wheels and roads well inside their 3σ on most frames
+    steady = full.iloc[len(full) // 2:]
+    for name in ("x1", "x2", "road_front", "bias_front", "bias_rear"):
+        assert np.mean(np.abs(steady[f"err_{name}"]) < 3 * steady[f"sd_{name}"]) > 0.8, name
+
+
+def test_engine_equals_the_filter_driven_by_hand(short_log):
+    """The engine's kinetic-full rows are the filter's reports with the log's samples up to each frame
+    (the driver's times are ns × 1e-9, the engine's ns / 1e9: equal to rounding)."""
+    sys.path.insert(0, str(ESTIMATOR_DIR.parents[1] / "scripts"))
+    from kinetic_full_replay import read_log, run_kinetic_full
+
+    settings = load_settings(ACCEL_SETTINGS)
+    rows = results_frame(replay_log(short_log, [make_estimator("kinetic-full", settings)], settings, progress=False).rows)
+    _, reports = run_kinetic_full(read_log(short_log), settings.kinetic_full)
+    np.testing.assert_allclose(rows[["x_c", "x_c_dot", "theta", "theta_dot", "v"]].to_numpy(), [r.x for r in reports],
+                               rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(rows["road_front"], [r.states["road_front"][0] for r in reports], rtol=1e-6, atol=1e-9)
+
+
+def test_cli_replay(short_log, tmp_path):
+    out = tmp_path / "kf.csv"
+    proc = subprocess.run([sys.executable, "-m", "ridelog.cli", "replay", str(short_log), "--estimator", "kinetic-full",
+                           "--config", str(ACCEL_SETTINGS), "-o", str(out), "--no-progress"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "kinetic-full" in proc.stdout and "digest" in proc.stdout
+    df = pd.read_csv(out)
+    assert set(df["estimator"]) == {"kinetic-full"}
+    assert set(STATE_COLUMNS) <= set(df.columns)
+
+
+def test_api_replay(short_log):
+    result = ridelog.replay(short_log, ["kinetic-full", "kinematic"], settings=ACCEL_SETTINGS)
+    assert result.estimators == ("kinetic-full", "kinematic")
+    assert ("kinetic-full", "steady") in result.comparison.index
+    df = result.results
+    assert df.loc[df["estimator"] == "kinetic-full", "err_road_rear"].notna().all()
+    assert df.loc[df["estimator"] == "kinematic", "road_rear"].isna().all()
