@@ -358,3 +358,107 @@ def test_blueprint_plots_each_estimated_parameter_on_its_own():
                      ("I_yy [kg m²] ±2σ", ["/parameters/kinetic-adaptive/I_yy/**"])]
     plain = _views(build_blueprint(["kinetic"], ["kinetic"], (2000, 2000)).root_container)
     assert not [v for v in plain if any("/parameters/" in c for c in (v.contents or []) if isinstance(c, str))]
+
+
+# -- an estimator reporting states beyond the body (kinetic-full) ------------------------------------
+FULL_STATES = ("x1", "x1_dot", "x2", "x2_dot", "bias_front", "bias_rear", "road_front", "road_rear")
+
+
+class _FullEstimator(_Estimator):
+    reported_states = FULL_STATES
+
+
+def _full_inputs(seed: int = 7) -> dict:
+    """The synthetic calls with a fifth estimator, "full", whose reports carry `states`."""
+    from ridelog.estimator.kinetic_full import FullFrameReport
+
+    inputs = _inputs(seed)
+    rng = np.random.default_rng(seed + 1)
+    for _, obs, _, reports in inputs["frames"]:
+        A = rng.normal(size=(5, 5))
+        states = {name: (float(rng.normal()), float(rng.uniform(0.01, 0.1))) for name in FULL_STATES}
+        reports.append(("full", FullFrameReport(t=obs.t, x=rng.normal(size=5), P=A @ A.T, nis=1.0, dof=2, iterations=1,
+                                                states=states)))
+    return inputs
+
+
+def _record_full(inputs: dict, path: Path, run: int = 0) -> Path:
+    summary = LogSummary(path=Path("synthetic.mcap"), size=0, library="",
+                         metadata={"ridelog.scenario": {"vehicle.W_A": str(W_A), "vehicle.W_B": str(W_B)}})
+    landmarks = LandmarkMap(ids=(1, 2), positions=np.array([[1.0, 2.0, 30.0], [0.5, -2.0, 40.0]]))
+    stream = open_stream("synthetic-full", rrd=path)
+    sink = RerunRecording(stream, flush_frames=5)
+    sink.begin(summary, landmarks, CameraModel(geometry=GEOMETRY, cg_height=H),
+               [_Estimator(n) for n in NAMES] + [_FullEstimator("full")])
+    items = inputs["frames"]
+    if run:
+        for start in range(0, len(items), run):
+            sink.frame_run(_frame_run(items[start:start + run]))
+    else:
+        for samples, obs, truth, reports in items:
+            sink.samples(*samples)
+            sink.frame(obs, truth, reports)
+    sink.finish("# comparison")
+    stream.flush()
+    stream.disconnect()
+    return path
+
+
+def test_reported_states_wheels_and_road(tmp_path):
+    """The states beyond the body: each with its ±2σ band, the wheel states' truth beside them, and in
+    the 3-D scene the estimated wheels (at z = v̂ t) and the road under the front tyre (a static strip)."""
+    inputs = _full_inputs()
+    store = rc.RrdReader(_record_full(inputs, tmp_path / "full.rrd")).stream().collect()
+    frames = inputs["frames"]
+    t = DT * np.arange(1, FRAMES + 1)
+    reports = [dict(f[3])["full"] for f in frames]
+    for state in FULL_STATES:
+        value = np.array([r.states[state][0] for r in reports])
+        sigma = np.array([r.states[state][1] for r in reports])
+        times, logged = _scalars(store, f"/estimate/full/{state}")
+        np.testing.assert_allclose(times, t, atol=1e-9)
+        np.testing.assert_array_equal(logged, value)
+        _, upper, lower = _band(store, f"/estimate/full/{state}/band")
+        np.testing.assert_array_equal(upper, value + 2 * sigma)
+        np.testing.assert_array_equal(lower, value - 2 * sigma)
+    truth_t = np.concatenate([f[0][4] for f in frames])
+    truth = np.vstack([f[0][5] for f in frames])
+    for state in ("x1", "x1_dot", "x2", "x2_dot"):
+        times, values = _scalars(store, f"/truth/{state}")
+        np.testing.assert_allclose(times, truth_t, atol=1e-9)
+        np.testing.assert_array_equal(values, truth[:, TRUTH_FIELDS.index(state)])
+    z = np.array([r.x[4] for r in reports]) * t
+    x1, x2 = (np.array([r.states[s][0] for r in reports]) for s in ("x1", "x2"))
+    times, wheels = _column(store, "/world/full/wheels", "Points3D:positions")
+    np.testing.assert_allclose(times, t, atol=1e-9)
+    expected = np.stack((np.column_stack((x1 + WHEEL_RADIUS, 0 * z, z + W_A)), np.column_stack((x2 + WHEEL_RADIUS, 0 * z, z - W_B))),
+                        axis=1)
+    np.testing.assert_allclose(np.array(wheels), expected, rtol=1e-6, atol=1e-6)
+    strip = store.reader(index=None, contents={"/world/full/road": ["LineStrips3D:strips"]}).to_arrow_table()
+    points = np.array(strip.column(strip.column_names[-1]).to_pylist()[0][0])
+    road = np.array([r.states["road_front"][0] for r in reports])
+    np.testing.assert_allclose(points, np.column_stack((road, 0 * road, z + W_A)), rtol=1e-6, atol=1e-6)
+    # the runs of frames give the same recording
+    assert _content(_record_full(inputs, tmp_path / "run.rrd", run=4)) == _content(tmp_path / "full.rrd")
+
+
+def test_no_reported_states_no_extra_entities(tmp_path):
+    """Without an estimator reporting states, none of their entities (nor the wheel states' truth) exist."""
+    plain = {chunk.entity_path for chunk in rc.RrdReader(_record(_inputs(), tmp_path / "plain.rrd", 5)).stream()}
+    full = {chunk.entity_path for chunk in rc.RrdReader(_record_full(_full_inputs(), tmp_path / "full.rrd")).stream()}
+    extra = {p for p in full - plain if not p.startswith(("/estimate/full/", "/error/full/", "/nis/full", "/iterations/full",
+                                                          "/camera/image/predicted/full"))}
+    assert extra == {"/truth/x1", "/truth/x1_dot", "/truth/x2", "/truth/x2_dot", "/world/full/wheels", "/world/full/road"}
+
+
+def test_blueprint_plots_each_reported_state_beside_its_truth():
+    from ridelog.viewer.blueprint import build_blueprint
+
+    names = ["kinetic", "kinetic-full"]
+    views = _views(build_blueprint(names, names, (2000, 2000), None, {"kinetic-full": FULL_STATES}).root_container)
+    plots = {str(v.name): v.contents for v in views}
+    assert plots["front wheel x1 [m]"] == ["/truth/x1", "/estimate/kinetic-full/x1/**"]
+    assert plots["road under the rear tyre x02 [m]"] == ["/road/rear", "/estimate/kinetic-full/road_rear/**"]
+    assert plots["front accelerometer bias [m/s²]"] == ["/estimate/kinetic-full/bias_front/**"]
+    plain = [str(v.name) for v in _views(build_blueprint(names, names, (2000, 2000)).root_container)]
+    assert "front wheel x1 [m]" not in plain

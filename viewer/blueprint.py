@@ -5,7 +5,7 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 
 from ridelog.vehicle.halfcar import BODY_STATE
-from ridelog.viewer.style import PARAMETER_LABELS, STATE_LABELS
+from ridelog.viewer.style import EXTRA_STATE_LABELS, EXTRA_STATE_TRUTH, PARAMETER_LABELS, STATE_LABELS
 
 
 def _parameter_order(name: str) -> tuple[int, str]:
@@ -15,11 +15,14 @@ def _parameter_order(name: str) -> tuple[int, str]:
 
 
 def build_blueprint(estimators: list[str], camera_estimators: list[str], image_size: tuple[int, int],
-                    parameters: dict[str, tuple[str, ...]] | None = None) -> rrb.Blueprint:
+                    parameters: dict[str, tuple[str, ...]] | None = None,
+                    states: dict[str, tuple[str, ...]] | None = None) -> rrb.Blueprint:
     """Left: the five states, truth and estimates with ±2σ bands. Middle: errors against their own
     ±2σ (and, for self-calibrating estimators, each estimated parameter with its ±2σ, `parameters`:
-    estimator → parameter names), NIS against its 95 % χ² band, iterations. Right: the 3-D scene,
-    the camera's image plane, wheel inputs, and the scenario and comparison documents."""
+    estimator → parameter names), NIS against its 95 % χ² band, iterations. Below the states, for
+    estimators reporting states beyond the body (`states`: estimator → state names), a tab for each
+    such state, its estimates with ±2σ beside its truth. Right: the 3-D scene, the camera's image
+    plane, wheel inputs, and the scenario and comparison documents."""
     legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop)
     state_views = [
         rrb.TimeSeriesView(
@@ -38,6 +41,14 @@ def build_blueprint(estimators: list[str], camera_estimators: list[str], image_s
         rrb.TimeSeriesView(name=f"{PARAMETER_LABELS.get(p, p)} ±2σ",
                            contents=[f"/parameters/{e}/{p}/**" for e, ps in parameters.items() if p in ps], plot_legend=legend)
         for p in names
+    ]
+    order = list(EXTRA_STATE_LABELS)
+    extra = sorted({s for ss in (states or {}).values() for s in ss}, key=lambda s: (order.index(s) if s in order else len(order), s))
+    extra_views = [  # the wheels, biases and roads of the estimators that report them, one tab each
+        rrb.TimeSeriesView(name=EXTRA_STATE_LABELS.get(s, s),
+                           contents=([EXTRA_STATE_TRUTH[s]] if s in EXTRA_STATE_TRUTH else [])
+                           + [f"/estimate/{e}/{s}/**" for e, ss in states.items() if s in ss], plot_legend=legend)
+        for s in extra
     ]
     nis = rrb.TimeSeriesView(name="NIS vs 95 % χ² band", contents=[f"/nis/{e}/**" for e in camera_estimators], plot_legend=legend)
     iterations = rrb.TimeSeriesView(name="IEKF iterations", contents=[f"/iterations/{e}" for e in camera_estimators], plot_legend=legend)
@@ -59,7 +70,7 @@ def build_blueprint(estimators: list[str], camera_estimators: list[str], image_s
     )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(*state_views, name="states"),
+            rrb.Vertical(*state_views, *([rrb.Tabs(*extra_views, name="wheels, biases, roads")] if extra_views else []), name="states"),
             rrb.Vertical(rrb.Tabs(*error_views, *parameter_views, name="errors"), nis, iterations, name="errors and consistency"),
             rrb.Vertical(scene, rrb.Horizontal(image, docs), rrb.Tabs(wheels, road), name="scene"),
             column_shares=[2, 2, 3],

@@ -9,6 +9,12 @@ Rerun as one column (`rr.send_columns`), never one call per sample. Entity paths
     /iterations/<name>                /wheel/{front,rear}/accel   /road/{front,rear}
     /camera/image/{observed,predicted/<name>}                 /world/... 3-D scene
     /scenario, /comparison            markdown documents
+
+An estimator that reports states beyond the body (`Estimator.reported_states`, `kinetic-full`: the
+wheels, accelerometer biases and roads) adds `/estimate/<name>/<state>[/band]` for each, the wheel
+states' truth `/truth/{x1,x1_dot,x2,x2_dot}` (the road's is `/road/{front,rear}`), and in the 3-D
+scene its wheels `/world/<name>/wheels` and the road under its front tyre `/world/<name>/road` beside
+the truth's `/world/truth/wheels` and `/world/road`.
 """
 
 from __future__ import annotations
@@ -43,6 +49,10 @@ _SCALARS = rr.Scalars.descriptor_scalars()
 _T, _TRUTH, _HAS_TRUTH = 0, slice(1, 6), 6  # frame time, truth of BODY_STATE (NaN if none), 1.0 if truth
 _PREFIX = 7  # the columns above, shared by every estimator of a frame
 _X, _VAR, _ITER, _NIS, _DOF, _NPRED, _WIDTH = slice(7, 12), slice(12, 17), 17, 18, 19, 20, 21
+#: The reported states drawn in the 3-D scene: the wheels' displacements and the road under the front tyre.
+_WHEEL_STATES, _FRONT_ROAD = ("x1", "x2"), "road_front"
+#: The wheel states whose truth is plotted beside an estimator's (TruthState fields).
+WHEEL_TRUTH = ("x1", "x1_dot", "x2", "x2_dot")
 
 
 class _Buffer:
@@ -78,14 +88,24 @@ class _Buffer:
 
 
 class _EstimatorBuffer:
-    """One estimator's buffered frames: a row per report, its predicted points, its parameters."""
+    """One estimator's buffered frames: a row per report, its predicted points, its parameters and
+    the states it reports beyond the body (`states`, in that order: rows of t, the values, the σ)."""
 
-    def __init__(self, name: str, camera: bool) -> None:
+    def __init__(self, name: str, camera: bool, states: tuple[str, ...] = ()) -> None:
         self.name = name
         self.camera = camera
         self.rows = _Buffer(_WIDTH)
         self.predicted = _Buffer(2)  # image-plane (X, Y) of h(x̂), every frame's in turn
         self.parameters: dict[str, _Buffer] = {}  # name -> (t, value, σ) rows
+        self.states = states
+        self.state_rows = _Buffer(1 + 2 * len(states), 64) if states else None
+        self.road: list[np.ndarray] = []  # (road under the front tyre, its z) blocks, for the static strip
+
+    def add_states(self, t: float, states: dict[str, tuple[float, float]]) -> None:
+        row = self.state_rows.row()
+        row[0] = t
+        for i, name in enumerate(self.states):
+            row[1 + i], row[1 + len(self.states) + i] = states[name]
 
 
 class RerunRecording:
@@ -125,14 +145,17 @@ class RerunRecording:
         self.W_B = float(params.get("vehicle.W_B", 1.337))
         g = camera.geometry
         self.image_size = (g.columns, g.rows)
-        self._estimators = {name: _EstimatorBuffer(name, name in self.camera_names) for name in self.names}
+        #: estimator → the states beyond the body it reports (`Estimator.reported_states`)
+        self.state_names = {e.name: tuple(e.reported_states) for e in estimators if getattr(e, "reported_states", ())}
+        self._estimators = {name: _EstimatorBuffer(name, name in self.camera_names, self.state_names.get(name, ()))
+                            for name in self.names}
         rr.log("/", rr.ViewCoordinates.URF, static=True, recording=self.rec)  # paper axes: X up, Y right, Z forward
         self._styles()
         self._static_scene(landmarks)
         rr.log("/scenario", rr.TextDocument(self._scenario_markdown(), media_type="text/markdown"), static=True, recording=self.rec)
         parameters = {e.name: tuple(e.parameters) for e in estimators
                       if isinstance(getattr(e, "parameters", None), (tuple, list)) and e.parameters}
-        self.blueprint = build_blueprint(self.names, self.camera_names, self.image_size, parameters)
+        self.blueprint = build_blueprint(self.names, self.camera_names, self.image_size, parameters, self.state_names)
         send_blueprint(self.rec, self.blueprint)
 
     def samples(self, accel_t: np.ndarray, accel: np.ndarray, wheel_t: np.ndarray, x_w: np.ndarray,
@@ -186,6 +209,8 @@ class RerunRecording:
                 if buffer is None:
                     buffer = est.parameters[param] = _Buffer(3, 64)
                 buffer.row()[:] = (t, value, sigma)
+            if est.state_rows is not None:
+                est.add_states(t, r.states)
         self._frames += 1
         if self._frames % self.flush_frames == 0:
             self.flush()
@@ -243,6 +268,8 @@ class RerunRecording:
                     if buffer is None:
                         buffer = est.parameters[param] = _Buffer(3, 64)
                     buffer.row()[:] = (t, value, sigma)
+                if est.state_rows is not None:
+                    est.add_states(t, r.states)
         before, self._frames = self._frames, self._frames + len(frames)
         if self._frames // self.flush_frames > before // self.flush_frames:
             self.flush()
@@ -255,6 +282,12 @@ class RerunRecording:
             road = np.vstack(self._road)
             strip = np.column_stack((road[:, 0], np.zeros(len(road)), road[:, 1] + self.W_A))
             rr.log("/world/road", rr.LineStrips3D([strip], colors=[(150, 150, 150)], radii=[0.01]), static=True, recording=self.rec)
+        for k, est in enumerate(self._estimators.values()):
+            if est.road:  # the road under the front tyre as the estimator has it, beside the truth's
+                road = np.vstack(est.road)
+                strip = np.column_stack((road[:, 0], np.zeros(len(road)), road[:, 1]))
+                rr.log(f"/world/{est.name}/road", rr.LineStrips3D([strip], colors=[color(est.name, k)], radii=[0.01]),
+                       static=True, recording=self.rec)
         rr.log("/comparison", rr.TextDocument(comparison_markdown, media_type="text/markdown"), static=True, recording=self.rec)
         self.rec.flush()
 
@@ -298,6 +331,9 @@ class RerunRecording:
             wheels[:, 0, 2] = z + self.W_A
             wheels[:, 1, 2] = z - self.W_B
             self._send_points("/world/truth/wheels", times, wheels.reshape(-1, 3), np.full(n, 2), None)
+            if self.state_names:  # the wheel states' truth, beside an estimator's
+                for name in WHEEL_TRUTH:
+                    self._send_scalars(f"/truth/{name}", times, fields[:, TRUTH_FIELDS.index(name)])
 
     def _flush_estimator(self, est: _EstimatorBuffer) -> None:
         rows = est.rows.take()
@@ -335,6 +371,8 @@ class RerunRecording:
                                   rows[:, _NPRED].astype(np.int64), None)
             if name == "kinetic":
                 self._send_pose("/world/kinetic/body", times, x[:, 0], x[:, 2], x[:, 4] * t)
+            if est.state_rows is not None:
+                self._flush_states(est, x[:, 4] * t)
         for param, buffer in est.parameters.items():
             block = buffer.take()
             if len(block):
@@ -350,6 +388,32 @@ class RerunRecording:
                 value, two_sigma = block[:, 1], 2 * block[:, 2]
                 self._send_scalars(base, times, value)
                 self._send_scalars(f"{base}/band", times, np.column_stack((value + two_sigma, value - two_sigma)))
+
+    def _flush_states(self, est: _EstimatorBuffer, z: np.ndarray) -> None:
+        """The states beyond the body, each with its ±2σ band; in the 3-D scene the wheels at the
+        estimated distance z = v̂ t, and the road under the front tyre kept for the static strip."""
+        block = est.state_rows.take()
+        if not len(block):
+            return
+        k = len(est.states)
+        times = _time_column(block[:, 0])
+        values, two_sd = block[:, 1 : 1 + k], 2 * block[:, 1 + k :]
+        for i, state in enumerate(est.states):
+            base = f"/estimate/{est.name}/{state}"
+            self._send_scalars(base, times, values[:, i])
+            self._send_scalars(f"{base}/band", times, np.column_stack((values[:, i] + two_sd[:, i], values[:, i] - two_sd[:, i])))
+        if len(z) != len(block):  # the body rows and the states come from the same reports
+            return
+        index = {name: i for i, name in enumerate(est.states)}
+        if all(name in index for name in _WHEEL_STATES):
+            n = len(block)
+            wheels = np.zeros((n, 2, 3))
+            for j, (name, offset) in enumerate(zip(_WHEEL_STATES, (self.W_A, -self.W_B))):
+                wheels[:, j, 0] = values[:, index[name]] + WHEEL_RADIUS
+                wheels[:, j, 2] = z + offset
+            self._send_points(f"/world/{est.name}/wheels", times, wheels.reshape(-1, 3), np.full(n, 2), None)
+        if _FRONT_ROAD in index:
+            est.road.append(np.column_stack((values[:, index[_FRONT_ROAD]], z + self.W_A)))
 
     def _send_scalars(self, path: str, times: rr.TimeColumn, values: np.ndarray) -> None:
         """One scalar a row, or with (n, k) values k scalars a row, i.e. k lines of one entity (the
@@ -399,11 +463,20 @@ class RerunRecording:
                 # the band's two lines (+2σ, −2σ) carry the estimate's name: one legend entry per estimator
                 log(f"/estimate/{name}/{state}/band", rr.SeriesLines(colors=[faded(c)] * 2, names=[name] * 2, widths=[0.7] * 2))
                 log(f"/error/{name}/{state}/band", rr.SeriesLines(colors=[faded(c)] * 2, names=[f"{name} error"] * 2, widths=[0.7] * 2))
+            for state in self.state_names.get(name, ()):
+                log(f"/estimate/{name}/{state}", rr.SeriesLines(colors=[c], names=[f"{name} {state}"], widths=[1.5]))
+                log(f"/estimate/{name}/{state}/band", rr.SeriesLines(colors=[faded(c)] * 2, names=[f"{name} {state}"] * 2,
+                                                                     widths=[0.7] * 2))
+            if self.state_names.get(name):
+                log(f"/world/{name}/wheels", rr.Points3D.from_fields(radii=[WHEEL_RADIUS], colors=[(*c, 120)]))
             if name in self.camera_names:
                 log(f"/nis/{name}", rr.SeriesPoints(colors=[c], names=[f"{name} NIS"], marker_sizes=[2.0]))
                 log(f"/iterations/{name}", rr.SeriesPoints(colors=[c], names=[name], marker_sizes=[2.0]))
                 log(f"/nis/{name}/chi2_band", rr.SeriesLines(colors=[(160, 160, 160)] * 2, names=["95 % χ² band"] * 2, widths=[1.0] * 2))
                 log(f"/camera/image/predicted/{name}", rr.Points2D.from_fields(colors=[c], radii=[6.0]))
+        if self.state_names:
+            for state in WHEEL_TRUTH:
+                log(f"/truth/{state}", rr.SeriesLines(colors=[TRUTH], names=["truth"], widths=[2.0]))
         for side, c in (("front", (220, 80, 80)), ("rear", (80, 160, 220))):
             log(f"/wheel/{side}/accel", rr.SeriesLines(colors=[c], names=[f"{side} wheel accelerometer"], widths=[0.8]))
             log(f"/road/{side}", rr.SeriesLines(colors=[c], names=[f"road under {side} tyre"], widths=[1.2]))

@@ -18,6 +18,21 @@ STATE_LABELS = {
     "v": "forward speed v [m/s]",
 }
 
+#: States beyond the body an estimator may report (`kinetic-full`), with units, and the truth plotted
+#: beside each where the recording has it.
+EXTRA_STATE_LABELS = {
+    "x1": "front wheel x1 [m]",
+    "x1_dot": "front wheel rate ẋ1 [m/s]",
+    "x2": "rear wheel x2 [m]",
+    "x2_dot": "rear wheel rate ẋ2 [m/s]",
+    "bias_front": "front accelerometer bias [m/s²]",
+    "bias_rear": "rear accelerometer bias [m/s²]",
+    "road_front": "road under the front tyre x01 [m]",
+    "road_rear": "road under the rear tyre x02 [m]",
+}
+EXTRA_STATE_TRUTH = {"x1": "/truth/x1", "x1_dot": "/truth/x1_dot", "x2": "/truth/x2", "x2_dot": "/truth/x2_dot",
+                     "road_front": "/road/front", "road_rear": "/road/rear"}
+
 #: Parameters a self-calibrating estimator may estimate (eq 34), with units.
 PARAMETER_LABELS = {
     "W_A": "W_A [m]",
