@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from scipy.stats import chi2
-
 #: NIS beyond this quantile of χ²(dof) on this many consecutive frames flags divergence.
 DIVERGENCE_QUANTILE = 1.0 - 1e-9
 DIVERGENCE_FRAMES = 3
@@ -14,8 +12,13 @@ DIVERGENCE_FRAMES = 3
 
 @lru_cache(maxsize=256)
 def divergence_threshold(dof: int) -> float:
-    """NIS above which a frame counts towards divergence (a χ²(dof) quantile)."""
-    return float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
+    """NIS above which a frame counts towards divergence (a χ²(dof) quantile).
+
+    ``scipy.stats.chi2.ppf(q, dof)`` is ``2 * gammaincinv(dof / 2, q)``; scipy.special alone is a
+    fraction of the import cost of scipy.stats (tests/test_estimator_math.py checks they are equal)."""
+    from scipy.special import gammaincinv
+
+    return float(2 * gammaincinv(dof / 2, DIVERGENCE_QUANTILE))
 
 
 class NisWatch:

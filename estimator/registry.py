@@ -11,26 +11,41 @@ takes `[kinetic]`.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Iterator, Mapping
 from importlib.metadata import entry_points
 
 from ridelog.errors import ConfigError
-from ridelog.estimator.adaptive import KineticAdaptive
 from ridelog.estimator.base import Estimator
 from ridelog.estimator.config import EstimatorSettings
-from ridelog.estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
-from ridelog.estimator.kinetic_full import KineticFull
-from ridelog.estimator.smoother import KineticSmoother
-from ridelog.estimator.ukf import KineticUKF
 
-ESTIMATORS: dict[str, type[Estimator]] = {
-    "kinetic": KineticIEKF,
-    "kinematic": KinematicIEKF,
-    "direct": DirectIntegration,
-    "kinetic-ukf": KineticUKF,
-    "kinetic-smoother": KineticSmoother,
-    "kinetic-adaptive": KineticAdaptive,
-    "kinetic-full": KineticFull,
-}
+
+class _BuiltIns(Mapping):
+    """The built-in classes by name, each module imported when its class is first looked up: a replay
+    imports the modules of the estimators it runs, not those of the others (scipy.optimize, scipy.signal)."""
+
+    def __init__(self, where: dict[str, str]) -> None:
+        self._where = where  # name -> "module:Class"
+
+    def __getitem__(self, name: str) -> type[Estimator]:
+        module, _, cls = self._where[name].partition(":")
+        return getattr(importlib.import_module(f"ridelog.estimator.{module}"), cls)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._where)
+
+    def __len__(self) -> int:
+        return len(self._where)
+
+
+ESTIMATORS: Mapping[str, type[Estimator]] = _BuiltIns({
+    "kinetic": "iekf:KineticIEKF",
+    "kinematic": "iekf:KinematicIEKF",
+    "direct": "iekf:DirectIntegration",
+    "kinetic-ukf": "ukf:KineticUKF",
+    "kinetic-smoother": "smoother:KineticSmoother",
+    "kinetic-adaptive": "adaptive:KineticAdaptive",
+    "kinetic-full": "kinetic_full:KineticFull",
+})
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"
 

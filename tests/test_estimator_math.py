@@ -336,3 +336,12 @@ def test_spd_inverse_equals_numpy_and_refuses_indefinite():
         np.testing.assert_allclose(spd_inverse(S), np.linalg.inv(S), rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError):
         spd_inverse(np.array([[1.0, 2.0], [2.0, 1.0]]))
+
+
+def test_divergence_threshold_is_the_chi2_quantile_bit_for_bit():
+    from scipy.stats import chi2
+
+    from ridelog.estimator.divergence import DIVERGENCE_QUANTILE, divergence_threshold
+
+    for dof in range(1, 401):
+        assert divergence_threshold(dof) == float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
