@@ -13,10 +13,13 @@ from __future__ import annotations
 import importlib
 from collections.abc import Iterator, Mapping
 from importlib.metadata import entry_points
+from typing import TYPE_CHECKING
 
 from ridelog.errors import ConfigError
-from ridelog.estimator.base import Estimator
-from ridelog.estimator.config import EstimatorSettings
+
+if TYPE_CHECKING:  # imported where used: an unknown name is reported before the estimators' imports
+    from ridelog.estimator.base import Estimator
+    from ridelog.estimator.config import EstimatorSettings
 
 
 class _BuiltIns(Mapping):
@@ -81,6 +84,8 @@ def resolve(name: str) -> type[Estimator]:
 
 
 def _estimator_class(name: str, cls: object, where: str) -> type[Estimator]:
+    from ridelog.estimator.base import Estimator
+
     if not (isinstance(cls, type) and issubclass(cls, Estimator)):
         raise ConfigError(f"estimator '{name}': {where} is not a ridelog Estimator class (subclass ridelog.Estimator)")
     return cls
@@ -93,6 +98,8 @@ def settings_table(cls: type) -> str | None:
 
 def build_estimator(cls: type[Estimator], settings: EstimatorSettings) -> Estimator:
     """An instance of the class configured from the settings, by the rule of this module's docstring."""
+    from ridelog.estimator.base import Estimator
+
     estimator = cls.from_settings(settings) if hasattr(cls, "from_settings") else cls()
     if not isinstance(estimator, Estimator):
         raise ConfigError(f"estimator {cls.__module__}.{cls.__qualname__} is not a ridelog Estimator (subclass ridelog.Estimator)")

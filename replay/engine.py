@@ -25,14 +25,15 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from tqdm import tqdm
 
+from ridelog import startup
 from ridelog.errors import LogError
 from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameStep, LandmarkMap, Observation
 from ridelog.estimator.config import EstimatorSettings
 from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.logformat.blocks import BlockDecoder
+from ridelog.progress import progress_bar
 from ridelog.replay.buffers import SampleBuffer, TruthBuffer
 from ridelog.replay.channels import check_channels, read_topics, required_topics
 from ridelog.replay.logfile import LogSummary, read_summary
@@ -321,8 +322,8 @@ class _Engine:
         status = self.status = StreamStatus()
         run = summary.metadata.get(T.RUN_METADATA, {})
         total = float(run.get("duration_s", summary.duration_s or 0.0))
-        bar = tqdm(total=round(total, 3), unit="s", desc=f"replay {self.path.name}",
-                   disable=None if progress is None else not progress, leave=False)
+        startup.resume()  # the imports are done: the collector, if the command line paused it, runs again
+        bar = progress_bar(progress, total=round(total, 3), unit="s", desc=f"replay {self.path.name}", leave=False)
         shown = 0.0
         topics = read_topics(self.wheel_source, self.wheel.accelerations, bool(self.sinks), road=self.road_truth is not None)
         with bar:

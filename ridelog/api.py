@@ -112,14 +112,15 @@ def replay(
     ("accelerometer" or "wheel-state") overrides where the wheel motion comes from. `rrd` writes a Rerun
     recording of the replay; `spawn` opens a viewer, `connect` streams to one at that URL.
     """
-    from ridelog.replay.engine import replay_log
-    from ridelog.replay.results import comparison_table, digest, results_frame
-
     log = Path(log)
     settings, settings_path = choose_settings(log, settings)
     if wheel_input:
         settings = dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=wheel_input))
     built = build_estimators(estimators, settings)
+    # The engine and the results tables (numba, pandas) once the log, settings and estimators are known good.
+    from ridelog.replay.engine import replay_log
+    from ridelog.replay.results import comparison_table, digest, results_frame
+
     viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
     outcome = replay_log(log, built, settings, progress=progress, sinks=(viewer.sink,) if viewer else ())
     results = results_frame(outcome.rows)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 
 def zoh_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(Φ, Γ) with x[k+1] = Φ x[k] + Γ u[k] for u held constant over each step."""
+    from scipy.linalg import expm  # on first use: importing ridelog.vehicle needs no scipy
+
     n, m = B.shape
     block = np.zeros((n + m, n + m))
     block[:n, :n] = A
@@ -24,6 +25,8 @@ def foh_discretize(
     Exact for piecewise-linear inputs (first-order hold), from the exponential of the
     augmented matrix [[A, B, 0], [0, 0, I], [0, 0, 0]]·dt (Van Loan).
     """
+    from scipy.linalg import expm
+
     n, m = B.shape
     block = np.zeros((n + 2 * m, n + 2 * m))
     block[:n, :n] = A

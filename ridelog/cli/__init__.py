@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ridelog import __version__
+from ridelog import __version__, startup
 from ridelog.cli.studies import add_parsers as add_study_parsers
 from ridelog.errors import LogError, RidelogError, RidelogFailure, UsageError
 from ridelog.outputs import check_output_file
@@ -71,11 +71,16 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     out = check_output_file(args.output or log.with_suffix(".results.parquet"), "-o" if args.output else "", (".parquet", ".csv"))
     if args.rrd:
         check_output_file(args.rrd, "--rrd", (".rrd",))
-    from ridelog.api import DEFAULT_ESTIMATORS, replay
+    startup.pause()  # the collector is off during the imports; the engine turns it back on (ridelog.startup)
+    try:
+        from ridelog.api import DEFAULT_ESTIMATORS, replay
+
+        run = replay(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
+                     rrd=args.rrd, spawn=args.spawn, connect=args.connect, progress=_progress(args))
+    finally:
+        startup.resume()
     from ridelog.replay.results import format_comparison, write_results
 
-    run = replay(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
-                 rrd=args.rrd, spawn=args.spawn, connect=args.connect, progress=_progress(args))
     outcome, df = run.outcome, run.results
     if not run.complete:
         print(
