@@ -22,7 +22,9 @@ On each log, side by side in one run, it times (best of 3 repetitions each):
   exist, `settings_path_for("rough-road")`; and the kinetic row again with
   `settings_path_for("rough-road")` (wheel-state input). If those are the same file, the kinetic
   row is instead repeated with `default.toml` (accelerometer input), so both wheel-motion paths
-  are always covered.
+  are always covered;
+* replay with `kinetic-full` alone (the whole-model filter fed the raw accelerometer samples), with
+  the same settings file (its `[kinetic_full]` table).
 
 Messages/s is the number of messages in the log over the wall time of the pass.
 
@@ -61,6 +63,7 @@ Goals (reported as PASS/FAIL; the script always exits 0: benchmarks report, they
 
 * no-op replay msgs/s ≥ 0.8 × floor msgs/s, on every log;
 * kinetic IEKF replay msgs/s ≥ 0.5 × floor msgs/s, on every log and settings file;
+* `kinetic-full` replay msgs/s ≥ 2 × floor msgs/s, on every log;
 * IEKF frame update (all iterations) µs ≤ 1.0 × filterpy EKF predict + update µs, at every
   timed frame;
 * Rerun share of the replay time ≤ 25 %, on both Rerun logs.
@@ -109,6 +112,9 @@ ESTIMATOR_NAMES = ("kinetic", "kinematic", "direct")
 EXTRA_ESTIMATORS = ("kinetic-ukf", "kinetic-smoother", "kinetic-adaptive")
 MIN_NOOP_RATIO = 0.8
 MIN_KINETIC_RATIO = 0.5
+#: The whole-model filter, fed the accelerometers: its replay at least this many times the floor.
+FULL_ESTIMATOR = "kinetic-full"
+MIN_FULL_RATIO = 2.0
 MAX_UPDATE_RATIO = 1.0
 RERUN_LOGS = {  # label -> scenario overrides; "rough-road" is the log above, reused
     "rough-road": [],
@@ -250,7 +256,7 @@ def measure_log(log: LogInfo, configs: list[Config]) -> list[ReplayRow]:
         if not outcome.status.complete:  # (the engine skips topics it does not read, so count no messages)
             raise RuntimeError(f"{label}: replay stopped early: {outcome.status.problem}")
         mine = [r for r in outcome.rows if r["estimator"] == names[0]]
-        camera = next((e for e in ("kinetic", "kinematic", *EXTRA_ESTIMATORS) if e in names), None)
+        camera = next((e for e in ("kinetic", "kinematic", *EXTRA_ESTIMATORS, FULL_ESTIMATOR) if e in names), None)
         updates = [r for r in outcome.rows if r["estimator"] == camera and r["landmarks"] > 0]
         rows.append(ReplayRow(
             log=log.label, label=label, settings=settings_name, wheel_input=settings.wheel_motion.source,
@@ -274,6 +280,7 @@ def replay_configs() -> tuple[list[Config], str]:
     configs += [(n, (n,), main) for n in ESTIMATOR_NAMES]
     configs.append(("all three", ESTIMATOR_NAMES, main))
     configs += [(n, (n,), main) for n in EXTRA_ESTIMATORS]
+    configs.append((FULL_ESTIMATOR, (FULL_ESTIMATOR,), main))
     if rough != main:
         configs.append((f"kinetic [{rough.name}]", ("kinetic",), rough))
     else:
@@ -584,6 +591,10 @@ def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dic
         elif r.label.split(" [")[0] == "kinetic":  # the kinetic rows (not kinetic-ukf, -smoother, -adaptive)
             goals[f"kinetic replay / floor, log {r.log}, {r.settings} ({r.wheel_input})"] = {
                 "value": r.ratio, "limit": f">= {MIN_KINETIC_RATIO}", "pass": r.ratio >= MIN_KINETIC_RATIO,
+                "path": ("replay", r.log, r.label, r.settings)}
+        elif r.label == FULL_ESTIMATOR:
+            goals[f"{FULL_ESTIMATOR} replay / floor, log {r.log}, {r.settings} ({r.wheel_input})"] = {
+                "value": r.ratio, "limit": f">= {MIN_FULL_RATIO}", "pass": r.ratio >= MIN_FULL_RATIO,
                 "path": ("replay", r.log, r.label, r.settings)}
     for u in updates:
         goals[f"IEKF update ({u.iterations} it.) / filterpy EKF predict+update, frame {u.frame}"] = {
