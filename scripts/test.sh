@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/python -m pytest -q "$@"
+# -m "": every test, the slow ones included (a plain `pytest` deselects them)
+.venv/bin/python -m pytest -q -m "" "$@"

@@ -82,6 +82,7 @@ def bump_mismatch(bump_mismatch_run) -> pd.DataFrame:
 
 @pytest.mark.parametrize("case", ["rough", "bump"])
 @pytest.mark.parametrize("param", ["W_A", "M_B", "I_yy"])
+@pytest.mark.slow
 def test_recovers_a_mismatched_parameter_within_two_sigma(case, param, request):
     """Issue 6: "the adaptive filter recovers a mismatched parameter within its reported 2σ" (the paper's
     wheel states; the filter's parameter −50 %, the truth nominal), and it learned: σ well below the prior's."""
@@ -136,6 +137,7 @@ def test_states_sigma_includes_the_parameters_share(rough_mismatch):
 
 
 
+@pytest.mark.slow
 def test_recovers_parameters_mismatched_the_other_way(rough_log):
     """Not tuned to −50 %: from W_A or M_B at +50 % and I_yy at −25 % the calibration lands within 2σ too."""
     settings = load_settings(ROOT / "data/estimators/rough-road.toml")
@@ -205,6 +207,7 @@ def test_parameter_history_starts_at_the_prior_and_sharpens(case, request):
 
 
 @pytest.mark.parametrize("case", ["rough", "bump"])
+@pytest.mark.slow
 def test_last_value_is_the_whole_log_calibration(case, request):
     """The history's last value is the calibration from the grid on the whole log (`calibrate`, an
     independent path: no warm start), to within the optimiser's tolerance, and the states' value."""
@@ -222,6 +225,7 @@ def test_last_value_is_the_whole_log_calibration(case, request):
         np.testing.assert_array_equal(values[-1], expected[:, 0])
 
 
+@pytest.mark.slow
 def test_a_checkpoint_equals_a_calibration_on_that_prefix_of_the_log(rough_mismatch_run, rough_log, tmp_path):
     """Independent check of a middle checkpoint (30 frames with landmarks, M_B −50 %): the log cut after
     that frame and replayed, calibrated from the grid once at its end, gives the value and σ the whole
@@ -324,6 +328,7 @@ def test_compiled_calibration_runs_equal_the_python_path(case, request):
     assert compared >= 12
 
 
+@pytest.mark.slow
 def test_compiled_calibration_gives_the_python_paths_history(rough_log):
     """The whole history (M_B −50 %) through the compiled runs and through the Python path: the same
     checkpoints, p̂ and σ to 10⁻⁶ σ (the residuals differ by ~1e-12, the optimiser follows)."""

@@ -19,6 +19,7 @@ def _cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "ridelog.cli", *args], capture_output=True, text=True, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_record_and_replay_give_the_cli_digest_and_table(tmp_path):
     log = ridelog.record("bump", tmp_path / "bump.mcap", seed=3, duration=2.0, overrides={"camera.rate_hz": 20})
     assert log == tmp_path / "bump.mcap" and log.is_file()

@@ -207,6 +207,7 @@ def _unchunked(src, dst):
 
 
 @pytest.mark.parametrize("layout", ["one message a chunk", "7 messages a chunk", "unchunked"])
+@pytest.mark.slow
 def test_chunk_boundaries_do_not_change_the_replay(rough_log, tmp_path, layout):
     """Frames and samples with equal timestamps split over chunks, channels split mid-chunk, no
     chunks at all: the same results, the same samples for the sinks."""

@@ -18,6 +18,7 @@ def run(*args, cwd=None):
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
+@pytest.mark.slow
 def test_record_and_info(tmp_path):
     out = tmp_path / "b.mcap"
     res = run("record", "bump", "-o", str(out), "--duration", "2", "--seed", "4", "--set", "camera.rate_hz=20", "--no-progress")
@@ -54,6 +55,7 @@ def test_info_of_a_truncated_log(tmp_path, rough_log):
         (["info", "missing.mcap"], "missing.mcap: no such file"),
     ],
 )
+@pytest.mark.slow
 def test_user_errors_are_one_line(args, expected, tmp_path):
     res = run(*args, cwd=tmp_path)
     assert res.returncode == 2

@@ -65,6 +65,7 @@ CONFIGS = {
 
 
 @pytest.mark.parametrize("config", CONFIGS)
+@pytest.mark.slow
 def test_a_bad_settings_file_is_one_line_before_the_replay(config, inputs, short_log):
     before = files(inputs)
     res = run("replay", short_log, "--config", config, "-o", inputs / "r.csv", cwd=inputs)
@@ -83,6 +84,7 @@ def test_a_toml_syntax_error_gives_line_and_column(inputs, short_log):
     ("syntax.toml", "syntax.toml: not valid TOML: "),
     ("missing.toml", "missing.toml: scenario file not found"),
 ])
+@pytest.mark.slow
 def test_a_bad_scenario_file_is_one_line(scenario, expected, inputs):
     before = files(inputs)
     assert_one_line_error(run("record", scenario, "-o", "out.mcap", cwd=inputs), 2, expected)
@@ -155,6 +157,7 @@ def test_a_temporary_name_in_the_way_is_refused_before_the_work(inputs, short_lo
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
 @pytest.mark.parametrize("name", ["r.csv", "r.parquet"])
+@pytest.mark.slow
 def test_a_write_that_fails_after_the_work_names_the_output_and_keeps_the_old_file(name, inputs, short_log):
     (inputs / name).write_bytes(b"previous results")
     (inputs / f"{name}.part").symlink_to("/dev/full")  # every write to the temporary file fails: disk full
@@ -176,6 +179,7 @@ def test_a_write_that_fails_after_the_work_names_the_output_and_keeps_the_old_fi
     (["--seed", "-1"], "ridelog: error: --seed -1: seed: Input should be greater than or equal to 0"),
     (["--duration", "0.0005"], "ridelog: error: --duration 0.0005: duration = 0.0005 s is not a whole number"),
 ])
+@pytest.mark.slow
 def test_a_bad_option_is_named_not_the_scenario_file(args, expected, tmp_path):
     res = run("record", "bump", "-o", "b.mcap", *args, cwd=tmp_path)
     line = assert_one_line_error(res, 2, expected)
@@ -190,6 +194,7 @@ def test_an_error_in_the_file_itself_still_names_the_file(tmp_path):
 
 
 # -- exit statuses -----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_damaged_log_is_a_failure_and_a_missing_one_a_usage_error(tmp_path, short_log):
     data = bytearray(short_log.read_bytes())
     (tmp_path / "junk.mcap").write_bytes(b"hello, not an mcap file")
@@ -221,6 +226,7 @@ def test_version(tmp_path):
     assert ridelog.__version__ == "0.1.0"
 
 
+@pytest.mark.slow
 def test_quiet_keeps_results_and_drops_notes(tmp_path, short_log):
     for where in (["-q", "record"], ["record", "-q"]):
         out = tmp_path / f"{len(where[0])}.mcap"

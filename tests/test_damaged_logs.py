@@ -151,6 +151,7 @@ def _compressed_length(raw: bytes) -> int:
 
 @EXAMPLES
 @given(data=st.data())
+@pytest.mark.slow
 def test_a_record_repeated(intact, damaged_path, data):
     records = list(intact.records)
     i = data.draw(st.integers(0, len(records) - 1), label="record")
@@ -161,6 +162,7 @@ def test_a_record_repeated(intact, damaged_path, data):
 
 @EXAMPLES
 @given(data=st.data())
+@pytest.mark.slow
 def test_two_records_swapped(intact, damaged_path, data):
     records = list(intact.records)
     i = data.draw(st.integers(0, len(records) - 1), label="first")
@@ -188,6 +190,7 @@ def _error_line(res: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_cli_on_damaged_logs(intact, tmp_path):
     data = intact.data
     chunks = [r for r in intact.records if r.opcode == 0x06]
@@ -216,6 +219,7 @@ def test_cli_on_damaged_logs(intact, tmp_path):
 
 # -- sample timestamps that repeat or go back ------------------------------------------------------
 
+@pytest.mark.slow
 def test_repeated_and_backward_timestamps_are_dropped_and_counted(intact, tmp_path):
     """Every 50th accelerometer and wheel-state sample repeats the time before it, every 70th goes 3 ms
     back: dropped before the filters (no divergence, estimates close to the intact log's) and counted."""

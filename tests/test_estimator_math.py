@@ -73,6 +73,7 @@ def test_kinematic_plant_is_constant_velocity_in_closed_form():
         np.testing.assert_allclose(block, qi * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_van_loan_noise_is_integral():
     A, _ = HalfCarModel(VehicleParameters()).body_matrices
     Qc = np.diag([0, 0.01, 0, 0.05, 1e-6])

@@ -14,6 +14,7 @@ OUTPUTS = {"replay_two_estimators.py": ("bump.mcap", "errors.png", "replay.rrd")
 
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=lambda p: p.name)
+@pytest.mark.slow
 def test_example_runs(script, tmp_path):
     out = tmp_path / "out"
     res = subprocess.run([sys.executable, str(script), "--out", str(out)], capture_output=True, text=True, cwd=tmp_path,

@@ -161,6 +161,7 @@ def _camera_update(x, P, z, ids, t, sc, landmarks, camera, r_xy, iterations=3):
     return xi, 0.5 * (P + P.T)
 
 
+@pytest.mark.slow
 def test_kalman_filter_on_the_generating_model_reaches_the_bound(accel_logs):
     """On recorded accelerometer logs, the Kalman filter of the exact generating model (true v,
     the camera iterated at the estimate) has errors consistent with the bound: mean NEES of the
@@ -227,6 +228,7 @@ def _wheel_state_runs(sc, seeds, every_frame):
         yield truth, noisy, frames
 
 
+@pytest.mark.slow
 def test_wheel_state_bound_is_reached_by_the_optimal_linear_filter():
     """The best linear bound against a Monte Carlo of the Kalman filter it is the covariance of:
     state (x, ε[k]), input errors of variance c·|x_w| from the truth, the camera iterated at the
@@ -279,6 +281,7 @@ def test_wheel_state_bound_is_reached_by_the_optimal_linear_filter():
     assert np.all(ratio > 0.7) and np.all(ratio < 1.5), ratio
 
 
+@pytest.mark.slow
 def test_bound_is_below_the_kinetic_filters_rmse_and_reported(tmp_path):
     """A bound must bound: on the rough road with accelerometers only, the kinetic filter's steady
     RMSE is above the generating model's √PCRLB on every state; the report labels both bounds, and

@@ -109,6 +109,7 @@ def test_free_response_loses_energy():
     assert energy[-1] < 1e-3 * energy[0]
 
 
+@pytest.mark.slow
 def test_truth_matches_solve_ivp_on_the_bump():
     """Exact FOH stepping converges to a tight solve_ivp solution at second order in dt; at the
     default 1 kHz the largest error is below 5e-4 of each state's range (the bump's kinks fall

@@ -50,6 +50,7 @@ def test_late_frames_give_the_same_estimates(logs):
     pd.testing.assert_frame_equal(on_time, late, check_exact=True)
 
 
+@pytest.mark.slow
 def test_ignoring_latency_costs(logs):
     handled, ignored = _replay(logs[1]), _replay(logs[1], frame_time="arrival")
     k_h, k_i = (df[(df["estimator"] == "kinetic") & (df["t"] >= 1.25)] for df in (handled, ignored))

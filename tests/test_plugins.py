@@ -40,6 +40,7 @@ def _run(args, plugin_dir):
     return subprocess.run([sys.executable, "-m", "ridelog.cli", *args], capture_output=True, text=True, cwd=ROOT, env=env)
 
 
+@pytest.mark.slow
 def test_plugin_by_entry_point_in_replay(plugin_dir, rough_log, tmp_path):
     res = _run(["replay", str(rough_log), "--estimator", "kinetic-ekf", "--estimator", "kinetic",
                 "-o", str(tmp_path / "r.csv"), "--no-progress"], plugin_dir)
@@ -47,6 +48,7 @@ def test_plugin_by_entry_point_in_replay(plugin_dir, rough_log, tmp_path):
     assert "kinetic-ekf" in res.stdout and "steady" in res.stdout
 
 
+@pytest.mark.slow
 def test_plugin_by_module_class_in_a_study(plugin_dir):
     res = _run(["study", "montecarlo", "rough-road", "--runs", "2", "--no-cache", "--no-progress",
                 "--estimator", "ridelog_example_plugin:KineticEKF", "--estimator", "kinetic"], plugin_dir)
@@ -98,6 +100,7 @@ def test_a_subclass_of_a_built_in_is_built_as_its_parent(tmp_path, monkeypatch):
     assert settings_table(KineticUKF) == settings_table(KineticSmoother) == "kinetic"
 
 
+@pytest.mark.slow
 def test_a_subclass_named_as_module_class_runs_in_replay(tmp_path, rough_log):
     (tmp_path / "my_estimators.py").write_text(THREE_LINES)
     out = tmp_path / "r.csv"
@@ -112,6 +115,7 @@ def test_a_subclass_named_as_module_class_runs_in_replay(tmp_path, rough_log):
 
 
 @pytest.mark.parametrize("command", [["replay", "LOG"], ["study", "montecarlo", "rough-road", "--runs", "1", "--no-cache"]])
+@pytest.mark.slow
 def test_a_module_attribute_that_is_not_an_estimator_is_one_line(command, rough_log, tmp_path):
     args = [str(rough_log) if a == "LOG" else a for a in command]
     res = _run([*args, "--estimator", "os:path"], tmp_path)

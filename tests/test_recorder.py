@@ -185,6 +185,7 @@ def test_same_seed_same_bytes_other_seed_differs(tmp_path):
     assert a.read_bytes() != c.read_bytes()
 
 
+@pytest.mark.slow
 def test_no_partial_file_under_the_final_name_and_sigkill_recovery(tmp_path):
     out = tmp_path / "long.mcap"
     partial = tmp_path / "long.mcap.part"

@@ -132,6 +132,7 @@ def test_order_of_channels_and_chunks_does_not_matter(rough_log, tmp_path):
     pd.testing.assert_frame_equal(a, b, check_exact=True)
 
 
+@pytest.mark.slow
 def test_truncated_log_replays_what_is_readable(rough_log, tmp_path):
     data = rough_log.read_bytes()
     cut = tmp_path / "cut.mcap"
@@ -146,6 +147,7 @@ def test_truncated_log_replays_what_is_readable(rough_log, tmp_path):
     assert res.returncode == LogError.exit_code and "incomplete" in res.stderr
 
 
+@pytest.mark.slow
 def test_corrupt_chunk_names_file_and_offset(rough_log, tmp_path):
     data = bytearray(rough_log.read_bytes())
     from mcap.reader import make_reader
@@ -203,6 +205,7 @@ def test_nan_measurements_are_rejected_and_counted(rough_log, tmp_path):
     assert outcome.wheel_rejected == 1
 
 
+@pytest.mark.slow
 def test_diverging_filter_is_flagged_not_a_crash(rough_log, tmp_path):
     """Frames shifted by 50 pixels from frame 20 on: NIS explodes, the filter is flagged."""
 
@@ -226,6 +229,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "ridelog.cli", *args], capture_output=True, text=True, cwd=ROOT)
 
 
+@pytest.mark.slow
 def test_cli_replay_prints_table_and_writes_results(rough_log, tmp_path):
     out = tmp_path / "res.parquet"
     res = _cli("replay", str(rough_log), "-o", str(out), "--no-progress")

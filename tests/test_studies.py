@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ALL = ("kinetic", "kinematic", "direct")
 
 
+@pytest.mark.slow
 def test_small_study_through_the_cli(tmp_path):
     res = subprocess.run(
         [sys.executable, "-m", "ridelog.cli", "study", "montecarlo", "rough-road", "--runs", "3", "--no-cache",
@@ -43,6 +44,7 @@ def test_small_study_through_the_cli(tmp_path):
     assert bad.returncode == 2 and "--runs must be at least 1" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_matched_model_nees_inside_its_chi2_band():
     result = run_montecarlo("rough-road", 40, ("kinetic",), default_settings_path("rough-road"), root_seed=5, matched=True)
     c = result.consistency.loc["kinetic (matched)"]
@@ -98,6 +100,7 @@ def test_seeds_are_reproducible_and_distinct():
     assert spawn_seeds(7, 3) != spawn_seeds(8, 3)
 
 
+@pytest.mark.slow
 def test_same_tables_with_one_job_two_jobs_and_dask():
     from dask.distributed import LocalCluster
 

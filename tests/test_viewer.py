@@ -113,6 +113,7 @@ def _vulkan_available() -> bool:
 
 @pytest.mark.skipif(not _vulkan_available() and not os.environ.get("RIDELOG_REQUIRE_SCREENSHOT"),
                     reason="no Vulkan driver (install Debian's mesa-vulkan-drivers; .ci/run does)")
+@pytest.mark.slow
 def test_screenshot_shows_plotted_data(recording, tmp_path):
     """The viewer, headless, renders the default blueprint with the plotted series in it."""
     from ridelog.viewer.screenshot import plotted_pixels, take_screenshot
