@@ -77,3 +77,12 @@ def test_unwritable_output_keeps_existing_data(tmp_path):
     res = run("record", "bump", "-o", str(blocker / "x.mcap"), "--duration", "1")
     assert res.returncode == 2 and "cannot write" in res.stderr and "Traceback" not in res.stderr
     assert blocker.read_text() == "precious"
+
+
+def test_replay_help_names_every_built_in_estimator():
+    from ridelog.estimator.registry import ESTIMATORS
+
+    out = subprocess.run([*RIDELOG, "replay", "--help"], capture_output=True, text=True, check=True).stdout
+    text = " ".join(out.split()).replace("- ", "-")  # argparse wraps at hyphens
+    missing = [name for name in ESTIMATORS if f"{name}," not in text and f"{name} " not in text]
+    assert not missing, f"ridelog replay --help does not name {missing}"

@@ -160,7 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("replay", help="replay a log through estimators and compare them with the truth")
     rep.add_argument("log", help="an .mcap log written by `ridelog record`")
     rep.add_argument("--estimator", action="append", metavar="NAME",
-                     help="kinetic, kinematic or direct (repeatable; default: all three)")
+                     help="an estimator: kinetic, kinematic, direct, kinetic-smoother, kinetic-ukf, kinetic-adaptive, "
+                          "kinetic-full, a plug-in's name or module:Class (repeatable; default: kinetic, kinematic, direct)")
     rep.add_argument("--config", help="estimator settings TOML (default: data/estimators/<scenario>.toml)")
     rep.add_argument("--wheel-input", choices=["accelerometer", "wheel-state"],
                      help="where the wheel motion x_w comes from (default: the settings file's)")
