@@ -84,7 +84,7 @@ def bump_mismatch(bump_mismatch_run) -> pd.DataFrame:
 @pytest.mark.parametrize("param", ["W_A", "M_B", "I_yy"])
 @pytest.mark.slow
 def test_recovers_a_mismatched_parameter_within_two_sigma(case, param, request):
-    """Issue 6: "the adaptive filter recovers a mismatched parameter within its reported 2σ" (the paper's
+    """The adaptive filter recovers a mismatched parameter within its reported 2σ (the paper's
     wheel states; the filter's parameter −50 %, the truth nominal), and it learned: σ well below the prior's."""
     df = request.getfixturevalue(f"{case}_mismatch")
     last = df[df["estimator"] == f"kinetic-adaptive {param}"].iloc[-1]
@@ -110,7 +110,7 @@ def test_calibration_does_not_depend_on_the_mismatch(case, request):
 
 @pytest.mark.parametrize(("case", "within"), [("rough", 2.0), ("bump", 8.0)])
 def test_adaptive_filter_against_the_plain_and_the_correct_kinetic_filter(case, within, request):
-    """Issue 6's goal in the form the data support (docs/estimators.md): with W_A, M_B or I_yy at −50 % the
+    """The self-calibration goal in the form the data support (docs/estimators.md): with W_A, M_B or I_yy at −50 % the
     plain kinetic filter degrades by one to two orders of magnitude on the paper's wheel states; the
     adaptive filter's steady-window RMSE is at least 4× smaller than the plain filter's on every state,
     but only within 2× (rough road; 1.54× measured on this log) and 8× (bump; 6.2×) of the correctly
