@@ -15,6 +15,8 @@ On each log, side by side in one run, it times (best of 3 repetitions each):
 * the floor: `mcap.reader.make_reader(f, validate_crcs=True)` iterating every message in log-time
   order and decoding each with its generated protobuf class, doing nothing else;
   (an informational row times the same iteration without decoding);
+* the physical floor: the file read, every chunk zstd-decompressed and its CRC checked, nothing
+  parsed (what any reader of the file must do);
 * `ridelog.replay.engine.replay_log` with a no-op estimator (the engine's own cost: reading, decoding,
   buffering, wheel motion, results rows);
 * replay with each estimator alone ("kinetic", "kinematic", "direct") and all three in one pass,
@@ -64,6 +66,7 @@ Goals (reported as PASS/FAIL; the script always exits 0: benchmarks report, they
 * no-op replay msgs/s ≥ 0.8 × floor msgs/s, on every log;
 * kinetic IEKF replay msgs/s ≥ 0.5 × floor msgs/s, on every log and settings file;
 * `kinetic-full` replay msgs/s ≥ 2 × floor msgs/s, on every log;
+* the three-estimator replay's wall time ≤ 3 × the physical floor's, on every log;
 * IEKF frame update (all iterations) µs ≤ 1.0 × filterpy EKF predict + update µs, at every
   timed frame;
 * Rerun share of the replay time ≤ 25 %, on both Rerun logs.
@@ -115,6 +118,8 @@ MIN_KINETIC_RATIO = 0.5
 #: The whole-model filter, fed the accelerometers: its replay at least this many times the floor.
 FULL_ESTIMATOR = "kinetic-full"
 MIN_FULL_RATIO = 2.0
+PHYSICAL_FLOOR = "(floor) file read + zstd + CRC, no parsing"
+MAX_PHYSICAL_TIMES = 3.0  # the three-estimator replay within 3x the physical floor's wall time
 MAX_UPDATE_RATIO = 1.0
 RERUN_LOGS = {  # label -> scenario overrides; "rough-road" is the log above, reused
     "rough-road": [],
@@ -194,6 +199,28 @@ def decode_floor(path: str) -> int:
     return n
 
 
+def physical_floor(path: str) -> int:
+    """The physical floor: read the file, zstd-decompress every chunk and check its CRC, parse nothing
+    else. Returns the chunks' total uncompressed size [bytes]."""
+    import zlib
+
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    decompressor = zstandard.ZstdDecompressor()
+    total = 0
+    with open(path, "rb") as f:
+        for record in StreamReader(f, skip_magic=False, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                data = record.data if record.compression == "" else decompressor.decompress(
+                    record.data, max_output_size=record.uncompressed_size)
+                if record.uncompressed_crc and zlib.crc32(data) != record.uncompressed_crc:
+                    raise RuntimeError(f"{path}: chunk CRC mismatch")
+                total += len(data)
+    return total
+
+
 def replay_pass(path: str, names: tuple[str, ...], settings: EstimatorSettings) -> Any:
     from ridelog.estimator.registry import make_estimator
     from ridelog.replay.engine import replay_log
@@ -250,6 +277,9 @@ def measure_log(log: LogInfo, configs: list[Config]) -> list[ReplayRow]:
     wall, _ = best_of(lambda: read_only(log.path))
     rows = [floor, ReplayRow(log=log.label, label="(info) make_reader, no decode", settings="", wheel_input="",
                              wall_s=wall, messages=n, msgs_per_s=n / wall, ratio=(n / wall) / floor.msgs_per_s)]
+    wall, _ = best_of(lambda: physical_floor(log.path))
+    rows.append(ReplayRow(log=log.label, label=PHYSICAL_FLOOR, settings="", wheel_input="", wall_s=wall, messages=n,
+                          msgs_per_s=n / wall, ratio=(n / wall) / floor.msgs_per_s))
     for label, names, settings_name, settings in configs:
         print(f"...   {log.label}: {label}", file=sys.stderr, flush=True)
         wall, outcome = best_of(lambda: replay_pass(log.path, names, settings))
@@ -583,7 +613,13 @@ def rerun_table(rows: list[RerunRow]) -> str:
 
 def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dict[str, Any]]:
     goals: dict[str, dict[str, Any]] = {}
+    physical = {r.log: r.wall_s for r in replay if r.label == PHYSICAL_FLOOR}
     for r in replay:
+        if r.label == "all three" and r.log in physical:
+            times = r.wall_s / physical[r.log]
+            goals[f"three-estimator replay / physical floor (wall), log {r.log}, {r.settings} ({r.wheel_input})"] = {
+                "value": times, "limit": f"<= {MAX_PHYSICAL_TIMES}", "pass": times <= MAX_PHYSICAL_TIMES,
+                "path": ("replay", r.log, r.label, r.settings)}
         if r.label == "noop":
             goals[f"no-op replay / floor, log {r.log}"] = {
                 "value": r.ratio, "limit": f">= {MIN_NOOP_RATIO}", "pass": r.ratio >= MIN_NOOP_RATIO,
