@@ -64,7 +64,12 @@ class KineticFullConfig:
     initial_sigma: Vector5 = (0.01, 0.1, 0.01, 0.1, 0.5)
     road: RoadPriorSettings = MarkovRoadPrior()
     delay: Literal["pade", "none"] = Field("pade", description="the rear road: the front's through a Padé delay, or its own road")
+    road_hold: Literal["linear", "diffusion"] = Field(
+        "linear", description="the road between samples: joined linearly (the recorder's), or the continuous diffusion of eq (33)")
     delay_order: int = Field(8, ge=1, le=10, description="order N of the [N-1/N] Padé approximant of e^(-sL/v)")
+    delay_residual_scale: float = Field(1.0, gt=0.0,
+                                        description="the Padé residual's noise density, relative to the error spectrum above the band")
+    delay_residual_rate: float = Field(1.0, gt=0.0, description="the Padé residual's rate β, relative to the band edge ω_N")
     accel_noise_density: float = Field(0.002, gt=0.0, description="N of the accelerometers [m/s^2/sqrt(Hz)]")
     bias_sigma: float = Field(0.005, gt=0.0, description="prior σ of each accelerometer's constant bias [m/s^2]")
     bias_drift: float = Field(1e-8, ge=0.0, description="density of the biases' random walk [(m/s^2)^2/s]")
@@ -89,8 +94,10 @@ class KineticFullConfig:
         from ridelog.estimator.rational_delay import PadeDelay
 
         noise = NoiseSettings(self.accel_noise_density, tuple(self.process_noise), self.speed_noise, self.bias_drift)
-        delay = PadeDelay(self.delay_order) if self.delay == "pade" else None
-        return FullModel(self.vehicle, self.road.prior(), noise, delay)
+        delay = None
+        if self.delay == "pade":
+            delay = PadeDelay(self.delay_order, residual_scale=self.delay_residual_scale, residual_rate=self.delay_residual_rate)
+        return FullModel(self.vehicle, self.road.prior(), noise, delay, self.road_hold)
 
 
 __all__ = ["Iso8608RoadPrior", "KineticFullConfig", "MarkovRoadPrior"]

@@ -22,11 +22,12 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.linalg import expm, solve_continuous_lyapunov
+from scipy.linalg import expm, solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from ridelog.estimator.plant import van_loan_noise
 from ridelog.estimator.rational_delay import PadeDelay
 from ridelog.estimator.road_prior import RoadPrior
+from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import FULL_STATE, HalfCarModel
 from ridelog.vehicle.parameters import VehicleParameters
 
@@ -95,6 +96,9 @@ class FullModel:
     road: RoadPrior
     noise: NoiseSettings
     delay: PadeDelay | None  # None: independent rear road
+    #: the road between the samples: "linear" (the recorder's: its AR(1) samples joined by straight
+    #: lines, a first-order hold) or "diffusion" (the continuous Ornstein-Uhlenbeck road of eq 33)
+    road_hold: str = "linear"
 
     @cached_property
     def layout(self) -> StateLayout:
@@ -132,7 +136,7 @@ class FullModel:
             L = self.vehicle.wheelbase
             A1[lay.delay, lay.delay] = A_hat / L
             A1[lay.delay, lay.road_front] = B_hat / L
-            A1[lay.road_rear, lay.road_rear] = -self.delay.band_edge / L  # β = ω_N = band_edge v / L
+            A1[lay.road_rear, lay.road_rear] = -self.delay.residual_band / L  # β = residual_rate ω_N, ω_N = band_edge v / L
         else:
             A1[lay.road_rear, lay.road_rear] = -self.road.a
         return A0, A1
@@ -177,21 +181,67 @@ class FullModel:
         return self.layout.selection(self.layout.body)
 
     # -- discretisation and stationary law ---------------------------------------------------------
-    def discretize(self, v: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(Φ, Q_d) over dt at speed v: e^(A dt) and the exact (Van Loan) noise integral."""
-        A = self.A(v)
-        return expm(A * dt), van_loan_noise(A, self.Qc(v), dt)
+    @property
+    def road_states(self) -> np.ndarray:
+        """The road's own states w = (x01, r): sampled processes under the "linear" hold."""
+        return np.array([self.layout.road_front, self.layout.road_rear])
 
-    def stationary_covariance(self, v: float) -> np.ndarray:
-        """The stationary covariance of the half-car and the road (A P + P Aᵀ + Q_c = 0) driven by the
-        road alone; v and biases are not stationary and get zero rows."""
+    def road_sample_law(self, v: float) -> tuple[np.ndarray, np.ndarray]:
+        """(rate [1/s], stationary variance) of the two road states' Ornstein-Uhlenbeck laws at speed v."""
+        w = self.road_states
+        rate = -np.diag(self.A(v))[w]
+        return rate, np.diag(self.Qc(v))[w] / (2.0 * rate)
+
+    def discretize(self, v: float, dt: float, halfcar_noise: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Q_d) over dt at speed v.
+
+        "diffusion": e^(A dt) and the exact (Van Loan) noise integral of the continuous model.
+        "linear": the recorder's road. The road states w = (x01, r) are AR(1) sequences on the
+        samples (ρ = e^(−rate dt), the same stationary law) and the rest ξ (half-car, Padé states, v,
+        biases) is driven by w joined linearly between the samples (first-order hold, as
+        `recorder.simulation` steps the car): ξ[k+1] = Φ_ξ ξ[k] + Γ0 w[k] + Γ1 w[k+1]. The road's
+        innovation e enters w[k+1] and, through Γ1, ξ[k+1]: Q_d = G diag(q_e) Gᵀ, G = (Γ1; I), plus
+        the Van Loan integral of the half-car's own process noise on ξ.
+        """
+        A, Qc = self.A(v), self.Qc(v)
+        if not halfcar_noise:
+            Qc = Qc.copy()
+            Qc[[1, 3, 5, 7], [1, 3, 5, 7]] = 0.0
+        if self.road_hold == "diffusion":
+            return expm(A * dt), van_loan_noise(A, Qc, dt)
+        n = self.layout.size
+        w = self.road_states
+        xi = np.setdiff1d(np.arange(n), w)
+        Phi_xi, G0, G1 = foh_discretize(A[np.ix_(xi, xi)], A[np.ix_(xi, w)], dt)
+        rate, var = self.road_sample_law(v)
+        rho = np.exp(-rate * dt)
+        q_e = var * (1.0 - rho**2)
+        Phi = np.zeros((n, n))
+        Phi[np.ix_(xi, xi)] = Phi_xi
+        Phi[np.ix_(xi, w)] = G0 + G1 * rho
+        Phi[w, w] = rho
+        G = np.zeros((n, 2))
+        G[xi] = G1
+        G[w, [0, 1]] = 1.0
+        Qd = (G * q_e) @ G.T
+        Qd[np.ix_(xi, xi)] += van_loan_noise(A[np.ix_(xi, xi)], Qc[np.ix_(xi, xi)], dt)
+        return Phi, 0.5 * (Qd + Qd.T)
+
+    def stationary_covariance(self, v: float, dt: float = 1e-3) -> np.ndarray:
+        """The stationary covariance of the half-car and the road driven by the road alone (the
+        discrete model over dt: P = Φ P Φᵀ + Q_d; the continuous A P + P Aᵀ + Q_c = 0 for the
+        "diffusion" road); v and biases are not stationary and get zero rows."""
         lay = self.layout
         keep = np.r_[np.arange(8), np.arange(lay.road_front, lay.size)]
-        A = self.A(v)[np.ix_(keep, keep)]
-        Qc = np.zeros(lay.size)
-        Qc[lay.road_front] = self.road.noise_density(v)
-        Qc[lay.road_rear] = self.Qc(v)[lay.road_rear, lay.road_rear]
-        P = solve_continuous_lyapunov(A, -np.diag(Qc[keep]))
+        if self.road_hold == "diffusion":
+            A = self.A(v)[np.ix_(keep, keep)]
+            Qc = np.zeros(lay.size)
+            Qc[lay.road_front] = self.road.noise_density(v)
+            Qc[lay.road_rear] = self.Qc(v)[lay.road_rear, lay.road_rear]
+            P = solve_continuous_lyapunov(A, -np.diag(Qc[keep]))
+        else:
+            Phi, Qd = self.discretize(v, dt, halfcar_noise=False)
+            P = solve_discrete_lyapunov(Phi[np.ix_(keep, keep)], Qd[np.ix_(keep, keep)])
         out = np.zeros((lay.size, lay.size))
         out[np.ix_(keep, keep)] = 0.5 * (P + P.T)
         return out

@@ -87,16 +87,16 @@ class KineticFull(Estimator):
         self._v_model: float | None = None
         self._body = np.asarray(lay.body, dtype=np.int64)
         self._body_block = np.ix_(lay.body, lay.body)
+        self._sample_dt = 1e-3  # the accelerometers' sample interval, from the samples' spacing
         self.P = self.initial_covariance()
         self.diverged = False
         self._nis = NisWatch()
-        self._sample_dt = 1e-3  # the accelerometers' sample interval, from the samples' spacing
 
     def initial_covariance(self) -> np.ndarray:
         """The wheels and roads at their stationary law under the road prior (at the initial speed);
         the body and v from the settings, the biases from `bias_sigma`; independent blocks."""
         cfg, lay = self.config, self.layout
-        P = self.model.stationary_covariance(self.model_speed())
+        P = self.model.stationary_covariance(self.model_speed(), self._sample_dt)
         body = lay.body
         P[body, :] = 0.0
         P[:, body] = 0.0

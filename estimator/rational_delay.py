@@ -70,6 +70,10 @@ class PadeDelay:
 
     order: int
     proper: bool = True  # strictly proper [N−1/N]: no feed-through, |P| → 0 above the band
+    #: the residual's noise density relative to the error spectrum above the band (tuned, docs/kinetic-full.md)
+    residual_scale: float = 1.0
+    #: its rate β relative to the band edge ω_N
+    residual_rate: float = 1.0
 
     @property
     def numerator_order(self) -> int:
@@ -95,8 +99,14 @@ class PadeDelay:
 
     @property
     def residual_factor(self) -> float:
-        """Mean of |P − e^(−jωτ)|² above the band: 1 + D̂²."""
-        return 1.0 + self.unit_realisation[3] ** 2
+        """The residual's density relative to the road's: the mean of |P − e^(−jωτ)|² above the band,
+        1 + D̂², times `residual_scale`."""
+        return (1.0 + self.unit_realisation[3] ** 2) * self.residual_scale
+
+    @property
+    def residual_band(self) -> float:
+        """β τ: the residual's rate (normalised as `band_edge`), `residual_rate` · ω_N τ."""
+        return self.band_edge * self.residual_rate
 
 
 @lru_cache(maxsize=32)

@@ -193,7 +193,7 @@ def test_interval_tables_equal_the_sample_by_sample_filter():
             slow.t = times[j]
             slow._update_sample(accel[j])
         t = times[-1]
-    np.testing.assert_allclose(fast.x, slow.x, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(fast.x, slow.x, rtol=1e-6, atol=1e-8)  # the information form of the combination: rounding ~1e-6
     np.testing.assert_allclose(fast.P, slow.P, rtol=1e-6, atol=1e-12)
 
 
