@@ -307,3 +307,23 @@ def test_same_log_same_result(rough_log):
     rmse = np.sqrt(np.mean(a.err[steady] ** 2, axis=0))
     # one log: far better than the kinetic filter with accelerometer.toml (0.011 m, 0.024 m/s, 0.00078, 0.0145)
     assert np.all(rmse[:4] < np.array([0.006, 0.012, 0.0008, 0.009]))
+
+
+def test_linear_road_hold_is_the_recorders_first_order_hold():
+    """With the "linear" hold the half-car is stepped as the recorder steps it: Φ8 s + Γ0 x0[k] + Γ1 x0[k+1],
+    the road samples AR(1); the diffusion hold differs (its road moves between the samples)."""
+    cfg = KineticFullConfig(delay="none", process_noise=(0.0,) * 4, speed_noise=0.0, bias_drift=0.0)
+    model = cfg.model()
+    lay = model.layout
+    Phi, Qd = model.discretize(V, DT)
+    A8, B8 = model.halfcar.full_state_space
+    Phi8, G0, G1 = foh_discretize(A8, B8, DT)
+    w = model.road_states
+    rho = np.exp(-0.4 * V * DT)
+    np.testing.assert_allclose(Phi[lay.halfcar, lay.halfcar], Phi8, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(Phi[lay.halfcar][:, w], G0 + G1 * rho, rtol=1e-10, atol=1e-14)
+    q = 0.012**2 * (1.0 - rho**2)
+    np.testing.assert_allclose(Qd[lay.halfcar, lay.halfcar], q * G1 @ G1.T, rtol=1e-10, atol=1e-18)
+    np.testing.assert_allclose(Qd[np.ix_(w, w)], q * np.eye(2), rtol=1e-10)
+    diffusion = dataclasses.replace(model, road_hold="diffusion")
+    assert not np.allclose(diffusion.discretize(V, DT)[1][lay.halfcar, lay.halfcar], Qd[lay.halfcar, lay.halfcar], rtol=0.1)
