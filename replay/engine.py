@@ -41,7 +41,7 @@ from ridelog.replay.messages import camera_model, check_decoded, decode_message,
 from ridelog.replay.outcome import ReplayOutcome
 from ridelog.replay.reports import EstimatorRun
 from ridelog.replay.rows import StateTruth, result_rows
-from ridelog.replay.sinks import FrameRun, ReplaySink, SinkSamples
+from ridelog.replay.sinks import FrameRun, ReplaySink, ResultsSink, SinkSamples
 from ridelog.replay.source import MessageBlock, StreamStatus, iter_log_blocks
 from ridelog.replay.wheel_feed import WheelFeed, WheelRun, WheelSpan, wheel_sample_interval
 
@@ -61,7 +61,8 @@ class SeenFrame(NamedTuple):
 
 class _Engine:
     def __init__(
-        self, path: Path, estimators: list[Estimator], settings: EstimatorSettings, sinks: tuple[ReplaySink, ...] = ()
+        self, path: Path, estimators: list[Estimator], settings: EstimatorSettings, sinks: tuple[ReplaySink, ...] = (),
+        results: ResultsSink | None = None,
     ) -> None:
         self.path = path
         self.estimators = estimators
@@ -94,6 +95,10 @@ class _Engine:
         self.time_rejected = 0
         self.offline = [e for e in estimators if getattr(e, "offline", False)]
         self.frames_seen: list[SeenFrame] = []  # kept only for offline estimators
+        self.results = results  # where the rows go, in batches (None: kept in self.rows)
+        # with a results sink, the online estimators' rows wait here for the next batch
+        self.streamed = [not getattr(e, "offline", False) for e in estimators] if results is not None else None
+        self.batch_rows = results.batch_frames * max(1, sum(self.streamed)) if results is not None else 0
 
     # -- per block ----------------------------------------------------------------------------
     def handle_block(self, block: MessageBlock) -> None:
@@ -244,11 +249,28 @@ class _Engine:
 
     def _keep_rows(self, tracked: list[EstimatorRun], frames: list[Observation], truths: list[np.ndarray | None],
                    wheel_rejected: list[int], frame_ns: list[int]) -> None:
-        """The run's results rows: frame by frame, the estimators in order within a frame."""
+        """The run's results rows: frame by frame, the estimators in order within a frame. With a
+        results sink, only the online estimators' (the offline ones' come from `finish`), handed over
+        every `batch_frames` frames."""
         states = self._state_truths(truths, frame_ns) if self.road_truth is not None else None
+        if self.streamed is not None:
+            tracked = [run for run, streamed in zip(tracked, self.streamed) if streamed]
         rows = [result_rows(run, frames, truths, wheel_rejected, states) for run in tracked]
         for k in range(len(frames)):
             self.rows.extend(rows_of_e[k] for rows_of_e in rows)
+        if self.results is not None:
+            self._hand_rows(self.batch_rows)
+
+    def _hand_rows(self, batch: int) -> None:
+        """Give the results sink the rows kept, `batch` at a time (all of them if 0)."""
+        if not batch:
+            if self.rows:
+                self.results.rows(self.rows)
+            self.rows = []
+            return
+        while len(self.rows) >= batch:
+            self.results.rows(self.rows[:batch])
+            del self.rows[:batch]
 
     def _show(self, frames: list[Observation], frame_ns: list[int], truths: list[np.ndarray | None], wheel: WheelRun,
               online: list[EstimatorRun]) -> None:
@@ -297,12 +319,18 @@ class _Engine:
     # -- the end -------------------------------------------------------------------------------
     def _finish_offline(self) -> None:
         """Offline estimators (smoothers) revise every frame at the end: replace their rows."""
+        if self.results is not None:
+            self._hand_rows(0)
         for e in self.offline:
             reports = e.finish()
             seen = self.frames_seen[: len(reports)]
-            rows = iter(result_rows(EstimatorRun.of(e.name, reports), [s.frame for s in seen], [s.truth for s in seen],
-                                    [self.wheel.rejected] * len(reports)))
-            self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
+            rows = result_rows(EstimatorRun.of(e.name, reports), [s.frame for s in seen], [s.truth for s in seen],
+                               [self.wheel.rejected] * len(reports))
+            if self.results is not None:
+                self.results.offline_rows(e.name, rows)
+            else:
+                rows = iter(rows)
+                self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
             for sink in self.sinks:
                 for report, s in zip(reports, self.frames_seen):
                     sink.frame(s.frame, s.truth, [(e.name, report)])
@@ -319,6 +347,8 @@ class _Engine:
     # -- the pass ------------------------------------------------------------------------------
     def run(self, summary: LogSummary, progress: bool | None) -> ReplayOutcome:
         self.summary = summary
+        if self.results is not None:
+            self.results.begin([e.name for e in self.estimators], [e.name for e in self.offline])
         status = self.status = StreamStatus()
         run = summary.metadata.get(T.RUN_METADATA, {})
         total = float(run.get("duration_s", summary.duration_s or 0.0))
@@ -370,9 +400,10 @@ def _frame_run(frames: list[Observation], truths: list[np.ndarray | None], wheel
 
 def replay_log(
     path: str | Path, estimators: list[Estimator], settings: EstimatorSettings, progress: bool | None = None,
-    sinks: tuple[ReplaySink, ...] = (),
+    sinks: tuple[ReplaySink, ...] = (), results: ResultsSink | None = None,
 ) -> ReplayOutcome:
-    """Replay one log through the estimators, in one pass; sinks watch it happen."""
+    """Replay one log through the estimators, in one pass; sinks watch it happen. The results rows
+    are kept in the outcome, or with `results` handed to it in batches (the outcome's rows then empty)."""
     summary = read_summary(path)
     try:
         check_channels(summary, required_topics(estimators, settings))
@@ -380,8 +411,8 @@ def replay_log(
         if summary.complete:
             raise
         raise LogError(f"{exc} ({summary.problem})") from None
-    return _Engine(Path(path), estimators, settings, tuple(sinks)).run(summary, progress)
+    return _Engine(Path(path), estimators, settings, tuple(sinks), results).run(summary, progress)
 
 
 # Names importers take from here; each is defined in its own module.
-__all__ = ["EstimatorRun", "FrameRun", "ReplayOutcome", "ReplaySink", "check_channels", "replay_log", "required_topics"]
+__all__ = ["EstimatorRun", "FrameRun", "ReplayOutcome", "ReplaySink", "ResultsSink", "check_channels", "replay_log", "required_topics"]

@@ -1,4 +1,5 @@
-"""What watches a replay as it happens (the Rerun recording, for one), and what it is given."""
+"""What watches a replay as it happens (the Rerun recording, for one), what it is given, and what
+takes the results rows as they come (`ResultsSink`)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,23 @@ class ReplaySink(Protocol):
     # Optional: `frame_run(run: FrameRun)` takes a run of frames at once, as `samples(...)` then
     # `frame(...)` for each frame would (RerunRecording): the samples concatenated over the run, the
     # estimators' numbers stacked.
+
+
+class ResultsSink(Protocol):
+    """What takes a replay's results rows as they come (instead of the engine keeping them)."""
+
+    #: Frames of rows per `rows` call.
+    batch_frames: int
+
+    def begin(self, estimators: list[str], offline: list[str]) -> None:
+        """The estimators' names, in order, and those of the offline ones among them."""
+
+    def rows(self, rows: list[dict]) -> None:
+        """The next `batch_frames` frames' rows of the online estimators (fewer at the end):
+        frame by frame, the estimators in order within a frame."""
+
+    def offline_rows(self, name: str, rows: list[dict]) -> None:
+        """An offline estimator's rows, one per frame, after the last `rows` call."""
 
 
 class SinkSamples(NamedTuple):

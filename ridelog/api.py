@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ridelog.errors import RidelogFailure, UsageError
+from ridelog.errors import LogError, RidelogFailure, UsageError
 from ridelog.outputs import check_output_file, write_reason
 
 if TYPE_CHECKING:
@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from ridelog.estimator.config import EstimatorSettings
     from ridelog.recorder.scenario import Scenario
     from ridelog.replay.logfile import LogSummary
+    from ridelog.replay.results_sink import ResultsTotals
 
 #: The estimators `replay` runs when none are named (those of `ridelog.estimator.registry`).
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
@@ -75,18 +76,21 @@ def override_items(overrides: Mapping[str, Any] | Iterable[str] | None) -> list[
 
 @dataclass(frozen=True, eq=False)
 class Replay:
-    """A log replayed through estimators: the per-frame results (the table `ridelog replay` writes),
-    their comparison with the truth (RMSE and bias over the steady window) and their digest."""
+    """A log replayed through estimators: the per-frame results (the table `ridelog replay` writes;
+    None when replayed with `results=False`), their comparison with the truth (RMSE and bias over the
+    steady window) and their digest."""
 
     log: Path
     estimators: tuple[str, ...]  # the estimators' names, as in the results
     settings: EstimatorSettings
     settings_path: Path | None  # the settings file, None when the settings were given as an object
-    results: pd.DataFrame
+    results: pd.DataFrame | None
     comparison: pd.DataFrame
     digest: str
     outcome: Any  # ridelog.replay.engine.ReplayOutcome: counts, rejected samples, the log's status
     rrd: Path | None = None  # the Rerun recording written, if any
+    output: Path | None = None  # the results file written, if any
+    totals: ResultsTotals | None = None  # rows, estimators flagged as diverged, landmark observations rejected
 
     @property
     def summary(self) -> LogSummary:
@@ -99,37 +103,78 @@ class Replay:
         return self.outcome.status.complete
 
 
+class IncompleteLog(LogError):
+    """`replay(..., strict=True)` of a log that is not readable to its end: nothing was written to
+    `output`. `outcome` is the replay's (what was read, how far)."""
+
+    def __init__(self, message: str, outcome: Any) -> None:
+        super().__init__(message)
+        self.outcome = outcome
+
 
 def replay(
     log: str | Path, estimators: str | Iterable[str | type[Estimator] | Estimator] = DEFAULT_ESTIMATORS, *,
     settings: str | Path | EstimatorSettings | None = None, wheel_input: str | None = None,
+    output: str | Path | None = None, results: bool = True, strict: bool = False, batch_frames: int | None = None,
     rrd: str | Path | None = None, spawn: bool = False, connect: str | None = None, progress: bool | None = False,
 ) -> Replay:
     """Replay a log through estimators (names, classes or instances) in one pass.
 
     `settings`: a settings file or `EstimatorSettings`; by default the file for the log's scenario
     (data/estimators/<scenario>.toml, else default.toml), as `ridelog replay` chooses it. `wheel_input`
-    ("accelerometer" or "wheel-state") overrides where the wheel motion comes from. `rrd` writes a Rerun
-    recording of the replay; `spawn` opens a viewer, `connect` streams to one at that URL.
+    ("accelerometer" or "wheel-state") overrides where the wheel motion comes from. `output` writes the
+    results table (.parquet or .csv). `results=False` holds no table (`Replay.results` is None): the rows
+    are streamed, `batch_frames` frames at a time, to `output` if any, and the comparison table and the
+    digest computed as they come (the same as with the table in memory), so memory does not grow with the
+    log (docs/replay.md). `strict`: a log not readable to its end raises `IncompleteLog` and leaves
+    `output` as it was. `rrd` writes a Rerun recording of the replay; `spawn` opens a viewer, `connect`
+    streams to one at that URL.
     """
     log = Path(log)
+    if output is not None:
+        output = check_output_file(output, "", (".parquet", ".csv"))
     settings, settings_path = choose_settings(log, settings)
     if wheel_input:
         settings = dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=wheel_input))
     built = build_estimators(estimators, settings)
     # The engine and the results tables (numba, pandas) once the log, settings and estimators are known good.
     from ridelog.replay.engine import replay_log
-    from ridelog.replay.results import comparison_table, digest, results_frame
+    from ridelog.replay.results import comparison_table, digest, results_frame, write_results
+    from ridelog.replay.results_sink import BATCH_FRAMES, ResultsTotals, StreamedResults
 
     viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
-    outcome = replay_log(log, built, settings, progress=progress, sinks=(viewer.sink,) if viewer else ())
-    results = results_frame(outcome.rows)
-    comparison = comparison_table(results)
-    if viewer:
-        viewer.close(comparison)
+    sinks = (viewer.sink,) if viewer else ()
+    if results:
+        outcome = replay_log(log, built, settings, progress=progress, sinks=sinks)
+        table = results_frame(outcome.rows)
+        comparison, digest_, totals = comparison_table(table), digest(table), ResultsTotals.of(table)
+        if viewer:
+            viewer.close(comparison)
+        _check_complete(log, outcome, strict)
+        if output is not None:
+            write_results(table, output)
+    else:
+        table = None
+        stream = StreamedResults(output, batch_frames=batch_frames or BATCH_FRAMES)
+        try:
+            outcome = replay_log(log, built, settings, progress=progress, sinks=sinks, results=stream)
+            streamed = stream.finish()
+            comparison, digest_, totals = streamed.comparison, streamed.digest, streamed.totals
+            if viewer:
+                viewer.close(comparison)
+            _check_complete(log, outcome, strict)
+        except BaseException:
+            stream.discard()
+            raise
+        stream.commit()
     return Replay(log=log, estimators=tuple(e.name for e in built), settings=settings, settings_path=settings_path,
-                  results=results, comparison=comparison, digest=digest(results), outcome=outcome,
-                  rrd=Path(rrd) if rrd else None)
+                  results=table, comparison=comparison, digest=digest_, outcome=outcome, rrd=Path(rrd) if rrd else None,
+                  output=output, totals=totals)
+
+
+def _check_complete(log: Path, outcome, strict: bool) -> None:
+    if strict and not outcome.status.complete:
+        raise IncompleteLog(f"{log}: incomplete log ({outcome.status.problem})", outcome)
 
 
 def choose_settings(log: Path, settings: str | Path | EstimatorSettings | None) -> tuple[EstimatorSettings, Path | None]:
@@ -213,4 +258,4 @@ class _RerunOutput:
                 raise RidelogFailure(f"{self.rrd}: cannot write: {write_reason(exc, self.partial, self.rrd)}") from None
 
 
-__all__ = ["DEFAULT_ESTIMATORS", "Replay", "record", "replay"]
+__all__ = ["DEFAULT_ESTIMATORS", "IncompleteLog", "Replay", "record", "replay"]

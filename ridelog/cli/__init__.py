@@ -73,44 +73,45 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         check_output_file(args.rrd, "--rrd", (".rrd",))
     startup.pause()  # the collector is off during the imports; the engine turns it back on (ridelog.startup)
     try:
-        from ridelog.api import DEFAULT_ESTIMATORS, replay
+        from ridelog.api import DEFAULT_ESTIMATORS, IncompleteLog, replay
 
-        run = replay(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
-                     rrd=args.rrd, spawn=args.spawn, connect=args.connect, progress=_progress(args))
+        try:  # the results streamed to the file as they come, never held (docs/replay.md)
+            run = replay(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
+                         output=out, results=False, strict=args.strict, rrd=args.rrd, spawn=args.spawn,
+                         connect=args.connect, progress=_progress(args))
+        except IncompleteLog as exc:
+            _incomplete_warning(log, exc.outcome)
+            raise LogError(f"{log}: incomplete log (--strict)") from None
     finally:
         startup.resume()
-    from ridelog.replay.results import format_comparison, write_results
+    from ridelog.replay.results import format_comparison
 
-    outcome, df = run.outcome, run.results
+    outcome, totals = run.outcome, run.totals
     if not run.complete:
-        print(
-            f"ridelog: warning: {log}: {outcome.status.problem}; replayed {outcome.status.last_ns / 1e9:.3f} s"
-            f" ({outcome.lost_seconds:.3f} s of the scenario lost)",
-            file=sys.stderr,
-        )
-        if args.strict:
-            raise LogError(f"{log}: incomplete log (--strict)")
-    write_results(df, out)
+        _incomplete_warning(log, outcome)
     if not args.quiet:
         print(f"replay {log} through {', '.join(run.estimators)} "
               f"(settings {run.settings_path}, wheel motion from {run.settings.wheel_motion.source})")
     print(format_comparison(run.comparison))
-    flagged = sorted(df.loc[df["diverged"], "estimator"].unique()) if not df.empty else []
-    if flagged:
-        print(f"diverged: {', '.join(flagged)} (see the 'diverged' column)")
-    rejected = int(df["rejected"].sum()) if not df.empty else 0
-    if outcome.wheel_rejected or rejected or outcome.map_rejected:
-        print(f"rejected: {outcome.wheel_rejected} wheel samples, {rejected} landmark observations, "
+    if totals.diverged:
+        print(f"diverged: {', '.join(totals.diverged)} (see the 'diverged' column)")
+    if outcome.wheel_rejected or totals.rejected or outcome.map_rejected:
+        print(f"rejected: {outcome.wheel_rejected} wheel samples, {totals.rejected} landmark observations, "
               f"{outcome.map_rejected} map landmarks (non-finite or unknown)")
     if outcome.time_rejected:
         print(f"rejected: {outcome.time_rejected} samples or frames whose log time repeats or goes back")
     if args.quiet:
         print(f"results digest {run.digest}")
         return 0
-    print(f"wrote {out} ({len(df)} rows); results digest {run.digest}")
+    print(f"wrote {out} ({totals.rows} rows); results digest {run.digest}")
     if run.rrd:
         print(f"wrote {run.rrd} (open it with: ridelog view {args.rrd})")
     return 0
+
+
+def _incomplete_warning(log: Path, outcome) -> None:
+    print(f"ridelog: warning: {log}: {outcome.status.problem}; replayed {outcome.status.last_ns / 1e9:.3f} s"
+          f" ({outcome.lost_seconds:.3f} s of the scenario lost)", file=sys.stderr)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
