@@ -201,23 +201,33 @@ def decode_floor(path: str) -> int:
 
 def physical_floor(path: str) -> int:
     """The physical floor: read the file, zstd-decompress every chunk and check its CRC, parse nothing
-    else. Returns the chunks' total uncompressed size [bytes]."""
+    else (records are walked by their opcode and length; MCAP's chunk layout, mcap.dev/spec).
+    Returns the chunks' total uncompressed size [bytes]."""
+    import struct
     import zlib
 
     import zstandard
-    from mcap.records import Chunk
-    from mcap.stream_reader import StreamReader
 
     decompressor = zstandard.ZstdDecompressor()
-    total = 0
-    with open(path, "rb") as f:
-        for record in StreamReader(f, skip_magic=False, emit_chunks=True).records:
-            if isinstance(record, Chunk):
-                data = record.data if record.compression == "" else decompressor.decompress(
-                    record.data, max_output_size=record.uncompressed_size)
-                if record.uncompressed_crc and zlib.crc32(data) != record.uncompressed_crc:
-                    raise RuntimeError(f"{path}: chunk CRC mismatch")
-                total += len(data)
+    data = Path(path).read_bytes()
+    offset, total = 8, 0  # after the magic
+    while offset + 9 <= len(data):
+        opcode, length = data[offset], struct.unpack_from("<Q", data, offset + 1)[0]
+        body = offset + 9
+        if opcode == 0x06:  # chunk: start, end, uncompressed size, CRC, compression, records
+            size, crc = struct.unpack_from("<QI", data, body + 16)
+            (name_len,) = struct.unpack_from("<I", data, body + 28)
+            compression = data[body + 32: body + 32 + name_len]
+            (records_len,) = struct.unpack_from("<Q", data, body + 32 + name_len)
+            first = body + 40 + name_len
+            records = data[first: first + records_len]
+            raw = decompressor.decompress(records, max_output_size=size) if compression else records
+            if crc and zlib.crc32(raw) != crc:
+                raise RuntimeError(f"{path}: chunk CRC mismatch at byte {offset}")
+            total += len(raw)
+        elif opcode == 0x02:  # footer
+            break
+        offset = body + length
     return total
 
 
