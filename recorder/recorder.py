@@ -24,6 +24,7 @@ from ridelog.errors import RidelogError, RidelogFailure
 from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.logformat.encoding import DoubleMessageEncoder
+from ridelog.logformat.integrity import seal
 from ridelog.recorder.scenario import Scenario, flatten, scenario_to_dict
 from ridelog.recorder.sensors import (
     accelerometer_samples,
@@ -156,10 +157,10 @@ class Recorder:
 
     def _write_header_records(self, writer: Writer, bias: np.ndarray) -> None:
         sc = self.scenario
-        writer.add_metadata(T.SCENARIO_METADATA, scenario_metadata(sc))
+        writer.add_metadata(T.SCENARIO_METADATA, seal(T.SCENARIO_METADATA, scenario_metadata(sc)))
         writer.add_metadata(
             T.RUN_METADATA,
-            {
+            seal(T.RUN_METADATA, {
                 "scenario": sc.name,
                 "seed": str(sc.seed),
                 "ridelog_version": ridelog.__version__,
@@ -169,7 +170,7 @@ class Recorder:
                 "wheel_state": "on" if sc.wheel_state.enabled else "off",
                 "truth.accel_bias_front": repr(float(bias[0])),
                 "truth.accel_bias_rear": repr(float(bias[1])),
-            },
+            }),
         )
         toml_text = tomli_w.dumps(scenario_to_dict(sc)).encode()
         writer.add_attachment(

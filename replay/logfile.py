@@ -22,6 +22,7 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from ridelog.errors import LogError
+from ridelog.logformat.integrity import unseal
 
 #: What parsing a damaged record's bytes raises (mcap's record classes, struct, zstd, strings, numpy
 #: indexing). Caught where records are parsed: each means the file is damaged there, not a bug.
@@ -131,12 +132,20 @@ def read_summary(path: str | Path) -> LogSummary:
         out.start_ns, out.end_ns, out.chunks = stats.message_start_time, stats.message_end_time, stats.chunk_count
         try:
             for m in reader.iter_metadata():
-                out.metadata[m.name] = dict(m.metadata)
+                out.metadata[m.name] = _checked_metadata(path, m.name, m.metadata)
             for a in reader.iter_attachments():
                 out.attachments[a.name] = a.data
         except RECORD_ERRORS as exc:
             raise LogError(f"{path}: damaged metadata or attachment ({type(exc).__name__}: {exc})") from None
     return out
+
+
+def _checked_metadata(path: Path, name: str, items: dict[str, str]) -> dict[str, str]:
+    """A metadata record's items with its CRC checked and removed (logformat/integrity.py)."""
+    body = unseal(name, dict(items))
+    if body is None:
+        raise LogError(f"{path}: damaged metadata record {name!r} (CRC mismatch)")
+    return body
 
 
 def scan(path: str | Path) -> LogSummary:
@@ -162,7 +171,7 @@ def scan(path: str | Path) -> LogSummary:
                         info.first_ns = record.log_time if info.first_ns is None else min(info.first_ns, record.log_time)
                         info.last_ns = record.log_time if info.last_ns is None else max(info.last_ns, record.log_time)
                 elif isinstance(record, Metadata):
-                    out.metadata[record.name] = dict(record.metadata)
+                    out.metadata[record.name] = _checked_metadata(path, record.name, record.metadata)
                 elif isinstance(record, Attachment):
                     out.attachments[record.name] = record.data
                 elif isinstance(record, Header):

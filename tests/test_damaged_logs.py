@@ -250,3 +250,27 @@ def test_repeated_and_backward_timestamps_are_dropped_and_counted(intact, tmp_pa
 
     res = _cli("replay", str(path), "-o", str(tmp_path / "t.csv"), "--no-progress")
     assert res.returncode == 0 and "log time repeats or goes back" in res.stdout
+
+
+@pytest.mark.slow
+@EXAMPLES
+@given(data=st.data())
+def test_a_bit_flip_in_a_metadata_record_is_an_error_not_other_settings(intact, damaged_path, data):
+    """MCAP does not check metadata records; ridelog seals its own (logformat/integrity.py): a flip in
+    one (the scenario's name, which chooses the settings; the run's seed, biases) is a one-line
+    error, never a replay with other settings or other truth."""
+    import ridelog.api
+
+    spans = [(r.offset + 9, r.offset + len(r.raw)) for r in intact.records if r.opcode == 0x0C]  # metadata
+    assert spans, "the log has no metadata records"
+    start, end = spans[data.draw(st.integers(0, len(spans) - 1), label="record")]
+    bit = data.draw(st.integers(8 * start, 8 * end - 1), label="bit")
+    flipped = bytearray(intact.data)
+    flipped[bit // 8] ^= 1 << (bit % 8)
+    damaged_path.write_bytes(bytes(flipped))
+    try:
+        run = ridelog.api.replay(damaged_path)
+    except LogError as exc:
+        assert "\n" not in str(exc) and str(damaged_path) in str(exc)
+        return
+    assert run.digest == ridelog.api.replay(intact.path).digest  # a flip the reader could not see changed nothing
