@@ -88,18 +88,39 @@ def frame_batch(steps: list[tuple[np.ndarray, np.ndarray, Observation]], t: floa
     """The batch of (times, x_w, frame) steps from state time t (`started`: an input is held), with the
     filter's usable observations (`usable`) and measurement noise (`noise(landmarks)`, R's diagonal)."""
     frames = len(steps)
-    sample_bounds = np.zeros(frames + 1, dtype=np.int64)
+    used_all = [usable(step[2]) for step in steps]
+    rejected = [used.rejected for used in used_all]
     measurement_bounds = np.zeros(frames + 1, dtype=np.int64)
-    z_parts, r_parts, row_parts, rejected = [], [], [], []
-    for k, (times, _, frame) in enumerate(steps):
-        used = usable(frame)
-        rejected.append(used.rejected)
-        if use_camera and len(used.landmarks):
-            z_parts.append(used.z)
-            r_parts.append(noise(len(used.landmarks)))
-            row_parts.append(landmark_rows[used.landmarks])
-        sample_bounds[k + 1] = sample_bounds[k] + len(times)
-        measurement_bounds[k + 1] = measurement_bounds[k] + (used.z.size if use_camera else 0)
+    z_parts, r_parts, index_parts = [], [], []
+    if use_camera:
+        for used in used_all:
+            m = len(used.landmarks)
+            if m:
+                z_parts.append(used.z)
+                r_parts.append(noise(m))
+                index_parts.append(used.landmarks)
+        np.cumsum([used.z.size for used in used_all], out=measurement_bounds[1:])
+    inputs, schedule, runs, single, step_ns, frame_t = _laid_out(steps, t, started)
+    measurements = FrameMeasurements(
+        frame_t=frame_t, z=np.concatenate(z_parts) if z_parts else _NO_Z,
+        r_diag=np.concatenate(r_parts) if r_parts else _NO_Z,
+        rows=np.ascontiguousarray(landmark_rows[np.concatenate(index_parts)]) if index_parts else _NO_ROWS,
+        bounds=measurement_bounds)
+    return FrameBatch(inputs=inputs, schedule=schedule, runs=runs, single_run=single, step_ns=step_ns,
+                      measurements=measurements, rejected=rejected)
+
+
+_last_layout: list = []  # (steps, t, started, layout) of the last run laid out
+
+
+def _laid_out(steps: list[tuple[np.ndarray, np.ndarray, Observation]], t: float, started: bool) -> tuple:
+    """(inputs, schedule, runs, single_run, step_ns, frame_t) of the steps from state time t: what the
+    filters tracking the same run from the same state time share, laid out once for them all."""
+    if _last_layout and _last_layout[0] is steps and _last_layout[1] == (t, started, len(steps)):
+        return _last_layout[2]
+    frames = len(steps)
+    sample_bounds = np.zeros(frames + 1, dtype=np.int64)
+    np.cumsum([len(step[0]) for step in steps], out=sample_bounds[1:])
     times = np.concatenate([np.asarray(s[0], dtype=float) for s in steps])
     inputs = np.ascontiguousarray(np.concatenate([np.asarray(s[1], dtype=float).reshape(-1, 4) for s in steps]))
     frame_t = np.array([s[2].t for s in steps], dtype=float)
@@ -113,12 +134,9 @@ def frame_batch(steps: list[tuple[np.ndarray, np.ndarray, Observation]], t: floa
     else:
         runs = FrameRuns(*(np.zeros(frames, dtype=np.int64),) * 3)
         step_ns = np.zeros(frames, dtype=np.int64)
-    measurements = FrameMeasurements(
-        frame_t=frame_t, z=np.concatenate(z_parts) if z_parts else _NO_Z,
-        r_diag=np.concatenate(r_parts) if r_parts else _NO_Z,
-        rows=np.ascontiguousarray(np.concatenate(row_parts)) if row_parts else _NO_ROWS, bounds=measurement_bounds)
-    return FrameBatch(inputs=inputs, schedule=schedule, runs=runs, single_run=single, step_ns=step_ns,
-                      measurements=measurements, rejected=rejected)
+    layout = (inputs, schedule, runs, single, step_ns, frame_t)
+    _last_layout[:] = [steps, (t, started, len(steps)), layout]
+    return layout
 
 
 def covered_until(batch: FrameBatch, start: int) -> int:

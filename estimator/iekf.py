@@ -20,6 +20,8 @@ from ridelog.estimator.schedule import CARRIED, TIME_TOLERANCE, HeldStep, sample
 from ridelog.vehicle.halfcar import HalfCarModel
 
 _ZERO_INPUT = np.zeros(4)
+#: A report's innovation and predicted points where the frame had no update (shared: empty).
+_NO_INNOVATION, _NO_PREDICTED = np.empty(0), np.empty((0, 2))
 
 
 class MeasurementUpdate(NamedTuple):
@@ -69,7 +71,7 @@ class CameraFilter(Estimator):
     # -- Estimator interface -----------------------------------------------------------------
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
         self.landmarks, self.camera = landmarks, camera
-        self._selector = LandmarkSelector(landmarks)
+        self._selector = _shared_selector(landmarks)
         self.t = t0
         self.x = np.array(self.config.initial_state, dtype=float)
         self.P = np.diag(np.square(self.config.initial_sigma))
@@ -151,22 +153,29 @@ class CameraFilter(Estimator):
         self.t = float(schedule.t_after[done - 1])
         if schedule.input_after[done - 1] != CARRIED:
             self.u_prev = batch.inputs[schedule.input_after[done - 1]]
-        for k in range(start, done):
-            frame = steps[k][2]
-            m0, m1 = int(measurements.bounds[k]), int(measurements.bounds[k + 1])
-            x_k, P_k = out.x[k], out.P[k]
-            if not out.positive[k]:
+        bounds = measurements.bounds[start:done + 1].tolist()
+        positive = out.positive[start:done].tolist()
+        nis_all, iterations = out.nis[start:done].tolist(), out.iterations[start:done].tolist()
+        xs, Ps = list(out.x[start:done]), list(out.P[start:done])
+        camera = self.uses_camera
+        for i, k in enumerate(range(start, done)):
+            m0, m1 = bounds[i], bounds[i + 1]
+            x_k, P_k = xs[i], Ps[i]
+            if not positive[i]:
                 P_k = self._repaired(P_k)
-            report = FrameReport(t=frame.t, x=x_k, P=P_k, rejected=batch.rejected[k], diverged=self.diverged)
-            if self.uses_camera and m1 > m0:
-                nis, dof = float(out.nis[k]), m1 - m0
+            if camera and m1 > m0:
+                nis, dof = nis_all[i], m1 - m0
                 if self._nis.exceeded(nis, dof):
                     self.diverged = True
-                report.innovation, report.nis, report.dof = out.innovation[m0:m1], nis, dof
-                report.iterations, report.landmarks = int(out.iterations[k]), (m1 - m0) // 2
-                report.predicted_xy, report.diverged = out.h[m0:m1].reshape(-1, 2), self.diverged
+                report = FrameReport(t=steps[k][2].t, x=x_k, P=P_k, innovation=out.innovation[m0:m1], nis=nis, dof=dof,
+                                     iterations=iterations[i], landmarks=(m1 - m0) // 2, rejected=batch.rejected[k],
+                                     diverged=self.diverged, predicted_xy=out.h[m0:m1].reshape(-1, 2))
+            else:
+                report = FrameReport(t=steps[k][2].t, x=x_k, P=P_k, innovation=_NO_INNOVATION, rejected=batch.rejected[k],
+                                     diverged=self.diverged, predicted_xy=_NO_PREDICTED)
             reports.append(report)
-            self.x, self.P = x_k, P_k
+        if done > start:
+            self.x, self.P = reports[-1].x, reports[-1].P
         return done
 
     def update(self, frame: Observation) -> FrameReport:
@@ -239,6 +248,39 @@ class CameraFilter(Estimator):
         self.diverged = True
         w, V = np.linalg.eigh(np.nan_to_num(P))
         return (V * np.maximum(w, 1e-18)) @ V.T
+
+
+class _SharedSelector:
+    """A map's `LandmarkSelector`, shared by the camera filters started on that map, each frame's
+    usable observations kept for the next filter that asks (the same frame object: the same answer)."""
+
+    _LIMIT = 1024
+
+    def __init__(self, landmarks: LandmarkMap) -> None:
+        self.landmarks = landmarks
+        self._selector = LandmarkSelector(landmarks)
+        self._seen: dict[int, tuple[Observation, UsableObservations]] = {}
+
+    def usable(self, frame: Observation) -> UsableObservations:
+        hit = self._seen.get(id(frame))
+        if hit is not None and hit[0] is frame:
+            return hit[1]
+        used = self._selector.usable(frame)
+        if len(self._seen) >= self._LIMIT:
+            self._seen.clear()
+        self._seen[id(frame)] = (frame, used)
+        return used
+
+
+_last_selector: list[_SharedSelector] = []
+
+
+def _shared_selector(landmarks: LandmarkMap) -> _SharedSelector:
+    """The shared selector of this map object (the last one made, or a new one)."""
+    if _last_selector and _last_selector[0].landmarks is landmarks:
+        return _last_selector[0]
+    _last_selector[:] = [_SharedSelector(landmarks)]
+    return _last_selector[0]
 
 
 def _process_noise(config: FilterConfig) -> np.ndarray:

@@ -36,20 +36,39 @@ class SampleBuffer:
     Rows are never changed in place: what `take_until` returns stays valid."""
 
     def __init__(self, shape: tuple[int, ...] = ()) -> None:
-        self.times, self.values = Samples.empty(shape)
+        self._times, self._values = Samples.empty(shape)
+        self._parts: list[tuple[np.ndarray, np.ndarray]] = []  # extended, joined at the next use
 
     def extend(self, times: np.ndarray, values: np.ndarray) -> None:
-        if not times.size:
-            return
-        if self.times.size:
-            times, values = np.concatenate((self.times, times)), np.concatenate((self.values, values))
-        self.times, self.values = times, values
+        if times.size:
+            self._parts.append((times, values))
+
+    def _joined(self) -> None:
+        if self._parts:
+            parts = ([(self._times, self._values)] if self._times.size else []) + self._parts
+            self._parts = []
+            if len(parts) == 1:
+                self._times, self._values = parts[0]
+            else:
+                self._times = np.concatenate([p[0] for p in parts])
+                self._values = np.concatenate([p[1] for p in parts])
+
+    @property
+    def times(self) -> np.ndarray:
+        self._joined()
+        return self._times
+
+    @property
+    def values(self) -> np.ndarray:
+        self._joined()
+        return self._values
 
     def take_until(self, t_ns: int) -> Samples:
         """Remove and return the samples at or before t_ns."""
-        n = int(np.searchsorted(self.times, t_ns, side="right"))
-        taken = Samples(self.times[:n], self.values[:n])
-        self.times, self.values = self.times[n:], self.values[n:]
+        self._joined()
+        n = int(np.searchsorted(self._times, t_ns, side="right"))
+        taken = Samples(self._times[:n], self._values[:n])
+        self._times, self._values = self._times[n:], self._values[n:]
         return taken
 
 
@@ -70,18 +89,26 @@ class TruthBuffer:
         self.errors: dict[int, str] = {}  # row (counted from the first truth message) -> reason
         self.base = 0  # row number of times[0]
         self.head = 0  # the oldest row still wanted
+        self._parts: list[tuple[np.ndarray, DecodedBlock, int]] = []  # extended, joined at the next `at`
 
     def extend(self, times: np.ndarray, block: DecodedBlock, first_row: int) -> None:
+        self._parts.append((times, block, first_row))  # joined at the next `at`
+
+    def _joined(self) -> None:
+        parts, self._parts = self._parts, []
         keep = slice(self.head, None)
         self.base += self.head
         self.errors = {r: e for r, e in self.errors.items() if r >= self.base}
-        self.errors.update({first_row + i: e for i, e in block.errors.items()})
-        self.times = np.concatenate((self.times[keep], times))
-        self.values = np.concatenate((self.values[keep], block.values))
+        for _, block, first_row in parts:
+            self.errors.update({first_row + i: e for i, e in block.errors.items()})
+        self.times = np.concatenate((self.times[keep], *(p[0] for p in parts)))
+        self.values = np.concatenate((self.values[keep], *(p[1].values for p in parts)))
         self.head = 0
 
     def at(self, t_ns: int) -> TruthSample | None:
         """The last truth at or before t_ns; None if none."""
+        if self._parts:
+            self._joined()
         last = int(np.searchsorted(self.times, t_ns, side="right")) - 1
         self.head = max(self.head, last)
         if self.head >= self.times.size or self.times[self.head] > t_ns:

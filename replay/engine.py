@@ -50,6 +50,9 @@ _TRUTH = BlockDecoder(pb.TruthState)
 _ROAD = BlockDecoder(pb.RoadInput)
 _WHEEL = BlockDecoder(pb.WheelState)
 _ONE_BY_ONE = (T.CAMERA_LANDMARKS.topic, T.CAMERA_INFO.topic, T.MAP_LANDMARKS.topic)
+#: Without sinks, ready frames wait for this many before they are processed in one run (the blocks
+#: come in log-time order, so the samples of later blocks are all after a ready frame's time).
+RUN_FRAMES = 400
 
 
 class SeenFrame(NamedTuple):
@@ -133,7 +136,8 @@ class _Engine:
                 if topic != T.CAMERA_LANDMARKS.topic:
                     self.process_ready()  # the frames before a map or camera message see the old ones
                 self.handle_message(topic, block.payload(p), int(log_time[p]), int(block.publish_time[p]))
-        self.process_ready()
+        if self.sinks or len(self.ready) >= RUN_FRAMES:  # sinks see each block's frames as it is read
+            self.process_ready()
 
     def _topic(self, cid: int) -> str:
         topic = self.channel_topics.get(cid)

@@ -25,8 +25,17 @@ class EstimatorRun:
     @classmethod
     def of(cls, name: str, reports: list[FrameReport]) -> EstimatorRun:
         n = len(BODY_STATE)
-        x = np.array([np.asarray(r.x, dtype=float)[:n] for r in reports], dtype=float).reshape(-1, n)
-        P = np.array([np.asarray(r.P, dtype=float)[:n, :n] for r in reports], dtype=float).reshape(-1, n, n)
+        try:  # every report's x (m,) and P (m, m) of one size m >= n: stacked at once, then cut
+            x = np.array([r.x for r in reports], dtype=float)
+            P = np.array([r.P for r in reports], dtype=float)
+            stacked = x.ndim == 2 and P.ndim == 3 and x.shape[1] >= n and P.shape[1] >= n and P.shape[2] >= n
+        except ValueError:
+            stacked = False
+        if stacked:
+            x, P = np.ascontiguousarray(x[:, :n]), np.ascontiguousarray(P[:, :n, :n])
+        else:
+            x = np.array([np.asarray(r.x, dtype=float)[:n] for r in reports], dtype=float).reshape(-1, n)
+            P = np.array([np.asarray(r.P, dtype=float)[:n, :n] for r in reports], dtype=float).reshape(-1, n, n)
         nis = np.array([r.nis for r in reports], dtype=float)
         dof = np.array([r.dof for r in reports], dtype=np.int64)
         iterations = np.array([r.iterations for r in reports], dtype=np.int64)

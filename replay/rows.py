@@ -68,6 +68,10 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
     beyond the body, their truth at each frame (`StateTruth.at`); computed for all frames at once."""
     reports, X = run.reports, run.x
     SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
+    if reports and len(truths) == len(reports) == len(frames) == len(wheel_rejected) \
+            and all(truth is not None for truth in truths) and not any(r.parameters for r in reports) \
+            and getattr(reports[0], "states", None) is None:
+        return _rows_with_truth(run, frames, truths, wheel_rejected, SD)
     rows = [
         dict(zip(_ROW_KEYS, (r.t, run.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids),
                              r.rejected, r.diverged, w)))
@@ -95,3 +99,28 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
                 if name in true:
                     row[f"true_{name}"], row[f"err_{name}"] = true[name], value - true[name]
     return rows
+
+
+_WITH_TRUTH_KEYS = (*_ROW_KEYS, *(name for pair in zip(_TRUE_NAMES, _ERR_NAMES) for name in pair), "nees")
+
+
+def _rows_with_truth(run: EstimatorRun, frames: list[Observation], truths: list[np.ndarray],
+                     wheel_rejected: list[int], SD: np.ndarray) -> list[dict]:
+    """`result_rows` where every frame has its truth and the reports have no parameters or states
+    beyond the body: the same rows, the same keys in the same order, built column by column."""
+    reports, X = run.reports, run.x
+    true = np.array([truth[TRUTH_COLUMNS] for truth in truths])
+    errors = X - true
+    nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P))
+    n = len(reports)
+    columns = [
+        [r.t for r in reports], [run.name] * n, *X.T.tolist(), *SD.T.tolist(), [r.nis for r in reports],
+        [r.dof for r in reports], [r.iterations for r in reports], [r.landmarks for r in reports],
+        [len(frame.ids) for frame in frames], [r.rejected for r in reports], [r.diverged for r in reports],
+        list(wheel_rejected),
+    ]
+    for t_column, e_column in zip(true.T.tolist(), errors.T.tolist()):
+        columns += (t_column, e_column)
+    columns.append(nees.tolist())
+    keys = _WITH_TRUTH_KEYS
+    return [dict(zip(keys, values)) for values in zip(*columns)]

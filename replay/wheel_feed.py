@@ -96,15 +96,20 @@ class WheelFeed:
         else:
             states = self.states.take_until(last)
             wheel_t, wheel, wheel_cuts = states.times, states.values, states.cuts(frame_ns)
-        motion, from_accelerometers = self.motion, self.source == "accelerometer"
-        spans = []
-        for w, a in zip(wheel_cuts, accel_cuts):
-            times, values = wheel_t[w], wheel[w]
-            if not times.size:
-                x_w = np.empty((0, 4))
-            elif from_accelerometers:
-                x_w = motion.process(values[:, 0], values[:, 1])
-            else:
-                x_w = motion.process(values)
-            spans.append(WheelSpan(times / 1e9, x_w, accel_t[a] / 1e9, accel[a], motion.rejected))
+        # the whole run through the wheel-motion source at once: the same x_w as frame by frame (the
+        # source carries its state from batch to batch), the rejected count taken at each frame's end
+        motion, rejected_before = self.motion, self.motion.rejected
+        if not wheel_t.size:
+            x_all, bad = np.empty((0, 4)), np.zeros(0, dtype=np.int64)
+        elif self.source == "accelerometer":
+            x_all = motion.process(wheel[:, 0], wheel[:, 1])
+            bad = (~np.isfinite(wheel[:, 0])).astype(np.int64) + ~np.isfinite(wheel[:, 1])
+        else:
+            x_all = motion.process(wheel)
+            bad = (~np.isfinite(np.asarray(wheel, dtype=float).reshape(-1, 4)).all(axis=1)).astype(np.int64)
+        rejected = (rejected_before + np.concatenate(([0], np.cumsum(bad)))).tolist()
+        wheel_s, accel_s = wheel_t / 1e9, accel_t / 1e9
+        spans = [WheelSpan(wheel_s[w], x_all[w] if w.stop > w.start else np.empty((0, 4)), accel_s[a], accel[a],
+                           rejected[w.stop])
+                 for w, a in zip(wheel_cuts, accel_cuts)]
         return WheelRun(accelerations, spans)
