@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields as dataclass_fields
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -22,6 +23,25 @@ from ridelog.vehicle.halfcar import HalfCarModel
 _ZERO_INPUT = np.zeros(4)
 #: A report's innovation and predicted points where the frame had no update (shared: empty).
 _NO_INNOVATION, _NO_PREDICTED = np.empty(0), np.empty((0, 2))
+_NAN = FrameReport.nis  # the default: NaN
+
+
+_REPORT_FIELDS = ("t", "x", "P", "innovation", "nis", "dof", "iterations", "landmarks", "rejected", "diverged",
+                  "predicted_xy", "parameters")
+_new_object = object.__new__
+_FAST_REPORTS = tuple(f.name for f in dataclass_fields(FrameReport)) == _REPORT_FIELDS and not hasattr(FrameReport, "__slots__")
+
+
+def _predicted_report(t: float, x: np.ndarray, P: np.ndarray, rejected: int, diverged: bool) -> FrameReport:
+    """`FrameReport(t=t, x=x, P=P, rejected=rejected, diverged=diverged)` of a frame without an update,
+    its fields set directly (many per run)."""
+    if not _FAST_REPORTS:
+        return FrameReport(t=t, x=x, P=P, innovation=_NO_INNOVATION, rejected=rejected, diverged=diverged,
+                           predicted_xy=_NO_PREDICTED)
+    report = _new_object(FrameReport)
+    report.__dict__.update(t=t, x=x, P=P, innovation=_NO_INNOVATION, nis=_NAN, dof=0, iterations=0, landmarks=0,
+                           rejected=rejected, diverged=diverged, predicted_xy=_NO_PREDICTED, parameters={})
+    return report
 
 
 class MeasurementUpdate(NamedTuple):
@@ -171,8 +191,7 @@ class CameraFilter(Estimator):
                                      iterations=iterations[i], landmarks=(m1 - m0) // 2, rejected=batch.rejected[k],
                                      diverged=self.diverged, predicted_xy=out.h[m0:m1].reshape(-1, 2))
             else:
-                report = FrameReport(t=steps[k][2].t, x=x_k, P=P_k, innovation=_NO_INNOVATION, rejected=batch.rejected[k],
-                                     diverged=self.diverged, predicted_xy=_NO_PREDICTED)
+                report = _predicted_report(steps[k][2].t, x_k, P_k, batch.rejected[k], self.diverged)
             reports.append(report)
         if done > start:
             self.x, self.P = reports[-1].x, reports[-1].P
@@ -254,7 +273,7 @@ class _SharedSelector:
     """A map's `LandmarkSelector`, shared by the camera filters started on that map, each frame's
     usable observations kept for the next filter that asks (the same frame object: the same answer)."""
 
-    _LIMIT = 1024
+    _LIMIT = 4096
 
     def __init__(self, landmarks: LandmarkMap) -> None:
         self.landmarks = landmarks

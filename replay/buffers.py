@@ -105,6 +105,33 @@ class TruthBuffer:
         self.values = np.concatenate((self.values[keep], *(p[1].values for p in parts)))
         self.head = 0
 
+    def at_each(self, times_ns: list[int]) -> list[TruthSample | None]:
+        """`at` of each time, in order (as many calls would give)."""
+        if self._parts:
+            self._joined()
+        if not times_ns:
+            return []
+        last = np.searchsorted(self.times, times_ns, side="right") - 1
+        heads = np.maximum.accumulate(np.maximum(last, self.head))
+        self.head = int(heads[-1])
+        size = self.times.size
+        valid = heads < size
+        found = np.flatnonzero(valid)
+        ok = np.zeros(len(times_ns), dtype=bool)
+        ok[found] = self.times[heads[found]] <= np.asarray(times_ns, dtype=np.int64)[found]
+        rows = list(self.values[heads[ok]])
+        log_ns = self.times[heads[ok]].tolist()
+        out: list[TruthSample | None] = []
+        j = 0
+        for is_ok, head in zip(ok.tolist(), heads.tolist()):
+            if not is_ok:
+                out.append(None)
+                continue
+            error = self.errors.get(self.base + head) if self.errors else None
+            out.append(TruthSample(log_ns[j], None, error) if error is not None else TruthSample(log_ns[j], rows[j]))
+            j += 1
+        return out
+
     def at(self, t_ns: int) -> TruthSample | None:
         """The last truth at or before t_ns; None if none."""
         if self._parts:

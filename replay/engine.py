@@ -37,7 +37,16 @@ from ridelog.progress import progress_bar
 from ridelog.replay.buffers import SampleBuffer, TruthBuffer
 from ridelog.replay.channels import check_channels, read_topics, required_topics
 from ridelog.replay.logfile import LogSummary, read_summary
-from ridelog.replay.messages import camera_model, check_decoded, decode_message, decode_rows, landmark_map, observation, undecodable
+from ridelog.replay.messages import (
+    camera_model,
+    check_decoded,
+    decode_message,
+    decode_rows,
+    landmark_map,
+    observation,
+    parse_frames,
+    undecodable,
+)
 from ridelog.replay.outcome import ReplayOutcome
 from ridelog.replay.reports import EstimatorRun
 from ridelog.replay.rows import StateTruth, result_rows
@@ -120,12 +129,13 @@ class _Engine:
         # A frame is processed before the first later message past its time (flush_frames_before):
         # the positions where that can happen are all there is to visit besides the events.
         stops = set(events)
-        for t_ns in [_frame_ns(f) for f in self.pending]:
-            stops.add(int(np.searchsorted(log_time, t_ns, side="right")))
-        for p, topic in events.items():
-            if topic == T.CAMERA_LANDMARKS.topic:
-                t_ns = int(log_time[p] if self.frame_at_arrival else block.publish_time[p])
-                stops.add(max(p + 1, int(np.searchsorted(log_time, t_ns, side="right"))))
+        if self.pending:
+            stops.update(np.searchsorted(log_time, [_frame_ns(f) for f in self.pending], side="right").tolist())
+        frames_at = np.array([p for p, topic in events.items() if topic == T.CAMERA_LANDMARKS.topic], dtype=np.int64)
+        if frames_at.size:
+            t_ns = (log_time if self.frame_at_arrival else block.publish_time)[frames_at]
+            stops.update(np.maximum(frames_at + 1, np.searchsorted(log_time, t_ns, side="right")).tolist())
+        parsed = dict(zip(frames_at.tolist(), parse_frames(block, frames_at))) if frames_at.size else {}
         for p in sorted(stops):
             if p >= len(block):
                 break
@@ -135,7 +145,11 @@ class _Engine:
             if topic is not None:
                 if topic != T.CAMERA_LANDMARKS.topic:
                     self.process_ready()  # the frames before a map or camera message see the old ones
-                self.handle_message(topic, block.payload(p), int(log_time[p]), int(block.publish_time[p]))
+                frame = parsed.get(p)
+                if frame is not None:
+                    self._frame(frame, int(log_time[p]), int(block.publish_time[p]))
+                else:
+                    self.handle_message(topic, block.payload(p), int(log_time[p]), int(block.publish_time[p]))
         if self.sinks or len(self.ready) >= RUN_FRAMES:  # sinks see each block's frames as it is read
             self.process_ready()
 
@@ -189,6 +203,15 @@ class _Engine:
         """Which of n new samples the sinks get: every truth_every-th message of the channel."""
         return np.flatnonzero((np.arange(before, before + n) % self.truth_every) == 0)
 
+    def _frame(self, frame: tuple[np.ndarray, np.ndarray], log_time: int, publish_time: int) -> None:
+        """A camera frame parsed in bulk (`parse_frames`): as `handle_message` takes it."""
+        t_ns = log_time if self.frame_at_arrival else publish_time
+        if t_ns <= self.last_frame_ns:  # a frame repeated, or out of time order
+            self.time_rejected += 1
+            return
+        self.last_frame_ns = t_ns
+        self.pending.append(Observation(t=t_ns / 1e9, ids=frame[0], xy=frame[1]))
+
     def handle_message(self, topic: str, data: bytes, log_time: int, publish_time: int) -> None:
         """A camera frame, camera info or map message."""
         if topic == T.CAMERA_LANDMARKS.topic:
@@ -236,7 +259,7 @@ class _Engine:
             self._start(0.0)
         frame_ns = [round(f.t * 1e9) for f in frames]
         wheel = self.wheel.take_frames(frame_ns)
-        truths = [self._truth_at(t_ns) for t_ns in frame_ns]
+        truths = self._truths_at(frame_ns)
         steps = [FrameStep(span.times, span.x_w, frame) for span, frame in zip(wheel.spans, frames)]
         if any(self.on_accelerations):
             accel_steps = [FrameStep(span.accel_t, span.accel, frame) for span, frame in zip(wheel.spans, frames)]
@@ -309,6 +332,15 @@ class _Engine:
 
     def _sink_samples_until(self, t_ns: int) -> SinkSamples:
         return SinkSamples(self.truth_samples.take_until(t_ns), self.road_samples.take_until(t_ns))
+
+    def _truths_at(self, frame_ns: list[int]) -> list[np.ndarray | None]:
+        """`_truth_at` of each frame time, in order."""
+        out = []
+        for found in self.truth.at_each(frame_ns):
+            if found is not None and found.error is not None:
+                raise undecodable(self.path, T.TRUTH_STATE.topic, found.log_ns, found.error)
+            out.append(found.row if found is not None else None)
+        return out
 
     def _truth_at(self, t_ns: int) -> np.ndarray | None:
         """The last truth at or before t_ns (TruthState fields; frames arrive late when the camera

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 from google.protobuf.message import DecodeError
+from numba import njit
 
 from ridelog.errors import LogError
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
@@ -77,3 +78,100 @@ def landmark_map(msg) -> LandmarkMap:
         ids=tuple(lm.id for lm in landmarks),
         positions=np.array([(lm.x, lm.y, lm.z) for lm in landmarks], dtype=float).reshape(-1, 3),
     )
+
+
+@njit(cache=True)
+def _varint(data: np.ndarray, p: int, end: int) -> tuple[int, int]:
+    """(value, position after) of the varint at p; value -1 if it runs past end or past 63 bits."""
+    v = 0
+    shift = 0
+    while p < end and shift < 63:
+        b = np.int64(data[p])
+        p += 1
+        v |= (b & 0x7F) << shift
+        if b < 0x80:
+            return v, p
+        shift += 7
+    return -1, p
+
+
+@njit(cache=True)
+def _parse_frames(data: np.ndarray, offset: np.ndarray, length: np.ndarray, ids: np.ndarray, raw: np.ndarray,
+                  counts: np.ndarray) -> int:
+    """The observations of LandmarkFrame payloads (fields 1 `frame`, 2 `observations`; in each, 1 `id`,
+    2 `x`, 3 `y`, a field missing being 0, a repeated one the last) into ids and raw (n, 16: the doubles'
+    bytes); counts[i] the payload's observations, -1 where it holds anything else (for protobuf to
+    decode). Returns the observations written."""
+    n = 0
+    for i in range(offset.size):
+        p, end = offset[i], offset[i] + length[i]
+        start_n = n
+        ok = True
+        while p < end:
+            tag = data[p]
+            p += 1
+            if tag == 0x08:  # frame
+                v, p = _varint(data, p, end)
+                if v < 0:
+                    ok = False
+                    break
+            elif tag == 0x12:  # an observation
+                size, p = _varint(data, p, end)
+                if size < 0 or size > end - p:
+                    ok = False
+                    break
+                q, stop = p, p + size
+                p = stop
+                ident = 0
+                for b in range(16):
+                    raw[n, b] = 0
+                while q < stop:
+                    field = data[q]
+                    q += 1
+                    if field == 0x08:
+                        ident, q = _varint(data, q, stop)
+                        if ident < 0 or ident > 0xFFFFFFFF:
+                            ok = False
+                            break
+                    elif (field == 0x11 or field == 0x19) and stop - q >= 8:
+                        at = 0 if field == 0x11 else 8
+                        for b in range(8):
+                            raw[n, at + b] = data[q + b]
+                        q += 8
+                    else:
+                        ok = False
+                        break
+                if not ok:
+                    break
+                ids[n] = ident
+                n += 1
+            else:
+                ok = False
+                break
+        if ok:
+            counts[i] = n - start_n
+        else:
+            counts[i] = -1
+            n = start_n
+    return n
+
+
+def parse_frames(block: MessageBlock, positions: np.ndarray) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """The (ids, xy) of the LandmarkFrame messages at these positions of the block, as `observation`
+    makes them from the decoded message; None for a payload in another layout (decode it with protobuf)."""
+    offset, length = block.offset[positions], block.length[positions]
+    capacity = int(length.sum()) // 2 + 1
+    ids = np.empty(capacity, dtype=np.int64)
+    raw = np.empty((capacity, 16), dtype=np.uint8)
+    counts = np.empty(positions.size, dtype=np.int64)
+    _parse_frames(block.data, offset, length, ids, raw, counts)
+    xy = raw.view("<f8")
+    out: list[tuple[np.ndarray, np.ndarray] | None] = []
+    n = 0
+    for count in counts.tolist():
+        if count < 0:
+            out.append(None)
+            continue
+        out.append((ids[n:n + count], xy[n:n + count]))
+        n += count
+    return out
