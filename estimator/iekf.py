@@ -269,6 +269,9 @@ class CameraFilter(Estimator):
         return (V * np.maximum(w, 1e-18)) @ V.T
 
 
+_NOTHING_SEEN = UsableObservations(np.empty(0), np.empty(0, dtype=np.int64), 0)
+
+
 class _SharedSelector:
     """A map's `LandmarkSelector`, shared by the camera filters started on that map, each frame's
     usable observations kept for the next filter that asks (the same frame object: the same answer)."""
@@ -281,6 +284,8 @@ class _SharedSelector:
         self._seen: dict[int, tuple[Observation, UsableObservations]] = {}
 
     def usable(self, frame: Observation) -> UsableObservations:
+        if not frame.ids.size:  # no landmark seen: nothing used, nothing rejected
+            return _NOTHING_SEEN
         hit = self._seen.get(id(frame))
         if hit is not None and hit[0] is frame:
             return hit[1]

@@ -145,3 +145,77 @@ class TruthBuffer:
         if error is not None:
             return TruthSample(log_ns, None, error)
         return TruthSample(log_ns, self.values[self.head].copy())
+
+
+class EncodedTruthBuffer:
+    """Truth messages since the last frame processed, kept encoded (their payloads in their blocks'
+    bytes); a row is decoded by `decoder` (`logformat.blocks.BlockDecoder`) when a frame uses it, and
+    one that protobuf cannot decode fails then. `at_each` gives what `TruthBuffer.at_each` gives."""
+
+    def __init__(self, decoder) -> None:
+        self.decoder = decoder
+        empty = np.empty(0, dtype=np.int64)
+        self.times, self.part, self.offset, self.length = empty, empty, empty, empty
+        self.data: dict[int, np.ndarray] = {}  # part number -> the bytes its rows are in
+        self.head = 0  # the oldest row still wanted
+        self._next = 0
+        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def extend(self, times: np.ndarray, data: np.ndarray, offset: np.ndarray, length: np.ndarray) -> None:
+        if times.size:
+            self._parts.append((times, data, offset, length))
+
+    def _joined(self) -> None:
+        parts, self._parts = self._parts, []
+        keep = slice(self.head, None)
+        times, part, offset, length = [self.times[keep]], [self.part[keep]], [self.offset[keep]], [self.length[keep]]
+        for t, data, o, n in parts:
+            self.data[self._next] = data
+            times.append(t)
+            part.append(np.full(t.size, self._next, dtype=np.int64))
+            offset.append(o)
+            length.append(n)
+            self._next += 1
+        self.times, self.part = np.concatenate(times), np.concatenate(part)
+        self.offset, self.length = np.concatenate(offset), np.concatenate(length)
+        self.head = 0
+        live = set(np.unique(self.part).tolist())
+        self.data = {k: v for k, v in self.data.items() if k in live}
+
+    def at_each(self, times_ns: list[int]) -> list[TruthSample | None]:
+        """The last truth at or before each time, in order (None where none)."""
+        if self._parts:
+            self._joined()
+        if not times_ns:
+            return []
+        last = np.searchsorted(self.times, times_ns, side="right") - 1
+        heads = np.maximum.accumulate(np.maximum(last, self.head))
+        self.head = int(heads[-1])
+        found = np.flatnonzero(heads < self.times.size)
+        ok = np.zeros(len(times_ns), dtype=bool)
+        ok[found] = self.times[heads[found]] <= np.asarray(times_ns, dtype=np.int64)[found]
+        used = heads[ok]
+        values = np.empty((used.size, len(self.decoder.field_names)))
+        errors: dict[int, str] = {}
+        parts = self.part[used]
+        for p in np.unique(parts).tolist():
+            which = np.flatnonzero(parts == p)
+            rows = used[which]
+            decoded = self.decoder.decode(self.data[p], self.offset[rows], self.length[rows])
+            values[which] = decoded.values
+            errors.update({int(which[i]): e for i, e in decoded.errors.items()})
+        log_ns = self.times[used].tolist()
+        out: list[TruthSample | None] = []
+        j = 0
+        for is_ok in ok.tolist():
+            if not is_ok:
+                out.append(None)
+                continue
+            error = errors.get(j)
+            out.append(TruthSample(log_ns[j], None, error) if error is not None else TruthSample(log_ns[j], values[j]))
+            j += 1
+        return out
+
+    def at(self, t_ns: int) -> TruthSample | None:
+        """The last truth at or before t_ns; None if none."""
+        return self.at_each([t_ns])[0]

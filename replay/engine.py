@@ -21,6 +21,7 @@ and counted (`ReplayOutcome.time_rejected`): each channel reaches the filters st
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 from typing import NamedTuple
 
@@ -34,12 +35,11 @@ from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.logformat.blocks import BlockDecoder
 from ridelog.progress import progress_bar
-from ridelog.replay.buffers import SampleBuffer, TruthBuffer
+from ridelog.replay.buffers import EncodedTruthBuffer, SampleBuffer, TruthBuffer
 from ridelog.replay.channels import check_channels, read_topics, required_topics
 from ridelog.replay.logfile import LogSummary, read_summary
 from ridelog.replay.messages import (
     camera_model,
-    check_decoded,
     decode_message,
     decode_rows,
     landmark_map,
@@ -95,7 +95,7 @@ class _Engine:
         self.pending: list[Observation] = []  # frames decoded, waiting for their processing point
         self.ready: list[Observation] = []  # frames past their processing point, to process in one go
         self.truth_samples, self.road_samples = SampleBuffer((len(_TRUTH.field_names),)), SampleBuffer((3,))
-        self.truth = TruthBuffer(len(_TRUTH.field_names))
+        self.truth = EncodedTruthBuffer(_TRUTH)
         self.channel_topics: dict[int, str] = {}
         self.frame_at_arrival = settings.replay.frame_time == "arrival"
         self.rows: list[dict] = []
@@ -186,12 +186,11 @@ class _Engine:
             if self.wheel_source == "wheel-state":
                 self.wheel.states.extend(times, decode_rows(_WHEEL, block, rows, topic, self.path).values)
         elif topic == T.TRUTH_STATE.topic:
-            decoded = _TRUTH.decode(block.data, block.offset[rows], block.length[rows])
-            self.truth.extend(times, decoded, before)  # undecodable rows fail only if a frame uses them
+            # decoded where a frame uses a row (an undecodable one fails only then)
+            self.truth.extend(times, block.data, block.offset[rows], block.length[rows])
             if self.truth_every:
-                kept = self._decimated(rows.size, before)
-                check_decoded(decoded, kept, times, topic, self.path)
-                self.truth_samples.extend(times[kept], decoded.values[kept])
+                kept = rows[self._decimated(rows.size, before)]
+                self.truth_samples.extend(block.log_time[kept], decode_rows(_TRUTH, block, kept, topic, self.path).values)
         elif topic == T.TRUTH_ROAD.topic:
             if self.road_truth is not None:
                 self.road_truth.extend(times, _ROAD.decode(block.data, block.offset[rows], block.length[rows]), before)
@@ -248,6 +247,20 @@ class _Engine:
         self.started = True
 
     def process_ready(self) -> None:
+        """`_process_ready`, the cyclic garbage collector paused meanwhile (what a run makes lives until
+        its rows are kept: a collection in between would only go through the heap again)."""
+        if not self.ready:
+            return
+        collecting = gc.isenabled()
+        if collecting:
+            gc.disable()
+        try:
+            self._process_ready()
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _process_ready(self) -> None:
         """Process the ready frames: each estimator tracks them all in one call (`Estimator.track`),
         its reports stacked once (`EstimatorRun`); then the rows, frame by frame, and the sinks (a
         `FrameRun` at once, or samples + frame per frame), as if each frame had been processed on its
