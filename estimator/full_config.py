@@ -70,6 +70,8 @@ class KineticFullConfig:
     delay_residual_scale: float = Field(1.0, gt=0.0,
                                         description="the Padé residual's noise density, relative to the error spectrum above the band")
     delay_residual_rate: float = Field(1.0, gt=0.0, description="the Padé residual's rate β, relative to the band edge ω_N")
+    delay_residual_highpass: float = Field(
+        0.0, ge=0.0, description="corner of a high-pass on the Padé residual, relative to its rate (0: none)")
     accel_noise_density: float = Field(0.002, gt=0.0, description="N of the accelerometers [m/s^2/sqrt(Hz)]")
     bias_sigma: float = Field(0.005, gt=0.0, description="prior σ of each accelerometer's constant bias [m/s^2]")
     bias_drift: float = Field(1e-8, ge=0.0, description="density of the biases' random walk [(m/s^2)^2/s]")
@@ -96,7 +98,8 @@ class KineticFullConfig:
         noise = NoiseSettings(self.accel_noise_density, tuple(self.process_noise), self.speed_noise, self.bias_drift)
         delay = None
         if self.delay == "pade":
-            delay = PadeDelay(self.delay_order, residual_scale=self.delay_residual_scale, residual_rate=self.delay_residual_rate)
+            delay = PadeDelay(self.delay_order, residual_scale=self.delay_residual_scale, residual_rate=self.delay_residual_rate,
+                               residual_highpass=self.delay_residual_highpass)
         return FullModel(self.vehicle, self.road.prior(), noise, delay, self.road_hold)
 
 

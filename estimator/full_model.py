@@ -40,6 +40,8 @@ class StateLayout:
     """Where each block of the state lives. `delay_order` 0: the rear road is its own Markov state."""
 
     delay_order: int
+    #: a low-pass s of the residual in the state (the rear road takes r − s: a high-passed residual)
+    residual_lowpass: bool = False
 
     halfcar = slice(0, 8)  # FULL_STATE order
     v = 8
@@ -57,8 +59,13 @@ class StateLayout:
         return 12 + self.delay_order
 
     @property
-    def size(self) -> int:
+    def residual_low(self) -> int:
+        """The residual's low-pass s (with `residual_lowpass`), the last state."""
         return 13 + self.delay_order
+
+    @property
+    def size(self) -> int:
+        return 13 + self.delay_order + int(self.residual_lowpass)
 
     @cached_property
     def body(self) -> np.ndarray:
@@ -69,7 +76,8 @@ class StateLayout:
     def names(self) -> tuple[str, ...]:
         return (*FULL_STATE, "v", "bias_front", "bias_rear", "road_front",
                 *(f"delay_{i}" for i in range(self.delay_order)),
-                "road_rear_residual" if self.delay_order else "road_rear")
+                "road_rear_residual" if self.delay_order else "road_rear",
+                *(("road_rear_residual_lowpass",) if self.residual_lowpass else ()))
 
     def selection(self, indices: np.ndarray) -> np.ndarray:
         """The matrix picking the given indices out of the state."""
@@ -102,7 +110,9 @@ class FullModel:
 
     @cached_property
     def layout(self) -> StateLayout:
-        return StateLayout(self.delay.order if self.delay is not None else 0)
+        if self.delay is None:
+            return StateLayout(0)
+        return StateLayout(self.delay.order, self.delay.residual_highpass > 0.0)
 
     @cached_property
     def halfcar(self) -> HalfCarModel:
@@ -120,6 +130,8 @@ class FullModel:
             _, _, C, D = self.delay.unit_realisation
             T[1, lay.delay] = C
             T[1, lay.road_front] = D
+            if lay.residual_lowpass:
+                T[1, lay.residual_low] = -1.0
         return T
 
     # -- A(v) = A0 + v A1 ------------------------------------------------------------------------
@@ -137,6 +149,10 @@ class FullModel:
             A1[lay.delay, lay.delay] = A_hat / L
             A1[lay.delay, lay.road_front] = B_hat / L
             A1[lay.road_rear, lay.road_rear] = -self.delay.residual_band / L  # β = residual_rate ω_N, ω_N = band_edge v / L
+            if lay.residual_lowpass:  # ṡ = γ (r − s), γ = residual_highpass β
+                gamma = self.delay.residual_highpass * self.delay.residual_band / L
+                A1[lay.residual_low, lay.road_rear] = gamma
+                A1[lay.residual_low, lay.residual_low] = -gamma
         else:
             A1[lay.road_rear, lay.road_rear] = -self.road.a
         return A0, A1

@@ -74,6 +74,8 @@ class PadeDelay:
     residual_scale: float = 1.0
     #: its rate β relative to the band edge ω_N
     residual_rate: float = 1.0
+    #: the corner γ of a high-pass on the residual, relative to β (0: none, the residual is the OU process)
+    residual_highpass: float = 0.0
 
     @property
     def numerator_order(self) -> int:

@@ -327,3 +327,26 @@ def test_linear_road_hold_is_the_recorders_first_order_hold():
     np.testing.assert_allclose(Qd[np.ix_(w, w)], q * np.eye(2), rtol=1e-10)
     diffusion = dataclasses.replace(model, road_hold="diffusion")
     assert not np.allclose(diffusion.discretize(V, DT)[1][lay.halfcar, lay.halfcar], Qd[lay.halfcar, lay.halfcar], rtol=0.1)
+
+
+def test_high_passed_residual():
+    """`delay_residual_highpass` γ/β adds the residual's low-pass s as the last state and the rear road
+    takes r − s: the residual's variance falls to β/(β + γ) of the OU's (its PSD by ω²/(ω² + γ²)),
+    the rest of the model unchanged; 0 (the default) is the plain OU residual."""
+    base = KineticFullConfig(road_hold="diffusion").model()
+    hp = KineticFullConfig(road_hold="diffusion", delay_residual_highpass=0.5).model()
+    lay0, lay = base.layout, hp.layout
+    assert lay.size == lay0.size + 1 and lay.names[-1] == "road_rear_residual_lowpass"
+    assert lay.names[:-1] == lay0.names
+    np.testing.assert_allclose(hp.road_rows[:, :-1], base.road_rows)
+    assert hp.road_rows[1, -1] == -1.0
+    np.testing.assert_allclose(hp.A(V)[:-1, :-1], base.A(V))
+    beta = -base.A(V)[lay0.road_rear, lay0.road_rear]
+    P0, P = base.stationary_covariance(V), hp.stationary_covariance(V)
+    r, s = lay.road_rear, lay.residual_low
+    var0 = P0[r, r]
+    var = P[r, r] - 2.0 * P[r, s] + P[s, s]
+    assert var == pytest.approx(var0 * beta / (beta + 0.5 * beta), rel=1e-8)
+    linear = KineticFullConfig(delay_residual_highpass=0.5).model()
+    Phi, Qd = linear.discretize(V, DT)
+    assert Phi.shape == (lay.size, lay.size) and np.all(np.linalg.eigvalsh(Qd) > -1e-15)
