@@ -101,12 +101,16 @@ def _walk(data: np.ndarray, fill: bool, cid: np.ndarray, seq: np.ndarray, log_t:
 
 def walk_chunk(data: np.ndarray) -> ChunkRecords:
     """The records of a decompressed chunk (uint8 array); RecordError if they do not fit together."""
-    empty = np.empty(0, dtype=np.int64)
-    code, at, n, k = _walk(data, False, np.empty(0, np.uint16), np.empty(0, np.uint32), empty, empty, empty,
-                           empty, empty, empty, np.empty(0, np.uint8), empty, empty)
+    # one pass into arrays of the most records the chunk can hold (a message record is at least
+    # _HEAD + _MESSAGE_HEAD bytes, any other at least _HEAD), cut to what it holds
+    most_messages, most_others = data.size // (_HEAD + _MESSAGE_HEAD) + 1, data.size // _HEAD + 1
+    cols = (np.empty(most_messages, np.uint16), np.empty(most_messages, np.uint32),
+            *(np.empty(most_messages, np.int64) for _ in range(5)))
+    others = (np.empty(most_others, np.int64), np.empty(most_others, np.uint8), np.empty(most_others, np.int64),
+              np.empty(most_others, np.int64))
+    code, at, n, k = _walk(data, True, *cols, *others)
     if code:
         raise RecordError(f"{_ERRORS[code]} at byte {at} of {data.size}")
-    cols = (np.empty(n, np.uint16), np.empty(n, np.uint32), *(np.empty(n, np.int64) for _ in range(5)))
-    others = (np.empty(k, np.int64), np.empty(k, np.uint8), np.empty(k, np.int64), np.empty(k, np.int64))
-    _walk(data, True, *cols, *others)
+    cols = tuple(c[:n] for c in cols)
+    others = tuple(o[:k] for o in others)
     return ChunkRecords(*cols, others=list(zip(*(o.tolist() for o in others))))

@@ -205,7 +205,8 @@ class _Reader:
             self.wanted[cid] = True
         if keep.all():
             return _ChunkPiece(_Piece(data, columns), times)
-        return _ChunkPiece(_Piece(data, tuple(c[keep] for c in columns)), times)
+        kept = np.flatnonzero(keep)
+        return _ChunkPiece(_Piece(data, tuple(c[kept] for c in columns)), times)
 
     def sync(self) -> None:
         for cid in self.status.wanted_ids:
