@@ -11,8 +11,9 @@ one that declares `wheel_input = "accelerations"`, through the accelerometer sam
 updates with the frame, and one results row per estimator is kept (`replay.rows`), with the truth
 at the frame time where the log has it (for the states beyond the body an estimator reports,
 `Estimator.reported_states`: the wheel states, the road under each tyre and the accelerometer
-biases). A frame only ever takes samples at or before its own time, so buffering the rest of a
-block first changes nothing.
+biases). A frame only ever takes samples at or before its own time, and the blocks come in log-time
+order, so buffering the rest of a block, or (without sinks) of the next blocks until `RUN_FRAMES`
+frames are ready, first changes nothing.
 
 A sample whose log time repeats or goes back from the last one kept on its channel, and a camera
 frame whose time does not come after the previous frame's, is dropped before the estimators see it
@@ -231,7 +232,7 @@ class _Engine:
     # -- per run of frames -----------------------------------------------------------------------
     def flush_frames_before(self, t_ns: int | None) -> None:
         """Make every pending frame strictly before t_ns (all of them if None) ready: it is processed,
-        in order with the other ready frames, before the next one-off message or the block's end."""
+        in order with the other ready frames, before the next one-off message or a block's end."""
         while self.pending and (t_ns is None or self.pending[0].t * 1e9 < t_ns - 0.5):
             self.ready.append(self.pending.pop(0))
 
@@ -264,7 +265,7 @@ class _Engine:
         """Process the ready frames: each estimator tracks them all in one call (`Estimator.track`),
         its reports stacked once (`EstimatorRun`); then the rows, frame by frame, and the sinks (a
         `FrameRun` at once, or samples + frame per frame), as if each frame had been processed on its
-        own (the samples of a frame are the same, the buffers being filled only at a block's start)."""
+        own (the samples of a frame are the same, the buffers holding only later samples besides)."""
         if not self.ready:
             return
         frames, self.ready = self.ready, []

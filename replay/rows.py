@@ -104,12 +104,24 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
 _WITH_TRUTH_KEYS = (*_ROW_KEYS, *(name for pair in zip(_TRUE_NAMES, _ERR_NAMES) for name in pair), "nees")
 
 
+_last_truth: list = []  # (truths, their body states) of the last run: the estimators of a run share them
+
+
+def _body_truth(truths: list[np.ndarray]) -> np.ndarray:
+    """The body states (k, 5) of TruthState rows, stacked once for the estimators of a run."""
+    if _last_truth and _last_truth[0] is truths and len(truths) == _last_truth[1].shape[0]:
+        return _last_truth[1]
+    true = np.array(truths, dtype=float)[:, TRUTH_COLUMNS]
+    _last_truth[:] = [truths, true]
+    return true
+
+
 def _rows_with_truth(run: EstimatorRun, frames: list[Observation], truths: list[np.ndarray],
                      wheel_rejected: list[int], SD: np.ndarray) -> list[dict]:
     """`result_rows` where every frame has its truth and the reports have no parameters or states
     beyond the body: the same rows, the same keys in the same order, built column by column."""
     reports, X = run.reports, run.x
-    true = np.array([truth[TRUTH_COLUMNS] for truth in truths])
+    true = _body_truth(truths)
     errors = X - true
     nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P))
     n = len(reports)
