@@ -72,6 +72,17 @@ class SampleBuffer:
         return taken
 
 
+def last_at_or_before(times: np.ndarray, head: int, times_ns: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """For increasing query times: the index of the last sample at or before each, never before `head`
+    (a buffer's read position only moves forward), and whether that sample exists and is not later."""
+    last = np.searchsorted(times, times_ns, side="right") - 1
+    heads = np.maximum.accumulate(np.maximum(last, head))
+    found = np.flatnonzero(heads < times.size)
+    ok = np.zeros(len(times_ns), dtype=bool)
+    ok[found] = times[heads[found]] <= np.asarray(times_ns, dtype=np.int64)[found]
+    return heads, ok
+
+
 class TruthSample(NamedTuple):
     """The truth message found for a time: its log time, and its row or why protobuf could not decode it."""
 
@@ -111,14 +122,8 @@ class TruthBuffer:
             self._joined()
         if not times_ns:
             return []
-        last = np.searchsorted(self.times, times_ns, side="right") - 1
-        heads = np.maximum.accumulate(np.maximum(last, self.head))
+        heads, ok = last_at_or_before(self.times, self.head, times_ns)
         self.head = int(heads[-1])
-        size = self.times.size
-        valid = heads < size
-        found = np.flatnonzero(valid)
-        ok = np.zeros(len(times_ns), dtype=bool)
-        ok[found] = self.times[heads[found]] <= np.asarray(times_ns, dtype=np.int64)[found]
         rows = list(self.values[heads[ok]])
         log_ns = self.times[heads[ok]].tolist()
         out: list[TruthSample | None] = []
@@ -188,12 +193,8 @@ class EncodedTruthBuffer:
             self._joined()
         if not times_ns:
             return []
-        last = np.searchsorted(self.times, times_ns, side="right") - 1
-        heads = np.maximum.accumulate(np.maximum(last, self.head))
+        heads, ok = last_at_or_before(self.times, self.head, times_ns)
         self.head = int(heads[-1])
-        found = np.flatnonzero(heads < self.times.size)
-        ok = np.zeros(len(times_ns), dtype=bool)
-        ok[found] = self.times[heads[found]] <= np.asarray(times_ns, dtype=np.int64)[found]
         used = heads[ok]
         values = np.empty((used.size, len(self.decoder.field_names)))
         errors: dict[int, str] = {}
