@@ -191,6 +191,12 @@ class FullModel:
         """Variance of one accelerometer sample taken every dt: N² / dt (docs/sensors.md)."""
         return self.noise.accel_density**2 / dt
 
+    # -- the paper's wheel states (/wheel/state, Section 4.1) --------------------------------------
+    @cached_property
+    def wheel_state_rows(self) -> np.ndarray:
+        """H_w (4 × n) with (x1, ẋ1, x2, ẋ2) = H_w x: the wheel motion x_w of eq (22), a selection of the state."""
+        return self.layout.selection(np.arange(4))
+
     @cached_property
     def body_selection(self) -> np.ndarray:
         """S (5 × n) with (x_c, ẋ_c, θ, θ̇, v) = S x: what the camera of eq (28) sees."""
