@@ -97,6 +97,11 @@ class Estimator(ABC):
     #: front and rear accelerometer samples (n, 2) [m/s²] at their own times, whatever the wheel-motion
     #: source (the engine then reads the accelerometer channels for it).
     wheel_input: ClassVar[str] = WHEEL_MOTION
+    #: With `wheel_input` "accelerations": also the log's /wheel/state rows (the paper's noisy wheel motion,
+    #: Section 4.1), which the log must then have. `propagate` is given (n, 6): the front and rear
+    #: accelerations, then (x1, ẋ1, x2, ẋ2), on the union of the two channels' times, NaN where one has no row
+    #: at a time. A class or instance attribute (an estimator may set it from its settings).
+    wheel_states: bool = False
     #: States beyond the body the estimator reports with their σ, by name: its reports then carry
     #: `states` (name → (value, σ), `kinetic_full.FullFrameReport`), which become results columns
     #: (with truth and error where the log has them) and Rerun series.
@@ -123,7 +128,7 @@ class Estimator(ABC):
     @abstractmethod
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
         """Advance through the wheel samples at increasing times (n,): x_w (n, 4), or with
-        `wheel_input` "accelerations" the accelerometer samples (n, 2)."""
+        `wheel_input` "accelerations" the accelerometer samples (n, 2) (with `wheel_states`, (n, 6))."""
 
     @abstractmethod
     def update(self, frame: Observation) -> FrameReport:

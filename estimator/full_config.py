@@ -1,7 +1,7 @@
 """Settings of the `kinetic-full` filter: the `[kinetic_full]` table of an estimator settings file.
 
-The road prior, the delay model, the accelerometers' noise and the process noise are the filter's
-own assumptions, written in the settings (never read from the log's truth). docs/kinetic-full.md
+The road prior, the delay model, the accelerometers' and the wheel states' noise and the process
+noise are the filter's own assumptions, written in the settings (never read from the log's truth). docs/kinetic-full.md
 says how each default was chosen. The table is read with the others (`estimator.config.load_settings`:
 `EstimatorSettings.kinetic_full`). The filter's model is imported only when built (`model()`), so
 loading settings does not load the compiled filters.
@@ -75,6 +75,10 @@ class KineticFullConfig:
     accel_noise_density: float = Field(0.002, gt=0.0, description="N of the accelerometers [m/s^2/sqrt(Hz)]")
     bias_sigma: float = Field(0.005, gt=0.0, description="prior σ of each accelerometer's constant bias [m/s^2]")
     bias_drift: float = Field(1e-8, ge=0.0, description="density of the biases' random walk [(m/s^2)^2/s]")
+    wheel_state: bool = Field(False, strict=True,
+                              description="also the log's /wheel/state rows as measurements of (x1, x1_dot, x2, x2_dot)")
+    wheel_state_variance_ratio: Vector4 = Field(
+        (1e-5, 1e-4, 1e-5, 1e-4), description="c of the wheel states' variance c |x| (Section 4.1): x1, x2 [m]; x1_dot, x2_dot [m/s]")
     process_noise: Vector4 = Field((1e-4, 1e-4, 1e-6, 1e-6), description="white-noise density on x1_ddot, x2_ddot, x_c_ddot, theta_ddot")
     speed_noise: float = Field(1e-6, ge=0.0, description="density on v_dot [(m/s^2)^2/Hz]")
     speed_step: float = Field(0.01, gt=0.0, description="the model's v is the estimate rounded to this step [m/s]")
@@ -88,6 +92,8 @@ class KineticFullConfig:
         # the settings' own check (estimator.config imports this module, so it is looked up here)
         from ridelog.estimator.config import check_tuning_signs
 
+        if any(c <= 0 for c in self.wheel_state_variance_ratio):
+            raise ValueError("wheel_state_variance_ratio values must be > 0")
         return check_tuning_signs(self)
 
     def model(self) -> FullModel:

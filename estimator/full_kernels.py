@@ -1,5 +1,6 @@
 """Compiled (numba) kernels of the `kinetic-full` filter: the frame interval's pass over the
-accelerometer samples and its combination with the prior (`full_tables`). The camera update is the
+accelerometer samples and its combination with the prior (`full_tables`), and the sample-by-sample
+filter with a variance per sample (the wheel states' c |x|, `sample_pass`). The camera update is the
 camera filters' (`kernels.camera_iterated_update` on the body marginal, `kernels.lift_marginal_update`).
 
 Compiled on first use and cached on disk (`cache=True`).
@@ -62,4 +63,42 @@ def combine_interval(A, C, J, B, b, eta, x, P):
     return x_n, out
 
 
-__all__ = ["combine_interval", "interval_pass"]
+@njit(cache=True)
+def sample_pass(Phi, Qd, H, r, y, x, P):
+    """The Kalman filter through the samples y (steps, k) dt apart from N(x, P): at each, x ← Φ x,
+    P ← Φ P Φᵀ + Q_d, then every finite y_ji in turn as the scalar measurement H_i x with variance r[j, i]
+    (R diagonal: the same as the joint update). Returns (x, P)."""
+    n, k = Phi.shape[0], H.shape[0]
+    x = x.copy()
+    P = P.copy()
+    ph = np.empty(n)
+    for j in range(y.shape[0]):
+        x = Phi @ x
+        P = Phi @ P @ Phi.T + Qd
+        for i in range(k):
+            yi = y[j, i]
+            if not np.isfinite(yi):
+                continue
+            s = r[j, i]
+            nu = yi
+            for a in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += P[a, c] * H[i, c]
+                ph[a] = acc
+                s += H[i, a] * acc
+                nu -= H[i, a] * x[a]
+            for a in range(n):
+                g = ph[a] / s
+                x[a] += g * nu
+                for c in range(n):
+                    P[a, c] -= g * ph[c]
+        for a in range(n):
+            for c in range(a + 1, n):
+                m = 0.5 * (P[a, c] + P[c, a])
+                P[a, c] = m
+                P[c, a] = m
+    return x, P
+
+
+__all__ = ["combine_interval", "interval_pass", "sample_pass"]

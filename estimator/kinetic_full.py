@@ -10,6 +10,13 @@ precomputed step (`full_tables`, `full_kernels.interval_pass` / `combine_interva
 flops a sample and one small dense combination per frame. Anything else (the first sample, uneven
 or missing samples, a frame between samples) goes sample by sample through the same model.
 
+With `wheel_state` (the settings), the log's /wheel/state rows too (`Estimator.wheel_states`: the
+engine passes (n, 6), the accelerometers then (x1, ẋ1, x2, ẋ2) at the union of the channels' times):
+each row a linear measurement of those four states (`FullModel.wheel_state_rows`) in the same sample
+update as the accelerometers, with the paper's variance c |x| (Section 4.1) evaluated at the measured
+value (`wheel_state_variance`). The variance changes every sample, so those runs go through the compiled
+sample-by-sample filter (`full_kernels.sample_pass`), not the interval tables (docs/kinetic-full.md).
+
 Reports the body block like every estimator (x, P of (x_c, ẋ_c, θ, θ̇, v)) and, in
 `FullFrameReport.states`, the wheels, biases and roads with their σ.
 """
@@ -23,7 +30,7 @@ import numpy as np
 from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from ridelog.estimator.divergence import NisWatch
 from ridelog.estimator.full_config import KineticFullConfig
-from ridelog.estimator.full_kernels import combine_interval, interval_pass
+from ridelog.estimator.full_kernels import combine_interval, interval_pass, sample_pass
 from ridelog.estimator.full_model import FullModel
 from ridelog.estimator.full_tables import IntervalTable, interval_table
 from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
@@ -37,6 +44,13 @@ _TIME_EPS = 1e-12
 _DISCRETE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _TABLES: dict[tuple, IntervalTable] = {}
 _CACHE_ENTRIES = 256
+
+
+def wheel_state_variance(x_w: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """The variance c |x| of each wheel-state value (Section 4.1), at the measured values x_w (..., 4),
+    and at least 3c² (at |x| < 3c the uniform error's half-width √(3c|x|) is beyond |x| itself)."""
+    c = np.asarray(ratio, dtype=float)
+    return c * np.maximum(np.abs(x_w), 3.0 * c)
 
 
 def _bound(cache: dict) -> None:
@@ -64,6 +78,10 @@ class KineticFull(Estimator):
         self.config = config if config is not None else KineticFullConfig()
         self.model: FullModel = self.config.model()
         self.layout = self.model.layout
+        #: the /wheel/state rows as measurements too (`Estimator.wheel_states`): propagate takes (n, 6)
+        self.wheel_states = bool(self.config.wheel_state)
+        self._wheel_ratio = np.asarray(self.config.wheel_state_variance_ratio, dtype=float)
+        self._rows_with_states = np.vstack((self.model.accelerometer_rows, self.model.wheel_state_rows))
 
     @classmethod
     def from_settings(cls, settings) -> KineticFull:
@@ -105,9 +123,13 @@ class KineticFull(Estimator):
         return P
 
     def propagate(self, times: np.ndarray, accel: np.ndarray) -> None:
-        """Through the accelerometer samples accel (n, 2) at increasing times (n,), in time order."""
+        """Through the accelerometer samples accel (n, 2) at increasing times (n,), in time order; with
+        `wheel_states`, (n, 6): the accelerometers then the wheel states (x1, ẋ1, x2, ẋ2), NaN where missing."""
         times = np.asarray(times, dtype=float)
-        accel = np.asarray(accel, dtype=float).reshape(-1, 2)
+        accel = np.asarray(accel, dtype=float)
+        accel = accel.reshape(times.size, -1) if accel.size else accel.reshape(0, 2)
+        if not self.wheel_states or accel.shape[1] != 6:
+            accel = accel[:, :2].reshape(-1, 2)
         if times.size == 0:
             return
         if times[0] <= self.t + _TIME_EPS:  # samples at the state's time: an update only
@@ -120,7 +142,14 @@ class KineticFull(Estimator):
         dt = float(times[0] - self.t)
         self._sample_dt = dt
         steps = np.diff(np.concatenate(([self.t], times)))
-        if np.all(np.abs(steps - dt) < 1e-9) and np.isfinite(accel).all():
+        even = bool(np.all(np.abs(steps - dt) < 1e-9))
+        if even and accel.shape[1] == 6 and np.isfinite(accel[:, 2:]).any():
+            self._samples(dt, accel)
+            self.t = float(times[-1])
+            return
+        if accel.shape[1] == 6 and not np.isfinite(accel[:, 2:]).any():
+            accel = accel[:, :2]  # no wheel state in the run: the accelerometers alone
+        if even and accel.shape[1] == 2 and np.isfinite(accel).all():
             self._interval(dt, accel)
             self.t = float(times[-1])
             return
@@ -196,6 +225,14 @@ class KineticFull(Estimator):
         b, eta = interval_pass(tab.Phi, tab.H, tab.gains, tab.weights, np.ascontiguousarray(accel))
         self.x, self.P = combine_interval(tab.A, tab.C, tab.J, tab.J_factor, b, eta, self.x, self.P)
 
+    def _samples(self, dt: float, y: np.ndarray) -> None:
+        """Evenly spaced samples y (steps, 6) with wheel states: the compiled sample-by-sample filter."""
+        Phi, Qd = self.discrete(dt)
+        r = np.empty_like(y)
+        r[:, :2] = self.model.accelerometer_variance(dt)
+        r[:, 2:] = wheel_state_variance(y[:, 2:], self._wheel_ratio)
+        self.x, self.P = sample_pass(Phi, Qd, self._rows_with_states, r, np.ascontiguousarray(y), self.x, self.P)
+
     def _predict(self, dt: float) -> None:
         if dt <= _TIME_EPS:
             return
@@ -205,13 +242,19 @@ class KineticFull(Estimator):
 
     def _update_sample(self, y: np.ndarray) -> None:
         """One accelerometer sample (either channel may be missing: NaN); its variance N² / Δt with Δt
-        the samples' spacing (1 ms before the first regular run)."""
+        the samples' spacing (1 ms before the first regular run). With 6 values, the wheel states
+        (x1, ẋ1, x2, ẋ2) after them, each of variance c |x| (`wheel_state_variance`)."""
         ok = np.isfinite(y)
         if not ok.any():
             return
         dt = self._sample_dt
-        H = self.model.accelerometer_rows[ok]
-        R = np.eye(int(ok.sum())) * self.model.accelerometer_variance(dt)
+        r = np.full(y.shape, self.model.accelerometer_variance(dt))
+        if y.size == 6:
+            H = self._rows_with_states[ok]
+            r[2:] = wheel_state_variance(y[2:], self._wheel_ratio)
+        else:
+            H = self.model.accelerometer_rows[ok]
+        R = np.diag(r[ok])
         S = H @ self.P @ H.T + R
         K = np.linalg.solve(S, H @ self.P).T
         I_KH = np.eye(self.layout.size) - K @ H

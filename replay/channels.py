@@ -10,8 +10,9 @@ from ridelog.replay.logfile import LogSummary
 
 
 def required_topics(estimators: list[Estimator], settings: EstimatorSettings) -> list[T.ChannelSpec]:
-    """The channels the estimators cannot do without: the wheel ones by the wheel-motion source, and the
-    accelerometers for an estimator that takes them (`Estimator.wheel_input` "accelerations")."""
+    """The channels the estimators cannot do without: the wheel ones by the wheel-motion source, the
+    accelerometers for an estimator that takes them (`Estimator.wheel_input` "accelerations"), and
+    /wheel/state for one that takes the wheel states beside them (`Estimator.wheel_states`)."""
     specs = [T.CAMERA_INFO, T.MAP_LANDMARKS, T.CAMERA_LANDMARKS]
     wheel = [e for e in estimators if e.uses_wheel_motion]
     on_accelerations = [getattr(e, "wheel_input", None) == ACCELERATIONS for e in wheel]
@@ -23,7 +24,14 @@ def required_topics(estimators: list[Estimator], settings: EstimatorSettings) ->
             specs += [T.WHEEL_STATE]
     if accelerometers:
         specs += [T.WHEEL_FRONT_ACCEL, T.WHEEL_REAR_ACCEL]
+    if T.WHEEL_STATE not in specs and any(on and wants_wheel_states(e) for e, on in zip(wheel, on_accelerations)):
+        specs += [T.WHEEL_STATE]
     return specs
+
+
+def wants_wheel_states(estimator: Estimator) -> bool:
+    """Whether an estimator fed the accelerometers also takes the /wheel/state rows (`Estimator.wheel_states`)."""
+    return getattr(estimator, "wheel_input", None) == ACCELERATIONS and bool(getattr(estimator, "wheel_states", False))
 
 
 def check_channels(summary: LogSummary, specs: list[T.ChannelSpec]) -> None:
@@ -42,14 +50,15 @@ def check_channels(summary: LogSummary, specs: list[T.ChannelSpec]) -> None:
             )
 
 
-def read_topics(wheel_source: str, accelerations: bool, sinks: bool, road: bool = False) -> set[str]:
+def read_topics(wheel_source: str, accelerations: bool, sinks: bool, road: bool = False, wheel_states: bool = False) -> set[str]:
     """The topics a replay reads; the others are skipped without being decoded. `accelerations`: the
     accelerometer samples are wanted (by the wheel-motion source, an estimator or the sinks); `sinks`:
-    someone watches; `road`: the road's truth is wanted (for an estimator that reports the road)."""
+    someone watches; `road`: the road's truth is wanted (for an estimator that reports the road);
+    `wheel_states`: the wheel-state rows are wanted by an estimator whatever the wheel-motion source."""
     wanted = {T.CAMERA_INFO.topic, T.MAP_LANDMARKS.topic, T.CAMERA_LANDMARKS.topic, T.TRUTH_STATE.topic}
     if accelerations:
         wanted |= {T.WHEEL_FRONT_ACCEL.topic, T.WHEEL_REAR_ACCEL.topic}
-    if wheel_source == "wheel-state":
+    if wheel_source == "wheel-state" or wheel_states:
         wanted.add(T.WHEEL_STATE.topic)
     if sinks or road:
         wanted.add(T.TRUTH_ROAD.topic)

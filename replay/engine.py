@@ -7,7 +7,8 @@ messages (camera frames, camera info, map) are handled one by one at their place
 camera frame is held until the stream has passed its timestamp (so messages with equal timestamps
 are all in, whatever their order in the file); then the wheel samples up to the frame are turned
 into wheel motion x_w once, shared by all estimators, each estimator propagates through them (or,
-one that declares `wheel_input = "accelerations"`, through the accelerometer samples themselves) and
+one that declares `wheel_input = "accelerations"`, through the accelerometer samples themselves,
+joined to the /wheel/state rows if it asks for them: `wheel_states`) and
 updates with the frame, and one results row per estimator is kept (`replay.rows`), with the truth
 at the frame time where the log has it (for the states beyond the body an estimator reports,
 `Estimator.reported_states`: the wheel states, the road under each tyre and the accelerometer
@@ -37,7 +38,7 @@ from ridelog.logformat import topics as T
 from ridelog.logformat.blocks import BlockDecoder
 from ridelog.progress import progress_bar
 from ridelog.replay.buffers import EncodedTruthBuffer, SampleBuffer, TruthBuffer
-from ridelog.replay.channels import check_channels, read_topics, required_topics
+from ridelog.replay.channels import check_channels, read_topics, required_topics, wants_wheel_states
 from ridelog.replay.logfile import LogSummary, read_summary
 from ridelog.replay.messages import (
     camera_model,
@@ -84,8 +85,10 @@ class _Engine:
         self.wheel_source = settings.wheel_motion.source
         # which estimators propagate through the accelerometer samples instead of x_w
         self.on_accelerations = [getattr(e, "wheel_input", None) == ACCELERATIONS for e in estimators]
+        # and which of those take the wheel-state rows beside them (`Estimator.wheel_states`)
+        self.with_states = [wants_wheel_states(e) for e in estimators]
         self.wheel = WheelFeed(self.wheel_source, accelerations=self.wheel_source == "accelerometer" or bool(sinks)
-                               or any(self.on_accelerations))
+                               or any(self.on_accelerations), wheel_states=any(self.with_states))
         # the truth of the states beyond the body, wanted if an estimator reports them
         self.state_truth: StateTruth | None = None
         self.road_truth = TruthBuffer(3) if any(getattr(e, "reported_states", ()) for e in estimators) else None
@@ -184,7 +187,7 @@ class _Engine:
                 values = decode_rows(_ACCEL, block, rows, topic, self.path).values[:, 0]
                 (self.wheel.front if topic == T.WHEEL_FRONT_ACCEL.topic else self.wheel.rear).extend(times, values)
         elif topic == T.WHEEL_STATE.topic:
-            if self.wheel_source == "wheel-state":
+            if self.wheel.keeps_states:
                 self.wheel.states.extend(times, decode_rows(_WHEEL, block, rows, topic, self.path).values)
         elif topic == T.TRUTH_STATE.topic:
             # decoded where a frame uses a row (an undecodable one fails only then)
@@ -277,8 +280,10 @@ class _Engine:
         steps = [FrameStep(span.times, span.x_w, frame) for span, frame in zip(wheel.spans, frames)]
         if any(self.on_accelerations):
             accel_steps = [FrameStep(span.accel_t, span.accel, frame) for span, frame in zip(wheel.spans, frames)]
-            tracked = [EstimatorRun.of(e.name, e.track(accel_steps if a else steps))
-                       for e, a in zip(self.estimators, self.on_accelerations)]
+            joined_steps = [FrameStep(span.joined_t, span.joined, frame) for span, frame in zip(wheel.spans, frames)] \
+                if any(self.with_states) else []
+            tracked = [EstimatorRun.of(e.name, e.track(joined_steps if j else accel_steps if a else steps))
+                       for e, a, j in zip(self.estimators, self.on_accelerations, self.with_states)]
         else:
             tracked = [EstimatorRun.of(e.name, e.track(steps)) for e in self.estimators]
         self._keep_rows(tracked, frames, truths, [span.rejected for span in wheel.spans], frame_ns)
@@ -405,7 +410,8 @@ class _Engine:
         startup.resume()  # the imports are done: the collector, if the command line paused it, runs again
         bar = progress_bar(progress, total=round(total, 3), unit="s", desc=f"replay {self.path.name}", leave=False)
         shown = 0.0
-        topics = read_topics(self.wheel_source, self.wheel.accelerations, bool(self.sinks), road=self.road_truth is not None)
+        topics = read_topics(self.wheel_source, self.wheel.accelerations, bool(self.sinks), road=self.road_truth is not None,
+                             wheel_states=self.wheel.wheel_states)
         with bar:
             for block in iter_log_blocks(self.path, status, topics):
                 self.handle_block(block)

@@ -3,7 +3,9 @@
 The accelerometer samples (front and rear, paired by time) or the wheel-state rows wait in
 buffers; a frame takes those at or before its time, turned into x_w by the wheel-motion source
 (`replay.wheel_motion`). A run of frames takes each buffer once and cuts it at the frame times,
-exactly as one take per frame would.
+exactly as one take per frame would. For an estimator that takes the wheel states beside the
+accelerometers (`Estimator.wheel_states`), the two are joined on the union of their times
+(`joined_samples`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ class WheelSpan(NamedTuple):
     accel_t: np.ndarray  # (k,) times of the accelerometer samples
     accel: np.ndarray  # (k, 2) front and rear accelerations
     rejected: int  # non-finite wheel samples so far, replaced by the previous one
+    joined_t: np.ndarray | None = None  # (j,) times of the joined samples (with `wheel_states`)
+    joined: np.ndarray | None = None  # (j, 6) front and rear accelerations, x1, ẋ1, x2, ẋ2 (`joined_samples`)
 
 
 class WheelRun(NamedTuple):
@@ -35,6 +39,21 @@ class WheelRun(NamedTuple):
 
     accelerations: Samples
     spans: list[WheelSpan]
+
+
+def joined_samples(accelerations: Samples, states: Samples) -> Samples:
+    """The accelerometer samples (k, 2) and the wheel-state rows (m, 4) as (j, 6) rows on the union of
+    their times: each row's accelerations, then (x1, ẋ1, x2, ẋ2), NaN where a channel has no row at that time."""
+    a_t, s_t = accelerations.times, states.times
+    a = np.asarray(accelerations.values, dtype=float).reshape(-1, 2)
+    s = np.asarray(states.values, dtype=float).reshape(-1, 4)
+    if np.array_equal(a_t, s_t):  # recorded logs: the channels share their timestamps
+        return Samples(a_t, np.hstack((a, s)))
+    times = np.union1d(a_t, s_t)
+    out = np.full((times.size, 6), np.nan)
+    out[np.searchsorted(times, a_t), :2] = a
+    out[np.searchsorted(times, s_t), 2:] = s
+    return Samples(times, out)
 
 
 def wheel_sample_interval(summary: LogSummary, source: str) -> float:
@@ -48,11 +67,13 @@ class WheelFeed:
     """The buffered wheel samples of one replay and the wheel-motion source that turns them into x_w.
 
     `source`: "accelerometer" or "wheel-state"; `accelerations`: keep the accelerometer samples
-    (for the source, or for the sinks)."""
+    (for the source, or for the sinks); `wheel_states`: keep the wheel-state rows and join them to the
+    accelerometer samples (for an estimator that takes both, `Estimator.wheel_states`)."""
 
-    def __init__(self, source: str, accelerations: bool) -> None:
+    def __init__(self, source: str, accelerations: bool, wheel_states: bool = False) -> None:
         self.source = source
-        self.accelerations = accelerations
+        self.accelerations = accelerations or wheel_states
+        self.wheel_states = wheel_states
         self.front, self.rear, self.states = SampleBuffer(), SampleBuffer(), SampleBuffer((4,))
         self.motion: AccelerometerWheelMotion | WheelStateMotion | None = None
 
@@ -62,6 +83,11 @@ class WheelFeed:
             self.motion = AccelerometerWheelMotion(corner_hz, dt)
         else:
             self.motion = WheelStateMotion()
+
+    @property
+    def keeps_states(self) -> bool:
+        """Whether the wheel-state rows are buffered (for the source, or to be joined)."""
+        return self.source == "wheel-state" or self.wheel_states
 
     @property
     def rejected(self) -> int:
@@ -91,10 +117,10 @@ class WheelFeed:
         accelerations = self.accelerations_until(last)
         accel_t, accel = accelerations
         accel_cuts = accelerations.cuts(frame_ns) if self.accelerations else [slice(0, 0)] * len(frame_ns)
+        states = self.states.take_until(last) if self.keeps_states else None
         if self.source == "accelerometer":
             wheel_t, wheel, wheel_cuts = accel_t, accel, accel_cuts
         else:
-            states = self.states.take_until(last)
             wheel_t, wheel, wheel_cuts = states.times, states.values, states.cuts(frame_ns)
         # the whole run through the wheel-motion source at once: the same x_w as frame by frame (the
         # source carries its state from batch to batch), the rejected count taken at each frame's end
@@ -112,4 +138,8 @@ class WheelFeed:
         spans = [WheelSpan(wheel_s[w], x_all[w] if w.stop > w.start else np.empty((0, 4)), accel_s[a], accel[a],
                            rejected[w.stop])
                  for w, a in zip(wheel_cuts, accel_cuts)]
+        if self.wheel_states:
+            joined = joined_samples(accelerations, states)
+            joined_s = joined.times / 1e9
+            spans = [span._replace(joined_t=joined_s[c], joined=joined.values[c]) for span, c in zip(spans, joined.cuts(frame_ns))]
         return WheelRun(accelerations, spans)

@@ -350,3 +350,142 @@ def test_high_passed_residual():
     linear = KineticFullConfig(delay_residual_highpass=0.5).model()
     Phi, Qd = linear.discretize(V, DT)
     assert Phi.shape == (lay.size, lay.size) and np.all(np.linalg.eigvalsh(Qd) > -1e-15)
+
+
+# -- the wheel states (/wheel/state) as measurements --------------------------------------------
+
+
+def _wheel_samples(est, rng, steps=50):
+    """Accelerometer and wheel-state samples of the filter's own model (steps, 6) from a state drawn
+    from its prior: the wheel states with the paper's uniform errors, Var = c |x|."""
+    Phi, Qd = est.discrete(DT)
+    x = est.x + np.linalg.cholesky(est.P + 1e-18 * np.eye(est.layout.size)) @ rng.standard_normal(est.layout.size)
+    c = np.array(est.config.wheel_state_variance_ratio)
+    out = np.empty((steps, 6))
+    for j in range(steps):
+        x = Phi @ x
+        out[j, :2] = est.model.accelerometer_rows @ x + math.sqrt(est.model.accelerometer_variance(DT)) * rng.standard_normal(2)
+        x_w = x[:4]
+        out[j, 2:] = x_w + np.sqrt(3.0 * c * np.abs(x_w)) * rng.uniform(-1.0, 1.0, 4)
+    return out
+
+
+def test_wheel_state_settings():
+    """Off by default with the paper's c; c ≤ 0 rejected; the shipped wheel-state files turn it on."""
+    cfg = KineticFullConfig()
+    assert cfg.wheel_state is False and cfg.wheel_state_variance_ratio == (1e-5, 1e-4, 1e-5, 1e-4)
+    assert KineticFull(cfg).wheel_states is False
+    for name in ("kinetic-full-wheel-state.toml", "bump-kinetic-full-wheel-state.toml"):
+        settings = load_settings(ESTIMATOR_DIR / name)
+        assert settings.kinetic_full.wheel_state and KineticFull(settings.kinetic_full).wheel_states
+        assert settings.wheel_motion.source == "wheel-state"
+    for name in ("accelerometer.toml", "bump-accelerometer.toml"):
+        assert not load_settings(ESTIMATOR_DIR / name).kinetic_full.wheel_state
+    with pytest.raises(ValueError, match="wheel_state_variance_ratio values must be > 0"):
+        KineticFullConfig(wheel_state_variance_ratio=(1e-5, 0.0, 1e-5, 1e-4))
+
+
+def test_wheel_state_settings_file_errors(tmp_path):
+    from ridelog.errors import ConfigError
+
+    bad = tmp_path / "bad.toml"
+    for text, expected in (
+        ("[kinetic_full]\nwheel_state_variance_ratio = [1e-5, -1e-4, 1e-5, 1e-4]\n",
+         "kinetic_full: wheel_state_variance_ratio values must be > 0"),
+        ("[kinetic_full]\nwheel_state_variance_ratio = [1e-5, 1e-4, 1e-5]\n", "kinetic_full.wheel_state_variance_ratio"),
+        ("[kinetic_full]\nwheel_state = 'yes'\n", "kinetic_full.wheel_state"),
+    ):
+        bad.write_text(text)
+        with pytest.raises(ConfigError) as info:
+            load_settings(bad)
+        assert str(info.value).startswith(f"{bad}: {expected}"), str(info.value)
+        assert "\n" not in str(info.value)
+
+
+def test_wheel_state_update_equals_a_plain_kalman_filter():
+    """Accelerometers and wheel states in one sample update, through the compiled sample filter, against
+    filterpy's KalmanFilter on the whole state: H the accelerometer rows of eq (17) and the selection of
+    (x1, ẋ1, x2, ẋ2), R = diag(N²/Δt, N²/Δt, c max(|y|, 3c)) written out here, a missing value (NaN)
+    leaving its row out; and the variance at a run's wheel states evaluated from the measured values."""
+    cfg = KineticFullConfig(initial_state=(0.0, 0.0, 0.0, 0.0, V), wheel_state=True)
+    est = _started(cfg)
+    n = est.layout.size
+    kf = KalmanFilter(dim_x=n, dim_z=6)
+    kf.x, kf.P = est.x.copy(), est.P.copy()
+    kf.F, kf.Q = est.discrete(DT)
+    H = np.zeros((6, n))
+    H[:2] = est.model.accelerometer_rows
+    H[2:, :4] = np.eye(4)
+    c = np.array([1e-5, 1e-4, 1e-5, 1e-4])
+    rng = np.random.default_rng(11)
+    t = 0.0
+    for k in range(3):
+        y = _wheel_samples(est, rng)
+        if k == 1:
+            y[10, 3] = np.nan  # one wheel-state value missing
+            y[20, 2:] = np.nan  # a row without wheel states
+            y[30, 0] = np.nan  # a front accelerometer sample missing
+        times = t + DT * np.arange(1, 51)
+        est.propagate(times, y)
+        t = times[-1]
+        for row in y:
+            kf.predict()
+            ok = np.isfinite(row)
+            r = np.concatenate((np.full(2, 0.002**2 / DT), c * np.maximum(np.abs(row[2:]), 3.0 * c)))
+            kf.update(row[ok], R=np.diag(r[ok]), H=H[ok])
+        np.testing.assert_allclose(est.x, kf.x, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(est.P, kf.P, rtol=1e-5, atol=1e-13)
+    # the wheel states are now known to the measurement's precision, far better than from the accelerometers
+    off = _started(dataclasses.replace(cfg, wheel_state=False))
+    off.propagate(DT * np.arange(1, 151), np.vstack([_wheel_samples(off, rng)[:, :2] for _ in range(3)]))
+    assert np.all(np.sqrt(np.diag(est.P)[:4]) < 0.2 * np.sqrt(np.diag(off.P)[:4]))
+
+
+def test_wheel_state_columns_ignored_when_off_and_all_missing_keeps_the_interval_path():
+    """Off: the wheel-state columns are ignored (the same as the accelerometers alone); on, with every
+    wheel state missing: the accelerometers' interval tables, the same result."""
+    rng = np.random.default_rng(12)
+    y = rng.normal(scale=2.0, size=(50, 6))
+    times = DT * np.arange(1, 51)
+    off, alone = _started(), _started()
+    off.propagate(times, y)
+    alone.propagate(times, y[:, :2])
+    np.testing.assert_array_equal(off.x, alone.x)
+    on = _started(KineticFullConfig(initial_state=(0.0, 0.0, 0.0, 0.0, V), wheel_state=True))
+    y[:, 2:] = np.nan
+    on.propagate(times, y)
+    np.testing.assert_array_equal(on.x, alone.x)
+    np.testing.assert_array_equal(on.P, alone.P)
+
+
+def test_nees_with_wheel_states_on_a_matched_model():
+    """Simulated from the filter's own discrete model with the paper's uniform wheel-state errors
+    (Var = c |x|), the whole state's NEES averaged over the runs near its dimension."""
+    runs, frames = 30, 6
+    cfg = KineticFullConfig(initial_state=(0.0, 0.0, 0.0, 0.0, V), wheel_state=True)
+    est0 = _started(cfg)
+    n = est0.layout.size
+    Phi, Qd = est0.discrete(DT)
+    w, V_ = np.linalg.eigh(Qd)
+    Lq = V_ * np.sqrt(np.maximum(w, 0.0))
+    L0 = np.linalg.cholesky(est0.P + 1e-18 * np.eye(n))
+    c = np.array(cfg.wheel_state_variance_ratio)
+    H, r = est0.model.accelerometer_rows, est0.model.accelerometer_variance(DT)
+    rng = np.random.default_rng(13)
+    nees = np.zeros(frames)
+    for _ in range(runs):
+        est = _started(cfg)
+        x = est.x + L0 @ rng.standard_normal(n)
+        t = 0.0
+        for k in range(frames):
+            ys = np.empty((50, 6))
+            for j in range(50):
+                x = Phi @ x + Lq @ rng.standard_normal(n)
+                ys[j, :2] = H @ x + math.sqrt(r) * rng.standard_normal(2)
+                ys[j, 2:] = x[:4] + np.sqrt(3.0 * c * np.abs(x[:4])) * rng.uniform(-1.0, 1.0, 4)
+            times = t + DT * np.arange(1, 51)
+            est.propagate(times, ys)
+            t = times[-1]
+            e = est.x - x
+            nees[k] += e @ np.linalg.solve(est.P, e) / runs
+    assert 0.7 * n < nees.mean() < 1.3 * n, nees
