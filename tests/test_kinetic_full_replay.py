@@ -4,6 +4,7 @@ results columns with their truth, and the same numbers as the filter driven by h
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
@@ -116,3 +117,73 @@ def test_api_replay(short_log):
     df = result.results
     assert df.loc[df["estimator"] == "kinetic-full", "err_road_rear"].notna().all()
     assert df.loc[df["estimator"] == "kinematic", "road_rear"].isna().all()
+
+
+# -- the wheel states (/wheel/state) beside the accelerometers ------------------------------------
+
+WHEEL_STATE_SETTINGS = ESTIMATOR_DIR / "kinetic-full-wheel-state.toml"
+WHEELS = ("x1", "x1_dot", "x2", "x2_dot")
+
+
+def test_joined_samples_on_the_union_of_times():
+    from ridelog.replay.buffers import Samples
+    from ridelog.replay.wheel_feed import joined_samples
+
+    accel = Samples(np.array([1, 2, 4]), np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]))
+    states = Samples(np.array([2, 3, 4]), np.arange(12.0).reshape(3, 4))
+    joined = joined_samples(accel, states)
+    np.testing.assert_array_equal(joined.times, [1, 2, 3, 4])
+    expected = np.full((4, 6), np.nan)
+    expected[[0, 1, 3], :2] = accel.values
+    expected[1:, 2:] = states.values
+    np.testing.assert_array_equal(joined.values, expected)
+    same = joined_samples(accel, Samples(accel.times, states.values))  # shared timestamps: side by side
+    np.testing.assert_array_equal(same.values, np.hstack((accel.values, states.values)))
+
+
+def test_required_topics_with_wheel_states():
+    settings = load_settings(ACCEL_SETTINGS)
+    on = KineticFull(dataclasses.replace(settings.kinetic_full, wheel_state=True))
+    assert T.WHEEL_STATE.topic in {s.topic for s in required_topics([on], settings)}
+    assert T.WHEEL_STATE.topic not in {s.topic for s in required_topics([make_estimator("kinetic-full", settings)], settings)}
+
+
+@pytest.mark.slow
+def test_wheel_states_on_a_recorded_log(short_log):
+    """The paper's set-up (kinetic-full-wheel-state.toml) against the same filter without the wheel
+    states, on a recorded log: the wheel states' steady RMSE far lower, the body's NEES sane, and
+    the kinetic filter beside it unchanged."""
+    settings = load_settings(WHEEL_STATE_SETTINGS)
+    off = dataclasses.replace(settings.kinetic_full, wheel_state=False)
+    estimators = [KineticFull(off), make_estimator("kinetic-full", settings), make_estimator("kinetic", settings)]
+    rows = results_frame(replay_log(short_log, estimators, settings, progress=False).rows)
+    kinetic_alone = results_frame(replay_log(short_log, [make_estimator("kinetic", settings)], settings, progress=False).rows)
+    runs = [rows.iloc[i::3].reset_index(drop=True) for i in range(3)]
+    assert digest(runs[2].dropna(axis=1, how="all")) == digest(kinetic_alone)
+    steady = [run.iloc[len(run) // 2:] for run in runs[:2]]
+    rmse = [np.sqrt(np.mean(s[[f"err_{n}" for n in WHEELS]].to_numpy() ** 2, axis=0)) for s in steady]
+    assert np.all(rmse[1] < 0.2 * rmse[0]), rmse
+    for name in WHEELS:  # consistent: the errors within their 3σ on most frames
+        assert np.mean(np.abs(steady[1][f"err_{name}"]) < 3 * steady[1][f"sd_{name}"]) > 0.8, name
+    nees = steady[1]["nees"].mean()
+    assert 5 / 3 < nees < 3 * 5, nees
+    assert not steady[1]["diverged"].any()
+
+
+def test_wheel_states_without_the_channel(tmp_path):
+    """The option on and a log without /wheel/state: a one-line LogError naming the channel (exit 1 from the CLI)."""
+    from ridelog.errors import LogError
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
+
+    path = tmp_path / "no-states.mcap"
+    record(load_scenario("rough-road", overrides=["duration=0.2", "wheel_state.enabled=false"], seed=22), path, progress=False)
+    assert T.WHEEL_STATE.topic not in read_summary(path).channels
+    settings = load_settings(ACCEL_SETTINGS)
+    on = KineticFull(dataclasses.replace(settings.kinetic_full, wheel_state=True))
+    with pytest.raises(LogError) as info:
+        replay_log(path, [on], settings, progress=False)
+    message = str(info.value)
+    assert f"missing channel {T.WHEEL_STATE.topic}" in message and "\n" not in message
+    rows = replay_log(path, [make_estimator("kinetic-full", settings)], settings, progress=False).rows  # off: fine
+    assert rows
