@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,6 +23,7 @@ if TYPE_CHECKING:
     from ridelog.estimator.config import EstimatorSettings
     from ridelog.recorder.scenario import Scenario
     from ridelog.replay.logfile import LogSummary
+    from ridelog.replay.results import ComparisonFigures
     from ridelog.replay.results_sink import ResultsTotals
 
 #: The estimators `replay` runs when none are named (those of `ridelog.estimator.registry`).
@@ -78,19 +80,24 @@ def override_items(overrides: Mapping[str, Any] | Iterable[str] | None) -> list[
 class Replay:
     """A log replayed through estimators: the per-frame results (the table `ridelog replay` writes;
     None when replayed with `results=False`), their comparison with the truth (RMSE and bias over the
-    steady window) and their digest."""
+    steady window: `comparison`, a pandas table made from `figures` on first use) and their digest."""
 
     log: Path
     estimators: tuple[str, ...]  # the estimators' names, as in the results
     settings: EstimatorSettings
     settings_path: Path | None  # the settings file, None when the settings were given as an object
     results: pd.DataFrame | None
-    comparison: pd.DataFrame
+    figures: ComparisonFigures
     digest: str
     outcome: Any  # ridelog.replay.engine.ReplayOutcome: counts, rejected samples, the log's status
     rrd: Path | None = None  # the Rerun recording written, if any
     output: Path | None = None  # the results file written, if any
     totals: ResultsTotals | None = None  # rows, estimators flagged as diverged, landmark observations rejected
+
+    @cached_property
+    def comparison(self) -> pd.DataFrame:
+        """RMSE and bias per estimator and window (rows) and statistic and state (columns)."""
+        return self.figures.frame()
 
     @property
     def summary(self) -> LogSummary:
@@ -137,9 +144,9 @@ def replay(
     if wheel_input:
         settings = dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=wheel_input))
     built = build_estimators(estimators, settings)
-    # The engine and the results tables (numba, pandas) once the log, settings and estimators are known good.
+    # The engine and the results (numba; pandas for a table held) once the log, settings and estimators are known good.
     from ridelog.replay.engine import replay_log
-    from ridelog.replay.results import comparison_table, digest, results_frame, write_results
+    from ridelog.replay.results import digest, results_frame, table_figures, write_results
     from ridelog.replay.results_sink import BATCH_FRAMES, ResultsTotals, StreamedResults
 
     viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
@@ -147,9 +154,9 @@ def replay(
     if results:
         outcome = replay_log(log, built, settings, progress=progress, sinks=sinks)
         table = results_frame(outcome.rows)
-        comparison, digest_, totals = comparison_table(table), digest(table), ResultsTotals.of(table)
+        figures, digest_, totals = table_figures(table), digest(table), ResultsTotals.of(table)
         if viewer:
-            viewer.close(comparison)
+            viewer.close(figures.frame())
         _check_complete(log, outcome, strict)
         if output is not None:
             write_results(table, output)
@@ -159,16 +166,16 @@ def replay(
         try:
             outcome = replay_log(log, built, settings, progress=progress, sinks=sinks, results=stream)
             streamed = stream.finish()
-            comparison, digest_, totals = streamed.comparison, streamed.digest, streamed.totals
+            figures, digest_, totals = streamed.figures, streamed.digest, streamed.totals
             if viewer:
-                viewer.close(comparison)
+                viewer.close(figures.frame())
             _check_complete(log, outcome, strict)
         except BaseException:
             stream.discard()
             raise
         stream.commit()
     return Replay(log=log, estimators=tuple(e.name for e in built), settings=settings, settings_path=settings_path,
-                  results=table, comparison=comparison, digest=digest_, outcome=outcome, rrd=Path(rrd) if rrd else None,
+                  results=table, figures=figures, digest=digest_, outcome=outcome, rrd=Path(rrd) if rrd else None,
                   output=output, totals=totals)
 
 

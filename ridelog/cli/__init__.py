@@ -92,7 +92,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"replay {log} through {', '.join(run.estimators)} "
               f"(settings {run.settings_path}, wheel motion from {run.settings.wheel_motion.source})")
-    print(format_comparison(run.comparison))
+    print(format_comparison(run.figures))  # without pandas
     if totals.diverged:
         print(f"diverged: {', '.join(totals.diverged)} (see the 'diverged' column)")
     if outcome.wheel_rejected or totals.rejected or outcome.map_rejected:
