@@ -70,7 +70,7 @@ from ridelog.recorder.roads import DelayLine, iso8608_markov_parameters
 from ridelog.recorder.scenario import BumpRoad, FlatRoad, Iso8608Road, MarkovRoad, Scenario
 from ridelog.recorder.sensors import accelerometer_sigma
 from ridelog.recorder.simulation import first_step, simulate
-from ridelog.studies.pcrlb import camera_information
+from ridelog.studies.pcrlb import ParameterBound, ParameterSensitivity, camera_information, pcrlb_with_parameters
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
 
@@ -355,6 +355,77 @@ def wheel_state_bound(
     return out / runs
 
 
+# -- wheel-state logs, the calibrated parameters unknown --------------------------------------
+
+
+class _ErrorCarryingTransition:
+    """The (x, ε[k]) model of `wheel_state_bound` over n wheel-state steps, as `pcrlb_with_parameters`
+    takes a plant: transition(dt, n) = (Fⁿ, 0); its noise, which varies with |x_w|, comes through
+    `process_noise`."""
+
+    def __init__(self, F: np.ndarray) -> None:
+        self.F = F
+
+    def transition(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        return np.linalg.matrix_power(self.F, n), np.zeros_like(self.F)
+
+
+def wheel_state_parameter_bound(
+    scenario: Scenario, x_w: np.ndarray, body_truth: np.ndarray, frame_steps: np.ndarray, P0: np.ndarray,
+    names: tuple[str, ...], prior_sigma: float,
+) -> ParameterBound:
+    """`wheel_state_bound` with the log scale factors p of the vehicle parameters `names` unknown
+    (λ = λ_true e^p, prior N(0, prior_sigma²)): `pcrlb_with_parameters` on the state (x, ε[k]) of the
+    best linear estimator's model, its noise Σ_j Fⁿ⁻ʲ Gn diag(c|x_w[j]|) Gnᵀ Fⁿ⁻ʲᵀ over each frame
+    interval, ∂x/∂p of the interval by eq (38) from the true body state at its start through the true
+    wheel motion (`ParameterSensitivity`, the body plant at the wheel-state spacing); ε does not
+    depend on p. Per run (its truth, camera linearisation and c|x_w|), the runs' covariances
+    averaged; the body blocks (x_c, ẋ_c, θ, θ̇, v) of the causal and the whole-log (smoothed)
+    bound, and p's. frame_steps must start at step 0 (the log's first step, where P0 holds)."""
+    ws = scenario.wheel_state
+    every = scenario.internal_rate_hz // ws.rate_hz
+    frame_steps = np.asarray(frame_steps, dtype=int)
+    if frame_steps[0] != 0 or np.any(frame_steps % every):
+        raise ValueError("the frames must start at the log's first step and fall on wheel-state samples")
+    wheel_dt = every * scenario.dt
+    A, B = HalfCarModel(scenario.vehicle).body_matrices
+    Phi, G0, G1 = foh_discretize(A, B, wheel_dt)
+    F = np.zeros((9, 9))
+    F[:5, :5], F[:5, 5:] = Phi, -G0
+    Gn = np.vstack((-G1, np.eye(4)))
+    plant = _ErrorCarryingTransition(F)
+    sensitivity = ParameterSensitivity(scenario.vehicle, tuple(names), wheel_dt)
+    m = len(names)
+    prior = np.eye(m) * prior_sigma**2
+    c = np.asarray(ws.variance_ratio, dtype=float)
+    landmarks, r_xy, camera = scenario_landmarks(scenario), camera_variance(scenario), scenario_camera(scenario)
+    times = frame_steps * scenario.dt
+    parts: list[ParameterBound] = []
+    for r in range(len(x_w)):
+        D = c * np.abs(np.asarray(x_w[r], dtype=float))
+        P_start = np.zeros((9, 9))
+        P_start[:5, :5], P_start[5:, 5:] = P0, np.diag(D[0])
+        info = [camera_information(body_truth[r, i][None, :], times[i], landmarks, camera, r_xy) for i in range(len(times))]
+
+        def noise(k: int, D=D) -> np.ndarray:
+            Q = np.zeros((9, 9))
+            for j in range(frame_steps[k - 1] + every, frame_steps[k] + 1, every):
+                Q = F @ Q @ F.T + (Gn * D[j]) @ Gn.T
+            return 0.5 * (Q + Q.T)
+
+        def jacobian(k: int, r=r) -> np.ndarray:
+            S = np.zeros((9, m))
+            S[:5] = sensitivity.interval(body_truth[r, k - 1], x_w[r][frame_steps[k - 1] : frame_steps[k] + 1 : every])
+            return S
+
+        parts.append(pcrlb_with_parameters(times, P_start, plant, wheel_dt, info.__getitem__, jacobian, prior,
+                                           smoothed=True, process_noise=noise))
+    mean = lambda blocks: np.mean(blocks, axis=0)  # noqa: E731
+    return ParameterBound(x=mean([b.x[:, :5, :5] for b in parts]), p=mean([b.p for b in parts]),
+                          xp=mean([b.xp[:, :5] for b in parts]), smoothed_x=mean([b.smoothed_x[:, :5, :5] for b in parts]),
+                          smoothed_p=mean([b.smoothed_p for b in parts]))
+
+
 # -- the bound of a study's logs --------------------------------------------------------------
 
 
@@ -419,6 +490,28 @@ def generating_bound(
     return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=kind, what=what)
 
 
+def generating_bound_with_parameters(
+    scenarios: list[Scenario], wheel_source: str, frame_times: np.ndarray, body_truth: np.ndarray, v_sigma: float,
+    names: tuple[str, ...], prior_sigma: float,
+) -> GeneratingBound:
+    """The whole-log bound of the model that generated the runs' logs with the parameters `names`
+    unknown (prior N(0, prior_sigma²) on their log scale factors): `generating_bound`'s wheel-state
+    bound through `wheel_state_parameter_bound`, its smoothed body block. Wheel-state logs only (the
+    accelerometer model's PCRLB has no parameter sensitivity)."""
+    sc = scenarios[0]
+    if wheel_source != "wheel-state":
+        raise ValueError(f"the bound with unknown parameters is for wheel-state logs (the estimators use {wheel_source})")
+    if not sc.wheel_state.enabled:
+        raise ValueError(f"{sc.name}: the estimators use /wheel/state, which the scenario does not write")
+    steps = np.round(np.asarray(frame_times) / sc.dt).astype(int)
+    x_w = np.stack([truth_of(s)[:, :4] for s in scenarios])
+    bound = wheel_state_parameter_bound(sc, x_w, body_truth, steps, body_prior(sc, v_sigma), names, prior_sigma)
+    sd = np.sqrt(np.clip(np.diagonal(bound.smoothed_x, axis1=1, axis2=2), 0.0, None))
+    what = (f"best linear estimator given the wheel states (uniform errors, Var = c·|x_w|), {', '.join(names)} unknown "
+            f"(log scale factors, prior N(0, {prior_sigma:g}²)), whole log")
+    return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=BEST_LINEAR, what=what)
+
+
 def bound_of_log(path, wheel_source: str | None = None, v_sigma: float = 5.0) -> GeneratingBound:
     """The generating model's bound for one recorded log, from the scenario it carries (its
     `scenario.toml` attachment) and its truth (the scenario's seed); the frames are the log's
@@ -441,5 +534,5 @@ def bound_of_log(path, wheel_source: str | None = None, v_sigma: float = 5.0) ->
 
 
 __all__ = ["BEST_LINEAR", "PCRLB", "AccelerometerModel", "GeneratingBound", "RoadRegister", "body_prior", "bound_of_log",
-           "camera_variance", "generating_bound", "information_update", "scenario_camera", "scenario_landmarks", "truth_of",
-           "wheel_state_bound"]
+           "camera_variance", "generating_bound", "generating_bound_with_parameters", "information_update", "scenario_camera",
+           "scenario_landmarks", "truth_of", "wheel_state_bound", "wheel_state_parameter_bound"]

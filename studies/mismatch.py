@@ -4,6 +4,13 @@ filter parameters mismatched, truth nominal.
 Every run records one log (nominal vehicle) and replays it once through the nominal kinetic filter
 and every mismatched variant in the same pass, so all variants see the same random numbers: the
 differences between rows are the mismatch, not Monte Carlo noise.
+
+For an estimator that calibrates parameters from the log (`kinetic-adaptive`) the table also holds
+RMSE / √bound per state, the bound that of the model that generated the logs with the calibrated
+parameters unknown (their prior the estimator's), from the whole log
+(`generating_bound.generating_bound_with_parameters`): what no estimator that calibrates them from
+the whole log can beat. A ratio below `BELOW_BOUND` is flagged (a modelling error, not a result);
+`SELF_CALIBRATION_GOAL` is the ratio the estimator is held to.
 """
 
 from __future__ import annotations
@@ -18,13 +25,16 @@ from ridelog.callable_module import make_callable
 from ridelog.errors import ConfigError
 from ridelog.paths import DATA_DIR
 from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
-from ridelog.studies.montecarlo import spawn_seeds
+from ridelog.studies.montecarlo import BELOW_BOUND, _body_truth, spawn_seeds
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.report import markdown_table, write_tables
-from ridelog.studies.runs import RunSpec, Variant, cached_run, check_counts, estimator_names, settings_file
+from ridelog.studies.runs import RunSpec, Variant, cached_run, check_counts, estimator_names, settings_file, settings_for
 from ridelog.vehicle.derivatives import PARAMETERS
 from ridelog.vehicle.halfcar import BODY_STATE
 from ridelog.vehicle.parameters import VehicleParameters
+
+#: kinetic-adaptive's goal: steady RMSE within this factor of √bound (whole log, parameters unknown) on every state.
+SELF_CALIBRATION_GOAL = 1.2
 
 #: The paper's variants: suspension ±50 % (Table 3), inertia and W_A −50, −25, +25, +50 % (Tables 4-5).
 PAPER_VARIANTS: tuple[tuple[str, tuple[float, ...]], ...] = (
@@ -82,7 +92,8 @@ def run_mismatch(
                              progress=progress)
     df = pd.concat(frames, ignore_index=True)
     curves = error_curves(df)
-    steady = steady_rmse(curves, steady_window(df["t"].to_numpy()))
+    t_steady = steady_window(df["t"].to_numpy())
+    steady = steady_rmse(curves, t_steady)
     nominal = VehicleParameters()
     rows = []
     for e in estimators:
@@ -93,7 +104,96 @@ def run_mismatch(
                 value = getattr(nominal.scaled(**{param: 1.0 + change / 100.0}), param)
                 rows.append({"estimator": e, "parameter": param, "change_pct": float(change), "value": value,
                              **steady.loc[name].to_dict()})
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    add_bound_ratios(table, df, curves, specs[0], t_steady)
+    return table
+
+
+def calibrating(name: str) -> bool:
+    """Whether the estimator calibrates vehicle parameters from the log (`KineticAdaptive` or a subclass)."""
+    from ridelog.estimator.adaptive import KineticAdaptive
+    from ridelog.estimator.registry import resolve
+
+    cls = resolve(name)
+    return isinstance(cls, type) and issubclass(cls, KineticAdaptive)
+
+
+def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame, spec: RunSpec, t_steady: float) -> None:
+    """The columns ratio_<state> (steady-window mean of RMSE(t) / √bound(t), as the Monte Carlo study's)
+    for the calibrating estimators' rows, and table.attrs["bound"] = {"what": …, "sd": steady mean √bound
+    per state} (or {"what": why there is none}). The bound: `generating_bound_with_parameters`, the
+    runs' generating model with the estimator's calibrated parameters unknown under its prior
+    (`[calibration]` of the study's settings), from the whole log."""
+    from ridelog.recorder.scenario import load_scenario
+    from ridelog.studies.generating_bound import generating_bound_with_parameters
+
+    names = [e for e in dict.fromkeys(table["estimator"]) if calibrating(e)]
+    for s in BODY_STATE:
+        table[f"ratio_{s}"] = np.nan
+    if not names:
+        return
+    settings = settings_for(spec)
+    if settings.wheel_motion.source != "wheel-state":
+        table.attrs["bound"] = {"what": f"no bound with the parameters unknown for {settings.wheel_motion.source} wheel motion "
+                                        "(wheel-state logs only)"}
+        return
+    cal = settings.calibration
+    times = np.sort(df[df["estimator"] == names[0]]["t"].unique())
+    seeds, truth = _body_truth(df, names[0], times)
+    scenarios = [load_scenario(spec.scenario, list(spec.overrides), seed=seed) for seed in seeds]
+    bound = generating_bound_with_parameters(scenarios, settings.wheel_motion.source, times, truth,
+                                             settings.kinetic.initial_sigma[4], tuple(cal.parameters), cal.prior_sigma)
+    steady = times >= t_steady
+    table.attrs["bound"] = {"what": bound.what, "kind": bound.kind,
+                            "sd": dict(zip(BODY_STATE, bound.sd[steady].mean(axis=0).tolist()))}
+    for i, row in table.iterrows():
+        if row["estimator"] not in names:
+            continue
+        name = row["estimator"]
+        if row["parameter"] != "nominal":
+            name = f"{name} {variant(row['parameter'], row['change_pct']).label}"
+        rmse = curves[curves["estimator"] == name].set_index("t").loc[times]
+        for j, s in enumerate(BODY_STATE):
+            table.loc[i, f"ratio_{s}"] = float(np.mean(rmse[f"rmse_{s}"].to_numpy()[steady] / bound.sd[steady, j]))
+
+
+def bound_table(table: pd.DataFrame) -> pd.DataFrame:
+    """The calibrating estimators' rows: RMSE / √bound per state, the states above the goal and those
+    below the bound (flagged)."""
+    rows = table[table[f"ratio_{BODY_STATE[0]}"].notna()]
+    out = rows[["estimator", "parameter", "change_pct"] + [f"ratio_{s}" for s in BODY_STATE]].copy()
+    out.columns = ["estimator", "parameter", "change_pct", *BODY_STATE]
+    out["above the goal"] = [", ".join(s for s in BODY_STATE if r[s] > SELF_CALIBRATION_GOAL) for _, r in out.iterrows()]
+    out["below the bound"] = [", ".join(f"{s} {r[s]:.3g}" for s in BODY_STATE if r[s] < BELOW_BOUND) for _, r in out.iterrows()]
+    return out.reset_index(drop=True)
+
+
+BOUND_LABEL = "RMSE / √bound (generating model, the calibrated parameters unknown, whole log)"
+
+
+def bound_flags(table: pd.DataFrame) -> list[str]:
+    """One line per ratio below BELOW_BOUND: a modelling error in the bound or the study, not a result."""
+    return [f"{r['estimator']} {'' if r['parameter'] == 'nominal' else f'{r.parameter} {r.change_pct:+g}% '}"
+            f"{s} {r[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result"
+            for _, r in bound_table(table).iterrows() for s in BODY_STATE if r[s] < BELOW_BOUND]
+
+
+def bound_lines(table: pd.DataFrame) -> list[str]:
+    """The bound's part of the summary (empty when no estimator calibrates)."""
+    info = table.attrs.get("bound")
+    if not info:
+        return []
+    if "sd" not in info:
+        return ["", info["what"]]
+    ratios = bound_table(table).copy()
+    ratios["change"] = [("" if p == "nominal" else f"({c:+g}%)") for p, c in zip(ratios["parameter"], ratios["change_pct"])]
+    ratios = ratios.drop(columns=["change_pct"]).set_index(["estimator", "parameter", "change"])
+    flags = bound_flags(table)
+    return ["", f"Bound: {info['kind']} of the generating model ({info['what']}); √bound, steady-window mean: "
+            + ", ".join(f"{s} {v:.4g}" for s, v in info["sd"].items()),
+            f"{BOUND_LABEL}, steady-window mean; goal ≤ {SELF_CALIBRATION_GOAL:g} on every state:",
+            ratios.to_string(float_format=lambda v: f"{v:.3g}")] + (
+        flags if flags else [f"Every ratio is at least {BELOW_BOUND:g}."])
 
 
 def side_by_side(ours: pd.DataFrame) -> pd.DataFrame:
@@ -112,12 +212,17 @@ def format_mismatch(table: pd.DataFrame) -> str:
     t = side_by_side(table).copy()
     t["change"] = [("" if p == "nominal" else f"({c:+g}%)") for p, c in zip(t["parameter"], t["change_pct"])]
     t = t.drop(columns=["change_pct"])
-    return t.set_index(["estimator", "parameter", "change"]).to_string(float_format=lambda v: f"{v:.4g}", na_rep="")
+    text = t.set_index(["estimator", "parameter", "change"]).to_string(float_format=lambda v: f"{v:.4g}", na_rep="")
+    return "\n".join([text, *bound_lines(table)])
 
 
 def write_mismatch_report(table: pd.DataFrame, directory: Path, runs: int, scenario: str) -> Path:
     directory = Path(directory)
-    write_tables({"mismatch": side_by_side(table).set_index(["estimator", "parameter", "change_pct"])}, directory)
+    tables = {"mismatch": side_by_side(table).set_index(["estimator", "parameter", "change_pct"])}
+    info = table.attrs.get("bound", {})
+    if "sd" in info:
+        tables["bound_ratio"] = bound_table(table).set_index(["estimator", "parameter", "change_pct"])
+    write_tables(tables, directory)
     text = [
         f"# Parameter mismatch: {scenario}, {runs} runs",
         "",
@@ -126,6 +231,26 @@ def write_mismatch_report(table: pd.DataFrame, directory: Path, runs: int, scena
         "",
         markdown_table(side_by_side(table), index=False),
     ]
+    if "sd" in info:
+        flags = bound_flags(table)
+        text += [
+            "",
+            f"## {BOUND_LABEL}",
+            "",
+            f"The bound: {info['kind']} of the model that generated the logs, {info['what']} "
+            "(`studies/generating_bound.py`, `generating_bound_with_parameters`); √bound, steady-window mean:",
+            "",
+            markdown_table(pd.DataFrame([info["sd"]], index=["√bound"])),
+            "",
+            f"Steady-window mean of RMSE(t) / √bound(t); the goal: at most {SELF_CALIBRATION_GOAL:g} on every state; "
+            f"below {BELOW_BOUND:g} is flagged.",
+            "",
+            markdown_table(bound_table(table), index=False),
+            "",
+        ]
+        text += [f"- **{line}**" for line in flags] if flags else [f"Every ratio is at least {BELOW_BOUND:g}."]
+    elif info:
+        text += ["", info["what"]]
     path = directory / "report.md"
     path.write_text("\n".join(text) + "\n", encoding="utf-8")
     return path

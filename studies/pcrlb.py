@@ -163,9 +163,25 @@ def _information_update(P: np.ndarray, information: np.ndarray) -> np.ndarray:
 
 
 def _solve_scaled(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A⁻¹ B for a positive definite A whose diagonal spans many decades (equilibrated)."""
-    d = 1.0 / np.sqrt(np.diag(A))
-    return d[:, None] * np.linalg.solve(d[:, None] * A * d[None, :], d[:, None] * B)
+    """A⁺ B for a positive semidefinite A whose diagonal spans many decades (equilibrated): A⁻¹ B when
+    A is positive definite; components of zero variance (a state known exactly, e.g. the body on a
+    known road before any noise entered) drop out, their rows of the result zero, and a rank-deficient
+    rest is solved by its pseudo-inverse (the smoother's gain, whose range condition holds)."""
+    diag = np.diag(A)
+    keep = diag > diag.max(initial=0.0) * 1e-300
+    out = np.zeros((A.shape[0], B.shape[1]))
+    if not keep.any():
+        return out
+    d = 1.0 / np.sqrt(diag[keep])
+    scaled = d[:, None] * A[np.ix_(keep, keep)] * d[None, :]
+    rhs = d[:, None] * B[keep]
+    try:
+        np.linalg.cholesky(scaled)
+        solved = np.linalg.solve(scaled, rhs)
+    except np.linalg.LinAlgError:
+        solved = np.linalg.pinv(scaled, rcond=1e-12, hermitian=True) @ rhs
+    out[keep] = d[:, None] * solved
+    return out
 
 
 def pcrlb_with_parameters(

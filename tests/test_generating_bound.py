@@ -27,6 +27,7 @@ from ridelog.studies.generating_bound import (
     scenario_landmarks,
     truth_of,
     wheel_state_bound,
+    wheel_state_parameter_bound,
 )
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
@@ -317,3 +318,88 @@ def test_bound_of_a_recorded_log(accel_logs):
     direct = generating_bound([sc], "accelerometer", steps * sc.dt, body[None], 5.0)
     np.testing.assert_array_equal(from_log.sd, direct.sd)
     assert from_log.kind == "PCRLB" and np.all(np.diff(from_log.sd[:, 4]) <= 1e-12)  # v only learns
+
+
+def _wheel_state_case(overrides, seeds):
+    """Runs of a wheel-state scenario: the truth's wheel motion at every step, the body at the frames."""
+    scenarios = [load_scenario("rough-road", overrides, seed=seed) for seed in seeds]
+    sc = scenarios[0]
+    steps = np.arange(0, sc.steps, sc.internal_rate_hz // sc.camera.rate_hz)
+    truths = [truth_of(s) for s in scenarios]
+    x_w = np.stack([t[:, :4] for t in truths])
+    body = np.stack([np.column_stack((t[steps, 4:8], np.full(len(steps), sc.speed))) for t in truths])
+    return sc, x_w, body, steps
+
+
+def test_parameter_bound_with_a_vanishing_prior_is_the_wheel_state_bound():
+    """`wheel_state_parameter_bound` with σ_p → 0: its causal body block is `wheel_state_bound`'s
+    (the same model stepped per sample there, per frame interval through `pcrlb_with_parameters`
+    here); with σ_p = 0.5 it is above it at every frame, and the whole-log bound below the causal one."""
+    sc, x_w, body, steps = _wheel_state_case(["duration=0.8"], [3, 4])
+    P0 = body_prior(sc, 0.5)
+    known = wheel_state_bound(sc, x_w, body, steps, P0)
+    tiny = wheel_state_parameter_bound(sc, x_w, body, steps, P0, ("W_A", "M_B", "I_yy"), 1e-9)
+    np.testing.assert_allclose(np.einsum("kii->ki", tiny.x), np.einsum("kii->ki", known), rtol=1e-6, atol=1e-18)
+    np.testing.assert_allclose(tiny.x, known, rtol=1e-5, atol=1e-6 * np.abs(known).max())
+    wide = wheel_state_parameter_bound(sc, x_w, body, steps, P0, ("W_A", "M_B", "I_yy"), 0.5)
+    for k in range(1, len(steps)):
+        assert np.linalg.eigvalsh(wide.x[k] - known[k]).min() > -1e-9 * np.abs(known[k]).max()
+        assert np.linalg.eigvalsh(wide.x[k] - wide.smoothed_x[k]).min() > -1e-9 * np.abs(wide.x[k]).max()
+    assert (np.diag(wide.smoothed_p[0]) < 0.5**2).all()
+
+
+def test_whole_log_parameter_bound_is_the_joint_gaussian_posterior():
+    """The whole-log bound against a brute-force posterior: every sample's state (x, ε) and p stacked,
+    their joint prior covariance built by stepping the model sample by sample (the body's FOH step,
+    the error carried, p entering through each frame interval's ∂x/∂p at the interval's last sample),
+    conditioned on every frame's camera information at once (covariance form, no smoother)."""
+    from ridelog.studies.pcrlb import ParameterSensitivity, camera_information
+
+    sc, x_w, body, steps = _wheel_state_case(COARSE + ["duration=0.4"], [6])
+    names, sigma_p = ("W_A", "M_B"), 0.5
+    P0 = body_prior(sc, 0.5)
+    b = wheel_state_parameter_bound(sc, x_w, body, steps, P0, names, sigma_p)
+    A, B = HalfCarModel(sc.vehicle).body_matrices
+    Phi, G0, G1 = foh_discretize(A, B, sc.dt)
+    F = np.zeros((9, 9))
+    F[:5, :5], F[:5, 5:] = Phi, -G0
+    Gn = np.vstack((-G1, np.eye(4)))
+    D = np.array(sc.wheel_state.variance_ratio) * np.abs(x_w[0])
+    sens = ParameterSensitivity(sc.vehicle, names, sc.dt)
+    m, n_steps = len(names), steps[-1] + 1
+    # sources: y0 (9), e_1 … e_N (4 each), p (m); the states as linear maps of the sources
+    n_src = 9 + 4 * (n_steps - 1) + m
+    cov_src = np.zeros((n_src, n_src))
+    cov_src[:9, :9] = np.block([[P0, np.zeros((5, 4))], [np.zeros((4, 5)), np.diag(D[0])]])
+    for j in range(1, n_steps):
+        cov_src[9 + 4 * (j - 1) : 9 + 4 * j, 9 + 4 * (j - 1) : 9 + 4 * j] = np.diag(D[j])
+    cov_src[-m:, -m:] = np.eye(m) * sigma_p**2
+    M = np.zeros((9, n_src))
+    M[:, :9] = np.eye(9)
+    frame_maps = {0: M.copy()}
+    for j in range(1, n_steps):
+        M = F @ M
+        M[:, 9 + 4 * (j - 1) : 9 + 4 * j] += Gn
+        if j in steps:
+            k = int(np.flatnonzero(steps == j)[0])
+            M[:5, -m:] += sens.interval(body[0, k - 1], x_w[0][steps[k - 1] : j + 1])
+            frame_maps[j] = M.copy()
+    landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
+    H_rows = []
+    for k, s in enumerate(steps):
+        info = camera_information(body[0, k][None], s * sc.dt, landmarks, camera, r_xy)
+        w, V = np.linalg.eigh(info)
+        keep = w > w.max() * 1e-15
+        H_rows.append((V[:, keep] * np.sqrt(w[keep])).T @ frame_maps[s][:5])
+    H = np.vstack(H_rows)
+    S = H @ cov_src @ H.T + np.eye(len(H))
+    for k, s in enumerate(steps):
+        Mk = frame_maps[s][:5]
+        prior_k = Mk @ cov_src @ Mk.T
+        cross = Mk @ cov_src @ H.T
+        post = prior_k - cross @ np.linalg.solve(S, cross.T)
+        np.testing.assert_allclose(b.smoothed_x[k], post, rtol=1e-6, atol=1e-7 * np.abs(post).max())
+    Mp = np.zeros((m, n_src))
+    Mp[:, -m:] = np.eye(m)
+    cross = Mp @ cov_src @ H.T
+    np.testing.assert_allclose(b.smoothed_p[0], Mp @ cov_src @ Mp.T - cross @ np.linalg.solve(S, cross.T), rtol=1e-6)

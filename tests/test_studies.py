@@ -172,3 +172,47 @@ def test_study_runs_get_one_blas_thread():
         with executor(jobs) as pool:
             seen = [f.result() for f in [pool.submit(_blas_threads, i) for i in range(4)]]
         assert seen and all(threads and set(threads) == {1} for threads in seen), (jobs, seen)
+
+
+@pytest.mark.slow
+def test_mismatch_reports_kinetic_adaptive_against_the_whole_log_bound(tmp_path):
+    """The mismatch study's RMSE / √bound for kinetic-adaptive: the column is there for its rows only,
+    each the steady-window mean of RMSE(t) / √bound(t) recomputed here from the cached runs and the
+    generating model's whole-log bound with W_A, M_B, I_yy unknown; the goal and the bound are
+    labelled, and a ratio below 0.9 is flagged as a modelling error."""
+    from ridelog.recorder.scenario import load_scenario
+    from ridelog.studies.consistency import error_curves, steady_window
+    from ridelog.studies.generating_bound import generating_bound_with_parameters
+    from ridelog.studies.mismatch import BOUND_LABEL, bound_table, format_mismatch, write_mismatch_report
+
+    states = ("x_c", "x_c_dot", "theta", "theta_dot", "v")
+    settings = default_settings_path("rough-road")
+    table = run_mismatch("rough-road", 2, settings, variants=(("M_B", (-50.0,)),), estimators=("kinetic", "kinetic-adaptive"),
+                         root_seed=5, cache_dir=str(tmp_path / "cache"))
+    assert table[table["estimator"] == "kinetic"][[f"ratio_{s}" for s in states]].isna().all().all()
+    adaptive = table[table["estimator"] == "kinetic-adaptive"]
+    assert adaptive[[f"ratio_{s}" for s in states]].notna().all().all() and len(adaptive) == 2
+
+    df = pd.concat([pd.read_parquet(p) for p in sorted((tmp_path / "cache").glob("*.parquet"))], ignore_index=True)
+    seeds = spawn_seeds(5, 2)
+    rows = df[df["estimator"] == "kinetic-adaptive M_B -50%"]
+    times = np.sort(rows["t"].unique())
+    truth = np.stack([rows[rows["seed"] == s].set_index("t").loc[times, [f"true_{x}" for x in states]].to_numpy() for s in seeds])
+    bound = generating_bound_with_parameters([load_scenario("rough-road", seed=s) for s in seeds], "wheel-state", times, truth,
+                                             5.0, ("W_A", "M_B", "I_yy"), 0.5)
+    curves = error_curves(df).set_index(["estimator", "t"]).loc["kinetic-adaptive M_B -50%"].loc[times]
+    steady = times >= steady_window(times)
+    row = adaptive[adaptive["parameter"] == "M_B"].iloc[0]
+    for i, s in enumerate(states):
+        expected = np.mean(curves[f"rmse_{s}"].to_numpy()[steady] / bound.sd[steady, i])
+        assert row[f"ratio_{s}"] == pytest.approx(expected, rel=1e-12)
+
+    text = format_mismatch(table)
+    assert BOUND_LABEL in text and "goal ≤ 1.2" in text and "W_A, M_B, I_yy unknown" in text
+    low = table.copy()
+    low.loc[low["estimator"] == "kinetic-adaptive", "ratio_v"] = 0.5
+    assert "kinetic-adaptive M_B -50% v 0.5 < 0.9: below the bound — a modelling error, not a result" in format_mismatch(low)
+    assert bound_table(low)["below the bound"].str.contains("v 0.5").all()
+    report = write_mismatch_report(low, tmp_path / "report", 2, "rough-road").read_text(encoding="utf-8")
+    assert BOUND_LABEL in report and "below the bound — a modelling error" in report
+    assert (tmp_path / "report" / "bound_ratio.csv").is_file()
