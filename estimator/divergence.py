@@ -16,7 +16,7 @@ def divergence_threshold(dof: int) -> float:
 
     ``scipy.stats.chi2.ppf(q, dof)`` is ``2 * gammaincinv(dof / 2, q)``; scipy.special alone is a
     fraction of the import cost of scipy.stats (tests/test_estimator_math.py checks they are equal)."""
-    from scipy.special import gammaincinv
+    from ridelog.estimator.chi2_quantiles import gammaincinv  # scipy.special's values, tabulated
 
     return float(2 * gammaincinv(dof / 2, DIVERGENCE_QUANTILE))
 

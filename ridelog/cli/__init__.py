@@ -72,6 +72,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.rrd:
         check_output_file(args.rrd, "--rrd", (".rrd",))
     startup.pause()  # the collector is off during the imports; the engine turns it back on (ridelog.startup)
+    startup.preload_blas()  # numba's BLAS without the rest of scipy.linalg
     try:
         from ridelog.api import DEFAULT_ESTIMATORS, IncompleteLog, replay
 
