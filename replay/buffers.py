@@ -91,6 +91,21 @@ class TruthSample(NamedTuple):
     error: str | None = None
 
 
+class TruthRows(NamedTuple):
+    """The truth found for each of a run's frame times, stacked: TruthState rows (NaN where none was
+    found), whether one was, its log time (-1 where none) and the rows protobuf could not decode
+    (frame index → reason)."""
+
+    values: np.ndarray  # (k, fields)
+    found: np.ndarray  # (k,) bool
+    log_ns: np.ndarray  # (k,) int64
+    errors: dict[int, str]
+
+    def as_list(self) -> list[np.ndarray | None]:
+        """Each frame's row (a view), None where none was found."""
+        return [row if ok else None for row, ok in zip(self.values, self.found.tolist())]
+
+
 class TruthBuffer:
     """Truth rows since the last frame processed; rows protobuf could not decode fail when used."""
 
@@ -155,7 +170,7 @@ class TruthBuffer:
 class EncodedTruthBuffer:
     """Truth messages since the last frame processed, kept encoded (their payloads in their blocks'
     bytes); a row is decoded by `decoder` (`logformat.blocks.BlockDecoder`) when a frame uses it, and
-    one that protobuf cannot decode fails then. `at_each` gives what `TruthBuffer.at_each` gives."""
+    one that protobuf cannot decode fails then. `rows_at` finds what `TruthBuffer.at_each` finds."""
 
     def __init__(self, decoder) -> None:
         self.decoder = decoder
@@ -187,36 +202,34 @@ class EncodedTruthBuffer:
         live = set(np.unique(self.part).tolist())
         self.data = {k: v for k, v in self.data.items() if k in live}
 
-    def at_each(self, times_ns: list[int]) -> list[TruthSample | None]:
-        """The last truth at or before each time, in order (None where none)."""
+    def rows_at(self, times_ns: list[int]) -> TruthRows:
+        """The last truth at or before each of the increasing times, decoded at once (`TruthRows`)."""
         if self._parts:
             self._joined()
+        fields = len(self.decoder.field_names)
         if not times_ns:
-            return []
+            return TruthRows(np.empty((0, fields)), np.zeros(0, dtype=bool), np.empty(0, dtype=np.int64), {})
         heads, ok = last_at_or_before(self.times, self.head, times_ns)
         self.head = int(heads[-1])
-        used = heads[ok]
-        values = np.empty((used.size, len(self.decoder.field_names)))
+        found = np.flatnonzero(ok)
+        used = heads[found]
+        values = np.full((len(times_ns), fields), np.nan)
+        log_ns = np.full(len(times_ns), -1, dtype=np.int64)
+        log_ns[found] = self.times[used]
         errors: dict[int, str] = {}
         parts = self.part[used]
         for p in np.unique(parts).tolist():
             which = np.flatnonzero(parts == p)
             rows = used[which]
             decoded = self.decoder.decode(self.data[p], self.offset[rows], self.length[rows])
-            values[which] = decoded.values
-            errors.update({int(which[i]): e for i, e in decoded.errors.items()})
-        log_ns = self.times[used].tolist()
-        out: list[TruthSample | None] = []
-        j = 0
-        for is_ok in ok.tolist():
-            if not is_ok:
-                out.append(None)
-                continue
-            error = errors.get(j)
-            out.append(TruthSample(log_ns[j], None, error) if error is not None else TruthSample(log_ns[j], values[j]))
-            j += 1
-        return out
+            values[found[which]] = decoded.values
+            errors.update({int(found[which[i]]): e for i, e in decoded.errors.items()})
+        return TruthRows(values, ok, log_ns, errors)
 
     def at(self, t_ns: int) -> TruthSample | None:
         """The last truth at or before t_ns; None if none."""
-        return self.at_each([t_ns])[0]
+        rows = self.rows_at([t_ns])
+        if not rows.found[0]:
+            return None
+        error = rows.errors.get(0)
+        return TruthSample(int(rows.log_ns[0]), None if error is not None else rows.values[0], error)

@@ -37,7 +37,7 @@ from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.logformat.blocks import BlockDecoder
 from ridelog.progress import progress_bar
-from ridelog.replay.buffers import EncodedTruthBuffer, SampleBuffer, TruthBuffer
+from ridelog.replay.buffers import EncodedTruthBuffer, SampleBuffer, TruthBuffer, TruthRows
 from ridelog.replay.channels import check_channels, read_topics, required_topics, wants_wheel_states
 from ridelog.replay.logfile import LogSummary, read_summary
 from ridelog.replay.messages import (
@@ -51,7 +51,7 @@ from ridelog.replay.messages import (
 )
 from ridelog.replay.outcome import ReplayOutcome
 from ridelog.replay.reports import EstimatorRun
-from ridelog.replay.rows import StateTruth, result_rows
+from ridelog.replay.rows import TRUTH_COLUMNS, StateTruth, result_rows
 from ridelog.replay.sinks import FrameRun, ReplaySink, ResultsSink, SinkSamples
 from ridelog.replay.source import MessageBlock, StreamStatus, iter_log_blocks
 from ridelog.replay.wheel_feed import WheelFeed, WheelRun, WheelSpan, wheel_sample_interval
@@ -276,7 +276,8 @@ class _Engine:
             self._start(0.0)
         frame_ns = [round(f.t * 1e9) for f in frames]
         wheel = self.wheel.take_frames(frame_ns)
-        truths = self._truths_at(frame_ns)
+        truth = self._truths_at(frame_ns)
+        truths = truth.as_list()
         steps = [FrameStep(span.times, span.x_w, frame) for span, frame in zip(wheel.spans, frames)]
         if any(self.on_accelerations):
             accel_steps = [FrameStep(span.accel_t, span.accel, frame) for span, frame in zip(wheel.spans, frames)]
@@ -286,7 +287,8 @@ class _Engine:
                        for e, a, j in zip(self.estimators, self.on_accelerations, self.with_states)]
         else:
             tracked = [EstimatorRun.of(e.name, e.track(steps)) for e in self.estimators]
-        self._keep_rows(tracked, frames, truths, [span.rejected for span in wheel.spans], frame_ns)
+        body = truth.values[:, TRUTH_COLUMNS] if truth.found.all() else None
+        self._keep_rows(tracked, frames, truths, body, [span.rejected for span in wheel.spans], frame_ns)
         if self.offline:
             self.frames_seen.extend(map(SeenFrame, frames, truths))
         if self.sinks:
@@ -294,14 +296,14 @@ class _Engine:
             self._show(frames, frame_ns, truths, wheel, online)
 
     def _keep_rows(self, tracked: list[EstimatorRun], frames: list[Observation], truths: list[np.ndarray | None],
-                   wheel_rejected: list[int], frame_ns: list[int]) -> None:
-        """The run's results rows: frame by frame, the estimators in order within a frame. With a
-        results sink, only the online estimators' (the offline ones' come from `finish`), handed over
-        every `batch_frames` frames."""
+                   body: np.ndarray | None, wheel_rejected: list[int], frame_ns: list[int]) -> None:
+        """The run's results rows: frame by frame, the estimators in order within a frame (`body`: the
+        truths' body states where every frame has its truth). With a results sink, only the online
+        estimators' (the offline ones' come from `finish`), handed over every `batch_frames` frames."""
         states = self._state_truths(truths, frame_ns) if self.road_truth is not None else None
         if self.streamed is not None:
             tracked = [run for run, streamed in zip(tracked, self.streamed) if streamed]
-        rows = [result_rows(run, frames, truths, wheel_rejected, states) for run in tracked]
+        rows = [result_rows(run, frames, truths, wheel_rejected, states, body) for run in tracked]
         for k in range(len(frames)):
             self.rows.extend(rows_of_e[k] for rows_of_e in rows)
         if self.results is not None:
@@ -352,24 +354,14 @@ class _Engine:
     def _sink_samples_until(self, t_ns: int) -> SinkSamples:
         return SinkSamples(self.truth_samples.take_until(t_ns), self.road_samples.take_until(t_ns))
 
-    def _truths_at(self, frame_ns: list[int]) -> list[np.ndarray | None]:
-        """`_truth_at` of each frame time, in order."""
-        out = []
-        for found in self.truth.at_each(frame_ns):
-            if found is not None and found.error is not None:
-                raise undecodable(self.path, T.TRUTH_STATE.topic, found.log_ns, found.error)
-            out.append(found.row if found is not None else None)
-        return out
-
-    def _truth_at(self, t_ns: int) -> np.ndarray | None:
-        """The last truth at or before t_ns (TruthState fields; frames arrive late when the camera
-        has latency)."""
-        found = self.truth.at(t_ns)
-        if found is None:
-            return None
-        if found.error is not None:
-            raise undecodable(self.path, T.TRUTH_STATE.topic, found.log_ns, found.error)
-        return found.row
+    def _truths_at(self, frame_ns: list[int]) -> TruthRows:
+        """The truth at each frame time (the last at or before it: frames arrive late when the camera
+        has latency); a LogError for the first frame whose truth protobuf cannot decode."""
+        found = self.truth.rows_at(frame_ns)
+        if found.errors:
+            k = min(found.errors)
+            raise undecodable(self.path, T.TRUTH_STATE.topic, int(found.log_ns[k]), found.errors[k])
+        return found
 
     # -- the end -------------------------------------------------------------------------------
     def _finish_offline(self) -> None:

@@ -61,17 +61,29 @@ class StateTruth:
         return out
 
 
+def body_truth(truths: list[np.ndarray | None]) -> np.ndarray | None:
+    """The body states (k, 5) of a run's TruthState rows, stacked once for its estimators; None unless
+    every frame has its truth."""
+    if not truths or any(truth is None for truth in truths):
+        return None
+    return np.array(truths, dtype=float)[:, TRUTH_COLUMNS]
+
+
 def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.ndarray | None],
-                wheel_rejected: list[int], state_truths: list[dict[str, float]] | None = None) -> list[dict]:
+                wheel_rejected: list[int], state_truths: list[dict[str, float]] | None = None,
+                body: np.ndarray | None = None) -> list[dict]:
     """The rows of one estimator's reports on these frames, given the truth at each frame (TruthState
     fields, None where none), the wheel samples rejected so far and, for an estimator reporting states
-    beyond the body, their truth at each frame (`StateTruth.at`); computed for all frames at once."""
+    beyond the body, their truth at each frame (`StateTruth.at`); computed for all frames at once.
+    `body`: the truths' body states (`body_truth`), where the caller has them for every frame."""
     reports, X = run.reports, run.x
     SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
     if reports and len(truths) == len(reports) == len(frames) == len(wheel_rejected) \
-            and all(truth is not None for truth in truths) and not any(r.parameters for r in reports) \
-            and getattr(reports[0], "states", None) is None:
-        return _rows_with_truth(run, frames, truths, wheel_rejected, SD)
+            and not any(r.parameters for r in reports) and getattr(reports[0], "states", None) is None:
+        if body is None:
+            body = body_truth(truths)
+        if body is not None:
+            return _rows_with_truth(run, frames, body, wheel_rejected, SD)
     rows = [
         dict(zip(_ROW_KEYS, (r.t, run.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids),
                              r.rejected, r.diverged, w)))
@@ -104,24 +116,12 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
 _WITH_TRUTH_KEYS = (*_ROW_KEYS, *(name for pair in zip(_TRUE_NAMES, _ERR_NAMES) for name in pair), "nees")
 
 
-_last_truth: list = []  # (truths, their body states) of the last run: the estimators of a run share them
-
-
-def _body_truth(truths: list[np.ndarray]) -> np.ndarray:
-    """The body states (k, 5) of TruthState rows, stacked once for the estimators of a run."""
-    if _last_truth and _last_truth[0] is truths and len(truths) == _last_truth[1].shape[0]:
-        return _last_truth[1]
-    true = np.array(truths, dtype=float)[:, TRUTH_COLUMNS]
-    _last_truth[:] = [truths, true]
-    return true
-
-
-def _rows_with_truth(run: EstimatorRun, frames: list[Observation], truths: list[np.ndarray],
+def _rows_with_truth(run: EstimatorRun, frames: list[Observation], true: np.ndarray,
                      wheel_rejected: list[int], SD: np.ndarray) -> list[dict]:
-    """`result_rows` where every frame has its truth and the reports have no parameters or states
-    beyond the body: the same rows, the same keys in the same order, built column by column."""
+    """`result_rows` where every frame has its truth (its body states `true`) and the reports have no
+    parameters or states beyond the body: the same rows, the same keys in the same order, built column
+    by column."""
     reports, X = run.reports, run.x
-    true = _body_truth(truths)
     errors = X - true
     nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P))
     n = len(reports)

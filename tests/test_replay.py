@@ -290,6 +290,39 @@ def test_undecodable_truth_fails_only_where_used():
     assert buffer.at(25) == (20, None, "bad")
 
 
+def test_encoded_truth_rows_are_what_the_decoded_buffer_finds():
+    """`EncodedTruthBuffer.rows_at` (decoded at use, stacked) finds, frame by frame, what `TruthBuffer.at_each`
+    (decoded when read) finds, across parts and with frames before the first truth and between rows."""
+    from ridelog.logformat import messages as pb
+    from ridelog.logformat.blocks import BlockDecoder
+    from ridelog.logformat.encoding import DoubleMessageEncoder
+    from ridelog.replay.buffers import EncodedTruthBuffer, TruthBuffer
+
+    decoder = BlockDecoder(pb.TruthState)
+    encoder = DoubleMessageEncoder(pb.TruthState)
+    rng = np.random.default_rng(5)
+    encoded, decoded = EncodedTruthBuffer(decoder), TruthBuffer(len(decoder.field_names))
+    row = 0
+    for part in range(3):
+        times = (np.arange(5) * 10 + 100 * part + 10).astype(np.int64)
+        values = rng.normal(size=(5, len(decoder.field_names)))
+        payloads = encoder.encode(values)
+        data = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+        length = np.array([len(p) for p in payloads], dtype=np.int64)
+        offset = np.concatenate(([0], np.cumsum(length)[:-1]))
+        encoded.extend(times, data, offset, length)
+        decoded.extend(times, decoder.decode(data, offset, length), row)
+        row += 5
+    for frame_ns in ([0, 5, 10, 25], [25, 99, 130, 131], [260, 400]):
+        found = encoded.rows_at(frame_ns)
+        expected = decoded.at_each(frame_ns)
+        assert found.found.tolist() == [e is not None for e in expected] and not found.errors
+        for k, e in enumerate(expected):
+            if e is not None:
+                assert found.log_ns[k] == e.log_ns and np.array_equal(found.values[k], e.row)
+        assert [r is None for r in found.as_list()] == [e is None for e in expected]
+
+
 def test_engine_keeps_its_public_names():
     from ridelog.replay import engine
 
