@@ -122,7 +122,7 @@ class _Engine:
         processing every pending frame where the message-by-message order would have."""
         log_time = block.log_time
         events: dict[int, str] = {}  # position -> topic, for the messages handled one by one
-        for cid, rows in block.rows_of().items():
+        for cid, rows in _channel_rows(block.channel_id).items():
             topic = self._topic(cid)
             before = self.counts.get(topic, 0)
             self.counts[topic] = before + rows.size
@@ -421,6 +421,15 @@ class _Engine:
             rows=self.rows, summary=summary, status=status, counts=self.counts,
             wheel_rejected=self.wheel.rejected, map_rejected=self.map_rejected, time_rejected=self.time_rejected,
         )
+
+
+def _channel_rows(channel_id: np.ndarray) -> dict[int, np.ndarray]:
+    """Channel id → the positions of its messages in a block (ascending), as `MessageBlock.rows_of`
+    gives them, the ids present found by one count instead of a sort."""
+    ids = np.flatnonzero(np.bincount(channel_id)).tolist()
+    if len(ids) == 1:
+        return {ids[0]: np.arange(channel_id.size)}
+    return {c: np.flatnonzero(channel_id == c) for c in ids}
 
 
 def _frame_ns(frame: Observation) -> int:

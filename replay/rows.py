@@ -116,6 +116,18 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
 _WITH_TRUTH_KEYS = (*_ROW_KEYS, *(name for pair in zip(_TRUE_NAMES, _ERR_NAMES) for name in pair), "nees")
 
 
+def _dicts_of(keys: tuple[str, ...]):
+    """A function of columns (one list per key) giving the rows {keys[i]: columns[i][j]} as dicts, each
+    made by one dict display of constant keys (its table sized once, not grown key by key as
+    `dict(zip(keys, values))` grows it: ~10 % of the rows' cost)."""
+    names = [f"v{i}" for i in range(len(keys))]
+    display = ", ".join(f"{key!r}: {name}" for key, name in zip(keys, names))
+    return eval(f"lambda columns: [{{{display}}} for {', '.join(names)} in zip(*columns)]")  # noqa: S307 (keys are ours)
+
+
+_rows_with_truth_of = _dicts_of(_WITH_TRUTH_KEYS)
+
+
 def _rows_with_truth(run: EstimatorRun, frames: list[Observation], true: np.ndarray,
                      wheel_rejected: list[int], SD: np.ndarray) -> list[dict]:
     """`result_rows` where every frame has its truth (its body states `true`) and the reports have no
@@ -134,5 +146,4 @@ def _rows_with_truth(run: EstimatorRun, frames: list[Observation], true: np.ndar
     for t_column, e_column in zip(true.T.tolist(), errors.T.tolist()):
         columns += (t_column, e_column)
     columns.append(nees.tolist())
-    keys = _WITH_TRUTH_KEYS
-    return [dict(zip(keys, values)) for values in zip(*columns)]
+    return _rows_with_truth_of(columns)

@@ -323,6 +323,20 @@ def test_encoded_truth_rows_are_what_the_decoded_buffer_finds():
         assert [r is None for r in found.as_list()] == [e is None for e in expected]
 
 
+def test_channel_rows_are_the_blocks_rows_of():
+    """The engine's grouping of a block's messages by channel is `MessageBlock.rows_of`'s (a sort)."""
+    from ridelog.replay.engine import _channel_rows
+    from ridelog.replay.source import MessageBlock
+
+    rng = np.random.default_rng(8)
+    for ids in (rng.choice([3, 9, 40, 700], 500).astype(np.uint16), np.full(7, 5, dtype=np.uint16)):
+        n = ids.size
+        columns = (np.zeros(n, dtype=d) for d in (np.uint32, np.int64, np.int64, np.int64, np.int64))
+        block = MessageBlock(np.zeros(0, np.uint8), ids, *columns)
+        expected, got = block.rows_of(), _channel_rows(ids)
+        assert list(got) == list(expected) and all(np.array_equal(got[c], expected[c]) for c in expected)
+
+
 def test_engine_keeps_its_public_names():
     from ridelog.replay import engine
 
