@@ -323,6 +323,7 @@ def replay_configs() -> tuple[list[Config], str]:
     configs.append((FULL_ESTIMATOR, (FULL_ESTIMATOR,), main))
     if rough != main:
         configs.append((f"kinetic [{rough.name}]", ("kinetic",), rough))
+        configs.append((f"all three [{rough.name}]", ESTIMATOR_NAMES, rough))
     else:
         default = ESTIMATOR_DIR / "default.toml"
         configs.append((f"kinetic [{default.name}]", ("kinetic",), default))
@@ -625,7 +626,7 @@ def evaluate(replay: list[ReplayRow], updates: list[UpdateRow]) -> dict[str, dic
     goals: dict[str, dict[str, Any]] = {}
     physical = {r.log: r.wall_s for r in replay if r.label == PHYSICAL_FLOOR}
     for r in replay:
-        if r.label == "all three" and r.log in physical:
+        if r.label.startswith("all three") and r.log in physical:
             times = r.wall_s / physical[r.log]
             goals[f"three-estimator replay / physical floor (wall), log {r.log}, {r.settings} ({r.wheel_input})"] = {
                 "value": times, "limit": f"<= {MAX_PHYSICAL_TIMES}", "pass": times <= MAX_PHYSICAL_TIMES,
