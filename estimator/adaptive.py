@@ -58,7 +58,7 @@ from ridelog.estimator.buffered_log import BufferedFrame, BufferedLog
 from ridelog.estimator.calibration_plan import CalibrationPlan, calibration_plan, plan_residuals
 from ridelog.estimator.checkpoints import Checkpoint, checkpoint_schedule
 from ridelog.estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
-from ridelog.estimator.consider import ConsiderParameters, FilterPass, filter_pass
+from ridelog.estimator.consider import ConsiderParameters, EstimatedParameters, FilterPass, filter_pass, smoothed_pass
 from ridelog.estimator.iekf import KineticIEKF
 from ridelog.estimator.kernels import IterationSettings
 from ridelog.estimator.plant import LinearPlant
@@ -73,6 +73,9 @@ class KineticAdaptive(KineticIEKF):
     #: Calibration runs in one compiled call each (`calibration_residuals`; same residuals to ~1e-12);
     #: False: the Python path, `_run`, frame by frame.
     compiled_calibration: bool = True
+    #: The states from the whole log (`smoothed_pass`: p estimated with its prior, the model linearised
+    #: at p̂, forward and Rauch-Tung-Striebel backward); False: the causal consider filter at p̂.
+    smoothed_states: bool = True
 
     name = "kinetic-adaptive"
     offline = True
@@ -165,6 +168,18 @@ class KineticAdaptive(KineticIEKF):
         return filter_pass(self._log(), count, self.calibration_plant(log_scale), self.camera,
                            np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
                            IterationSettings(int(self.config.max_iterations), float(tolerance)), reports, terms)
+
+    def _smoothed(self) -> FilterPass:
+        """The states from the whole log (`smoothed_pass`): p in the state with its prior N(0, σ_p²),
+        the dynamics linearised at p̂ (the whole log's calibration), forward and backward."""
+        k = len(self.parameters)
+        sensitivity = LinearPlant(*sensitivity_system(self.vehicle(self.log_scale), self.parameters, relative=True),
+                                  np.zeros((5 * (k + 1),) * 2))
+        parameters = EstimatedParameters(np.zeros(k), np.eye(k) * self.calibration.prior_sigma**2, sensitivity,
+                                         np.asarray(self.log_scale, dtype=float))
+        return smoothed_pass(self._log(), len(self._frames), self.calibration_plant(self.log_scale), self.camera,
+                             np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
+                             IterationSettings(int(self.config.max_iterations), float(self.config.tolerance)), parameters)
 
     # -- the calibration: MAP of the filter's innovations ------------------------------------------
     def _residuals(self, p: np.ndarray, frames: int) -> np.ndarray:
@@ -330,8 +345,11 @@ class KineticAdaptive(KineticIEKF):
         if not self._frames:
             return []
         history = self.calibration_history() if self._measurement_count() else []
-        final = self._run(self.log_scale, self.config.tolerance, reports=True,
-                          consider=self.log_scale_cov if self.calibration.consider else None).reports
+        if self.smoothed_states and history:
+            final = self._smoothed().reports
+        else:
+            final = self._run(self.log_scale, self.config.tolerance, reports=True,
+                              consider=self.log_scale_cov if self.calibration.consider else None).reports
         estimates = [self.parameter_estimates(None), *(self.parameter_estimates(c) for c in history)]
         first_frames = [c.end - 1 for c in history]
         for i, report in enumerate(final):

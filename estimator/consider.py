@@ -9,6 +9,16 @@ parameters' share of the uncertainty) but not p: the iterated update of eq (28) 
 cross-covariance (`lift_marginal_update`), then p and P_pp reset to (p, Σ_p). The pass also gives
 the whitened innovations, the reference for the compiled calibration runs
 (`estimator/calibration_plan.py`).
+
+`smoothed_pass`: the states from the whole log. The model linearised in p at p̂ (x[k+1] = Φⁿ x[k] +
+Γ u + ∂x/∂p (p − p̂), the same transition), p estimated with its prior N(p_prior, Σ_prior) instead
+of held: the augmented kinetic IEKF forward (the camera updates p through the cross-covariance),
+then the Rauch-Tung-Striebel pass backward over the frames, so each frame's x and p use every frame
+of the log: the estimator of `studies/pcrlb.py`'s whole-log bound with p unknown (that bound is the
+covariance of this linear-Gaussian model's smoother). The forward pass starts p at p̂, so that the
+camera is linearised near the answer (from the prior's mean, −50 % off, the early frames' x is
+extrapolated far along ∂x/∂p); the smoothed mean, linear in the prior's mean, is then moved to the
+prior's (P^s_·p Σ_prior⁻¹ (p_prior − p̂)).
 """
 
 from __future__ import annotations
@@ -48,21 +58,34 @@ class FilterPass:
 
 def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: CameraModel, x0: np.ndarray,
                 P0: np.ndarray, iteration: IterationSettings, reports: bool,
-                consider: ConsiderParameters | None = None) -> FilterPass:
+                consider: ConsiderParameters | None = None, estimate: ConsiderParameters | None = None,
+                trace: list | None = None) -> FilterPass:
     """The first `frames` frames of the log through the filter of `plant` from (x0, P0). `reports`: the
     final pass (a failed update flags divergence; the reports carry the updates); otherwise a
-    calibration run (a failed update raises LinAlgError, the caller's infeasible parameters)."""
+    calibration run (a failed update raises LinAlgError, the caller's infeasible parameters).
+
+    `estimate` (instead of `consider`): p in the state, estimated, the dynamics linearised in p at
+    `linearised_at`, its prior N(linearised_at, covariance) (`smoothed_pass` moves the result to the
+    prior's mean `log_scale`); `trace`, if
+    given, gets per frame (augmented prior mean, prior covariance, transition from the previous frame,
+    posterior mean, posterior covariance) for a smoother."""
+    augmented = consider if estimate is None else estimate
+    p_hat = None
+    if estimate is not None:
+        consider, p_hat = estimate, estimate.linearised_at
     k = 0 if consider is None else len(consider.log_scale)
     body = np.arange(5)
     g = camera.geometry
     camera_args = CameraArgs(float(g.focal_length), float(g.d0), float(g.l))
     cg = np.array([camera.cg_height, 0.0, 0.0])
     x, P = x0, P0
-    if consider is not None:
-        x = np.concatenate((x, consider.log_scale))
-        P = np.block([[P, np.zeros((5, k))], [np.zeros((k, 5)), consider.covariance]])
+    if augmented is not None:  # p estimated: started at the point the dynamics are linearised at
+        x = np.concatenate((x, augmented.log_scale if p_hat is None else p_hat))
+        P = np.block([[P, np.zeros((5, k))], [np.zeros((k, 5)), augmented.covariance]])
+    moved = np.eye(5 + k)  # the transition since the previous frame (for `trace`)
 
     def advance(x, P, u0, u, dt):  # len(u) equal steps of dt
+        nonlocal moved
         if consider is None:
             return plant.propagate(x, P, u0, u, dt)
         z = np.concatenate((x[:5], np.zeros(5 * k)))
@@ -70,16 +93,20 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
         Phi_n, Q_n = plant.transition(dt, len(u))
         F = np.eye(5 + k)
         F[:5, :5], F[:5, 5:] = Phi_n, z[5:].reshape(k, 5).T
+        moved = F @ moved
         P = F @ P @ F.T
         P[:5, :5] += Q_n
-        return np.concatenate((z[:5], x[5:])), 0.5 * (P + P.T)
+        x_next = z[:5] if p_hat is None else z[:5] + F[:5, 5:] @ (x[5:] - p_hat)
+        return np.concatenate((x_next, x[5:])), 0.5 * (P + P.T)
 
     def held(x, P, u, dt):  # one step of dt with the input held (its sensitivity to p neglected)
+        nonlocal moved
         if consider is None:
             return plant.propagate_held(x, P, u, dt)
         Phi, G0, G1, Qd = plant.step(dt)
         F = np.eye(5 + k)
         F[:5, :5] = Phi
+        moved = F @ moved
         P = F @ P @ F.T
         P[:5, :5] += Qd
         return np.concatenate((Phi @ x[:5] + (G0 + G1) @ u, x[5:])), 0.5 * (P + P.T)
@@ -90,12 +117,14 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
     out: list[FrameReport] = []
     watch, diverged = NisWatch(), False
     for i, fr in enumerate(log.frames[:frames]):
+        moved = np.eye(5 + k)
         for step in segment_steps(log.schedule, i):
             if isinstance(step, HeldStep):
                 x, P = held(x, P, row(step.input), step.dt)
             else:
                 x, P = advance(x, P, row(step.before), inputs[step.first:step.last], step.dt)
         report = FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], rejected=fr.rejected, diverged=diverged)
+        prior = (x, P, moved)
         if len(fr.z):
             try:
                 h, H = measurement_function(fr.positions, camera, fr.t)(x[:5])
@@ -108,9 +137,13 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
                     raise np.linalg.LinAlgError("the filter failed at this parameter vector") from None
                 diverged = True  # the final pass: flag it and keep the prediction, as the kinetic filter does
                 out.append(FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], rejected=fr.rejected, diverged=True))
+                if trace is not None:
+                    trace.append((*prior, x, P))
                 continue
             if consider is None:
                 x, P = update.x, update.P
+            elif estimate is not None:  # p estimated: the update lifted to [x; p]
+                x, P = lift_marginal_update(x, P, body, update)
             else:  # consider: the update lifted to [x; p], then p and its covariance stay
                 x, P = lift_marginal_update(x, P, body, update)
                 x[5:] = consider.log_scale
@@ -124,7 +157,52 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
                                      iterations=int(update.iterations), landmarks=len(fr.positions), rejected=fr.rejected,
                                      diverged=diverged, predicted_xy=update.h.reshape(-1, 2))
         out.append(report)
+        if trace is not None:
+            trace.append((*prior, x, P))
     return FilterPass(residuals=np.concatenate(residuals) if residuals else np.empty(0), reports=out)
 
 
-__all__ = ["ConsiderParameters", "FilterPass", "filter_pass"]
+class EstimatedParameters(NamedTuple):
+    """The parameters a smoothed pass estimates: their prior (mean, covariance), the point p̂ the
+    dynamics are linearised at, and the sensitivity system of eq (38) at λ(p̂)."""
+
+    log_scale: np.ndarray
+    covariance: np.ndarray
+    sensitivity: LinearPlant
+    linearised_at: np.ndarray
+
+
+def _gain(P: np.ndarray, F: np.ndarray, P_next: np.ndarray) -> np.ndarray:
+    """The RTS gain P Fᵀ P̄⁻¹, P̄ equilibrated (its diagonal spans many decades)."""
+    d = 1.0 / np.sqrt(np.diag(P_next))
+    return (d[:, None] * np.linalg.solve(d[:, None] * P_next * d[None, :], d[:, None] * (F @ P))).T
+
+
+def smoothed_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: CameraModel, x0: np.ndarray,
+                  P0: np.ndarray, iteration: IterationSettings, parameters: EstimatedParameters) -> FilterPass:
+    """The states from the whole log (module docstring): `filter_pass` with p estimated, then the
+    Rauch-Tung-Striebel pass x^s_k = x_k + G_k (x^s_{k+1} − x̄_{k+1}), P^s_k = P_k + G_k (P^s_{k+1} −
+    P̄_{k+1}) G_kᵀ, G_k = P_k F_{k+1}ᵀ P̄_{k+1}⁻¹ over the augmented state; each report carries the
+    forward pass's update (innovation, NIS) and the smoothed x and P."""
+    trace: list = []
+    forward = filter_pass(log, frames, plant, camera, x0, P0, iteration, True, estimate=parameters, trace=trace)
+    x_s, P_s = trace[-1][3], trace[-1][4]
+    smoothed = [(x_s, P_s)]
+    for i in range(len(trace) - 2, -1, -1):
+        _, _, _, x, P = trace[i]
+        x_prior, P_prior, F, _, _ = trace[i + 1]
+        G = _gain(P, F, P_prior)
+        x_s = x + G @ (x_s - x_prior)
+        P_s = P + G @ (P_s - P_prior) @ G.T
+        P_s = 0.5 * (P_s + P_s.T)
+        smoothed.append((x_s, P_s))
+    smoothed.reverse()
+    # the forward pass started p at p̂ (its camera linearised along a trajectory near the answer); the
+    # smoothed mean is linear in the prior's mean, ∂ŷ/∂m = P^s_·p Σ⁻¹, so this moves it to the prior's
+    shift = np.linalg.solve(parameters.covariance, parameters.log_scale - parameters.linearised_at)
+    for report, (x, P) in zip(forward.reports, smoothed):
+        report.x, report.P = x[:5] + P[:5, 5:] @ shift, P[:5, :5]
+    return forward
+
+
+__all__ = ["ConsiderParameters", "EstimatedParameters", "FilterPass", "filter_pass", "smoothed_pass"]

@@ -125,16 +125,53 @@ def test_adaptive_filter_against_the_plain_and_the_correct_kinetic_filter(case, 
         assert (adaptive < within * correct).all(), (param, (adaptive / correct).round(2).to_dict())
 
 
-def test_states_sigma_includes_the_parameters_share(rough_mismatch):
-    """The final pass is a consider filter over Σ_p: its state σ exceeds the kinetic filter's at the same
-    frames, and the errors stay within it (mean NEES over the steady window below the 99 % χ²(5) quantile)."""
-    df = rough_mismatch
+def _smoothed_at(e: KineticAdaptive, prior_mean: np.ndarray, prior_cov: np.ndarray):
+    """`smoothed_pass` over e's buffered log at its calibration p̂, with the given prior on p."""
+    from ridelog.estimator.consider import EstimatedParameters, smoothed_pass
+    from ridelog.estimator.kernels import IterationSettings
+    from ridelog.estimator.plant import LinearPlant
+    from ridelog.vehicle.derivatives import sensitivity_system
+
+    k = len(e.parameters)
+    sensitivity = LinearPlant(*sensitivity_system(e.vehicle(e.log_scale), e.parameters, relative=True), np.zeros((5 * (k + 1),) * 2))
+    return smoothed_pass(e._log(), len(e._frames), e.calibration_plant(e.log_scale), e.camera,
+                         np.array(e.config.initial_state, dtype=float), np.diag(np.square(e.config.initial_sigma)),
+                         IterationSettings(int(e.config.max_iterations), float(e.config.tolerance)),
+                         EstimatedParameters(prior_mean, prior_cov, sensitivity, np.asarray(e.log_scale, dtype=float))).reports
+
+
+def test_states_sigma_includes_the_parameters_share(rough_mismatch_run):
+    """The states come from the smoother with p estimated (`smoothed_pass`): their σ exceeds that of
+    the same smoother with p known at p̂ (its prior σ 10⁻⁹) at every steady frame, and the errors stay
+    within it (mean NEES over the steady window below the 99 % χ²(5) quantile)."""
+    df, estimators = rough_mismatch_run
+    e = estimators["kinetic-adaptive M_B"]
     steady = df[df["t"] >= steady_window(df["t"].to_numpy())]
     adaptive = steady[steady["estimator"] == "kinetic-adaptive M_B"]
-    kinetic = steady[steady["estimator"] == "kinetic"]
-    assert (adaptive["sd_x_c_dot"].to_numpy() > kinetic["sd_x_c_dot"].to_numpy()).all()
+    known = _smoothed_at(e, np.asarray(e.log_scale, dtype=float), np.eye(3) * 1e-18)
+    sd_known = np.array([np.sqrt(r.P[1, 1]) for r in known if r.t >= adaptive["t"].min() - 1e-9])
+    assert (adaptive["sd_x_c_dot"].to_numpy() > sd_known).all()
     assert adaptive["nees"].mean() < 15.1, adaptive["nees"].mean()
 
+
+def test_smoothed_pass_with_p_known_is_the_kinetic_smoother(rough_mismatch_run, rough_log):
+    """With p known (its prior σ 10⁻⁹, at p̂) the smoothed pass is the RTS smoother of the kinetic IEKF
+    at λ(p̂): `kinetic-smoother` (estimator/smoother.py, one pass) replayed on the log with that vehicle
+    gives the same states (to 10⁻⁴ σ: the IEKF's tolerance) and σ."""
+    from ridelog.estimator.smoother import KineticSmoother
+
+    df, estimators = rough_mismatch_run
+    e = estimators["kinetic-adaptive M_B"]
+    ours = _smoothed_at(e, np.asarray(e.log_scale, dtype=float), np.eye(3) * 1e-18)
+    settings = load_settings(ROOT / "data/estimators/rough-road.toml")
+    smoother = KineticSmoother(dataclasses.replace(settings.kinetic, vehicle=e.vehicle(e.log_scale)))
+    smoother.passes = 1
+    theirs = results_frame(replay_log(rough_log, [smoother], settings, progress=False).rows)
+    x = np.array([r.x for r in ours])
+    sd = np.sqrt(np.array([np.diag(r.P) for r in ours]))
+    their_x, their_sd = theirs[list(STATES)].to_numpy(), theirs[[f"sd_{s}" for s in STATES]].to_numpy()
+    assert (np.abs(x - their_x) <= 1e-4 * their_sd).all(), (np.abs(x - their_x) / their_sd).max(axis=0)  # measured ≤ 1.2e-5
+    np.testing.assert_allclose(sd, their_sd, rtol=1e-5)
 
 
 @pytest.mark.slow
