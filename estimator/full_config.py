@@ -19,6 +19,7 @@ from ridelog.vehicle.parameters import VehicleParameters
 if TYPE_CHECKING:
     from ridelog.estimator.full_model import FullModel
     from ridelog.estimator.road_prior import RoadPrior
+    from ridelog.estimator.road_register import RegisterModel
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 Vector4 = tuple[float, float, float, float]
@@ -63,7 +64,8 @@ class KineticFullConfig:
     initial_state: Vector5 = (0.0, 0.0, 0.0, 0.0, 1.0)
     initial_sigma: Vector5 = (0.01, 0.1, 0.01, 0.1, 0.5)
     road: RoadPriorSettings = MarkovRoadPrior()
-    delay: Literal["pade", "none"] = Field("pade", description="the rear road: the front's through a Padé delay, or its own road")
+    delay: Literal["pade", "none", "register"] = Field(
+        "pade", description="the rear road: the front's through a Padé delay, its own road, or a register of front-road samples")
     road_hold: Literal["linear", "diffusion"] = Field(
         "linear", description="the road between samples: joined linearly (the recorder's), or the continuous diffusion of eq (33)")
     delay_order: int = Field(8, ge=1, le=10, description="order N of the [N-1/N] Padé approximant of e^(-sL/v)")
@@ -72,6 +74,12 @@ class KineticFullConfig:
     delay_residual_rate: float = Field(1.0, gt=0.0, description="the Padé residual's rate β, relative to the band edge ω_N")
     delay_residual_highpass: float = Field(
         0.0, ge=0.0, description="corner of a high-pass on the Padé residual, relative to its rate (0: none)")
+    register_knot_samples: int = Field(1, ge=1, le=1000, strict=True,
+                                       description="delay = register: samples between the register's knots (1: every sample, exact)")
+    register_min_speed: float = Field(8.0, gt=0.0, description="delay = register: the register covers L/v for every v ≥ this [m/s]")
+    register_bridge_scale: float = Field(1.0, ge=0.0, description="delay = register: scale of the bridge's between-knot variance")
+    register_speed_scale: float = Field(1.0, ge=0.0, description="delay = register: scale of the bridge's delay-uncertainty variance")
+    register_bridge_rate: float = Field(3.0, gt=0.0, description="delay = register: the bridge's decorrelation rate per knot interval")
     accel_noise_density: float = Field(0.002, gt=0.0, description="N of the accelerometers [m/s^2/sqrt(Hz)]")
     bias_sigma: float = Field(0.005, gt=0.0, description="prior σ of each accelerometer's constant bias [m/s^2]")
     bias_drift: float = Field(1e-8, ge=0.0, description="density of the biases' random walk [(m/s^2)^2/s]")
@@ -94,14 +102,28 @@ class KineticFullConfig:
 
         if any(c <= 0 for c in self.wheel_state_variance_ratio):
             raise ValueError("wheel_state_variance_ratio values must be > 0")
+        if self.delay == "register":
+            from ridelog.estimator.road_register import MAX_KNOTS, knot_count
+
+            if self.wheel_state:
+                raise ValueError("wheel_state needs delay = pade or none (the register path takes the accelerometers alone)")
+            K = knot_count(self.vehicle.wheelbase, self.register_min_speed, 1e-3, self.register_knot_samples)
+            if K > MAX_KNOTS:
+                raise ValueError(f"register_min_speed {self.register_min_speed} m/s at {self.register_knot_samples} samples a knot "
+                                 f"needs {K} knots at 1 kHz (at most {MAX_KNOTS}): raise it or the knot spacing")
         return check_tuning_signs(self)
 
-    def model(self) -> FullModel:
-        """The filter's whole model (`estimator.full_model`)."""
+    def model(self) -> FullModel | RegisterModel:
+        """The filter's whole model (`estimator.full_model`; `estimator.road_register` for delay = register)."""
         from ridelog.estimator.full_model import FullModel, NoiseSettings
         from ridelog.estimator.rational_delay import PadeDelay
 
         noise = NoiseSettings(self.accel_noise_density, tuple(self.process_noise), self.speed_noise, self.bias_drift)
+        if self.delay == "register":
+            from ridelog.estimator.road_register import RegisterModel
+
+            return RegisterModel(self.vehicle, self.road.prior(), noise, self.register_knot_samples, self.register_min_speed,
+                                 self.register_bridge_scale, self.register_speed_scale, self.register_bridge_rate)
         delay = None
         if self.delay == "pade":
             delay = PadeDelay(self.delay_order, residual_scale=self.delay_residual_scale, residual_rate=self.delay_residual_rate,

@@ -1,6 +1,7 @@
 """Compiled (numba) kernels of the `kinetic-full` filter: the frame interval's pass over the
 accelerometer samples and its combination with the prior (`full_tables`), and the sample-by-sample
-filter with a variance per sample (the wheel states' c |x|, `sample_pass`). The camera update is the
+filter with a variance per sample (the wheel states' c |x|, `sample_pass`), and the filter on the knot
+register's periodic model (`register_pass`, `road_register`). The camera update is the
 camera filters' (`kernels.camera_iterated_update` on the body marginal, `kernels.lift_marginal_update`).
 
 Compiled on first use and cached on disk (`cache=True`).
@@ -9,8 +10,8 @@ Compiled on first use and cached on disk (`cache=True`).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ridelog.compiled import njit
 from ridelog.estimator.kernels import spd_inverse
 
 
@@ -101,4 +102,135 @@ def sample_pass(Phi, Qd, H, r, y, x, P):
     return x, P
 
 
-__all__ = ["combine_interval", "interval_pass", "sample_pass"]
+@njit(cache=True)
+def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, y, x, P, head, phase):
+    """The Kalman filter on the knot register's periodic model (`road_register.PhaseSet`) through the rows
+    y (rows, 2): before row j, steps[j] ≥ 0 steps of the model, then each finite y_ji as the scalar
+    accelerometer measurement (variance r). x, P are the physical state: the core (CORE = 13) then a ring
+    of K knot slots, logical knot i in slot CORE + (head + i) mod K.
+
+    A step at phase p: the core's rows Z = F_p P (F_p reads the core and at most four knots), the core
+    block F_p P F_pᵀ + Q_p, the core-knot block Z's knot columns; the knot block does not move. At the
+    shift (phase m − 1) the head moves back one slot, which becomes g_0 = x01 (its row and column copied).
+    An accelerometer row reads the core and two knots; the update is one rank-1 pass per channel over
+    the upper triangle. Returns (x, P, head, phase), x and P updated in place."""
+    n = P.shape[0]
+    nc = F_cc.shape[1]
+    K = n - nc
+    m = shift.size
+    nk, nh = F_knots.shape[1], H_knots.shape[1]
+    front = 11
+    Z = np.empty((nc, n))
+    Pcc = np.empty((nc, nc))
+    xn = np.empty(nc)
+    slots = np.empty(nk, dtype=np.int64)
+    hslots = np.empty(nh, dtype=np.int64)
+    ph = np.empty((2, n))
+    g = np.empty((2, n))
+    for j in range(y.shape[0]):
+        for _ in range(steps[j]):
+            p = phase
+            for t in range(nk):
+                slots[t] = nc + (head + F_knots[p, t]) % K
+            for a in range(nc):
+                for b in range(n):
+                    Z[a, b] = 0.0
+                for c in range(nc):
+                    f = F_cc[p, a, c]
+                    if f != 0.0:
+                        for b in range(n):
+                            Z[a, b] += f * P[c, b]
+                for t in range(nk):
+                    f = F_k[p, a, t]
+                    if f != 0.0:
+                        s = slots[t]
+                        for b in range(n):
+                            Z[a, b] += f * P[s, b]
+            for a in range(nc):
+                acc_x = 0.0
+                for c in range(nc):
+                    acc_x += F_cc[p, a, c] * x[c]
+                for t in range(nk):
+                    acc_x += F_k[p, a, t] * x[slots[t]]
+                xn[a] = acc_x
+                for b in range(a, nc):
+                    acc = Q_cc[p, a, b]
+                    for c in range(nc):
+                        acc += Z[a, c] * F_cc[p, b, c]
+                    for t in range(nk):
+                        acc += Z[a, slots[t]] * F_k[p, b, t]
+                    Pcc[a, b] = acc
+            for a in range(nc):
+                x[a] = xn[a]
+                for b in range(a, nc):
+                    P[a, b] = Pcc[a, b]
+                    P[b, a] = Pcc[a, b]
+                for b in range(nc, n):
+                    P[a, b] = Z[a, b]
+                    P[b, a] = Z[a, b]
+            if shift[p]:
+                head = (head - 1 + K) % K
+                s = nc + head
+                x[s] = x[front]
+                for b in range(n):
+                    P[s, b] = P[front, b]
+                for b in range(n):
+                    P[b, s] = P[b, front]
+            phase = (p + 1) % m
+        p = phase  # the rows of the sample the state is at
+        for t in range(nh):
+            hslots[t] = nc + (head + H_knots[p, t]) % K
+        used = 0
+        for i in range(2):
+            yi = y[j, i]
+            if not np.isfinite(yi):
+                continue
+            nu = yi
+            for c in range(nc):
+                nu -= H_c[p, i, c] * x[c]
+            for t in range(nh):
+                nu -= H_k[p, i, t] * x[hslots[t]]
+            for a in range(n):
+                acc = 0.0
+                for c in range(nc):
+                    h = H_c[p, i, c]
+                    if h != 0.0:
+                        acc += P[a, c] * h
+                for t in range(nh):
+                    acc += P[a, hslots[t]] * H_k[p, i, t]
+                ph[used, a] = acc
+            for u in range(used):  # the earlier channel's update: P h_i − g_u (ph_uᵀ h_i)
+                proj = 0.0
+                for c in range(nc):
+                    proj += ph[u, c] * H_c[p, i, c]
+                for t in range(nh):
+                    proj += ph[u, hslots[t]] * H_k[p, i, t]
+                for a in range(n):
+                    ph[used, a] -= g[u, a] * proj
+            s_i = r
+            for c in range(nc):
+                s_i += H_c[p, i, c] * ph[used, c]
+            for t in range(nh):
+                s_i += H_k[p, i, t] * ph[used, hslots[t]]
+            for a in range(n):
+                g[used, a] = ph[used, a] / s_i
+                x[a] += g[used, a] * nu
+            used += 1
+        if used == 1:
+            for a in range(n):
+                ga = g[0, a]
+                for b in range(a, n):
+                    v = P[a, b] - ga * ph[0, b]
+                    P[a, b] = v
+                    P[b, a] = v
+        elif used == 2:
+            for a in range(n):
+                ga, gb = g[0, a], g[1, a]
+                for b in range(a, n):
+                    v = P[a, b] - ga * ph[0, b] - gb * ph[1, b]
+                    P[a, b] = v
+                    P[b, a] = v
+    return x, P, head, phase
+
+
+__all__ = ["combine_interval", "interval_pass", "register_pass", "sample_pass"]

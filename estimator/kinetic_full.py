@@ -10,6 +10,12 @@ precomputed step (`full_tables`, `full_kernels.interval_pass` / `combine_interva
 flops a sample and one small dense combination per frame. Anything else (the first sample, uneven
 or missing samples, a frame between samples) goes sample by sample through the same model.
 
+With `delay = "register"` (`road_register`) the rear road is read from a register of front-road knots
+in the state: the model is periodic in the sample phase, so the samples go through the compiled
+register filter (`full_kernels.register_pass`) on the sample grid (the first sample's spacing from the
+start time); a frame steps the state to its nearest sample of the grid, a missing sample is a step
+without an update.
+
 With `wheel_state` (the settings), the log's /wheel/state rows too (`Estimator.wheel_states`: the
 engine passes (n, 6), the accelerometers then (x1, ẋ1, x2, ẋ2) at the union of the channels' times):
 each row a linear measurement of those four states (`FullModel.wheel_state_rows`) in the same sample
@@ -30,11 +36,12 @@ import numpy as np
 from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from ridelog.estimator.divergence import NisWatch
 from ridelog.estimator.full_config import KineticFullConfig
-from ridelog.estimator.full_kernels import combine_interval, interval_pass, sample_pass
+from ridelog.estimator.full_kernels import combine_interval, interval_pass, register_pass, sample_pass
 from ridelog.estimator.full_model import FullModel
 from ridelog.estimator.full_tables import IntervalTable, interval_table
 from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
 from ridelog.estimator.observations import LandmarkSelector
+from ridelog.estimator.road_register import CORE, PhaseSet, RegisterModel
 
 #: The states reported beside the body, by name.
 REPORTED = ("x1", "x1_dot", "x2", "x2_dot", "bias_front", "bias_rear", "road_front", "road_rear")
@@ -43,6 +50,10 @@ _TIME_EPS = 1e-12
 #: filter of the process (a study builds a new filter per run); the oldest dropped beyond the bound.
 _DISCRETE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _TABLES: dict[tuple, IntervalTable] = {}
+_PHASES: dict[tuple, PhaseSet] = {}
+_STATIONARY: dict[tuple, np.ndarray] = {}
+#: The register's stationary law: its covariance run this long from the road's law with the car at rest [s].
+_RUN_IN = 3.0
 _CACHE_ENTRIES = 256
 
 
@@ -76,12 +87,15 @@ class KineticFull(Estimator):
 
     def __init__(self, config: KineticFullConfig | None = None) -> None:
         self.config = config if config is not None else KineticFullConfig()
-        self.model: FullModel = self.config.model()
-        self.layout = self.model.layout
+        self.model: FullModel | RegisterModel = self.config.model()
+        #: the rear road from the knot register (`road_register`): the sample-grid path
+        self.register = isinstance(self.model, RegisterModel)
+        self.layout = self.model.layout(1e-3) if self.register else self.model.layout
         #: the /wheel/state rows as measurements too (`Estimator.wheel_states`): propagate takes (n, 6)
         self.wheel_states = bool(self.config.wheel_state)
         self._wheel_ratio = np.asarray(self.config.wheel_state_variance_ratio, dtype=float)
-        self._rows_with_states = np.vstack((self.model.accelerometer_rows, self.model.wheel_state_rows))
+        if not self.register:
+            self._rows_with_states = np.vstack((self.model.accelerometer_rows, self.model.wheel_state_rows))
 
     @classmethod
     def from_settings(cls, settings) -> KineticFull:
@@ -106,6 +120,9 @@ class KineticFull(Estimator):
         self._body = np.asarray(lay.body, dtype=np.int64)
         self._body_block = np.ix_(lay.body, lay.body)
         self._sample_dt = 1e-3  # the accelerometers' sample interval, from the samples' spacing
+        if self.register:  # the sample grid: index k at t0 + k Δt, the ring's head and the sample phase
+            self._k, self._head, self._phase, self._grid, self._grid_t0 = 0, 0, 0, False, self.t
+            self.P = None
         self.P = self.initial_covariance()
         self.diverged = False
         self._nis = NisWatch()
@@ -114,7 +131,10 @@ class KineticFull(Estimator):
         """The wheels and roads at their stationary law under the road prior (at the initial speed);
         the body and v from the settings, the biases from `bias_sigma`; independent blocks."""
         cfg, lay = self.config, self.layout
-        P = self.model.stationary_covariance(self.model_speed(), self._sample_dt)
+        if self.register:
+            P = self._register_stationary().copy()
+        else:
+            P = self.model.stationary_covariance(self.model_speed(), self._sample_dt)
         body = lay.body
         P[body, :] = 0.0
         P[:, body] = 0.0
@@ -128,6 +148,9 @@ class KineticFull(Estimator):
         times = np.asarray(times, dtype=float)
         accel = np.asarray(accel, dtype=float)
         accel = accel.reshape(times.size, -1) if accel.size else accel.reshape(0, 2)
+        if self.register:
+            self._register_samples(times, accel[:, :2])
+            return
         if not self.wheel_states or accel.shape[1] != 6:
             accel = accel[:, :2].reshape(-1, 2)
         if times.size == 0:
@@ -236,6 +259,9 @@ class KineticFull(Estimator):
     def _predict(self, dt: float) -> None:
         if dt <= _TIME_EPS:
             return
+        if self.register:
+            self._register_samples(np.array([self.t + dt]), np.full((1, 2), np.nan))
+            return
         Phi, Qd = self.discrete(dt)
         P = Phi @ self.P @ Phi.T + Qd
         self.x, self.P = Phi @ self.x, 0.5 * (P + P.T)
@@ -275,10 +301,87 @@ class KineticFull(Estimator):
 
     def _reported_rows(self) -> np.ndarray:
         """The rows giving the REPORTED states from the state (the rear road through the delay model)."""
+        if self.register:
+            eye = np.eye(self.layout.size)
+            phases, p = self._register_phases(), self._phase
+            rear = np.zeros(self.layout.size)
+            rear[:CORE] = phases.rear_c[p]
+            np.add.at(rear, self._slots(phases.H_knots[p]), phases.rear_k[p])
+            return np.array([eye[i] for i in (0, 1, 2, 3, 9, 10, 11)] + [rear])
         if not hasattr(self, "_rows_reported"):
             names, eye = self.layout.names, np.eye(self.layout.size)
             self._rows_reported = np.array([eye[names.index(n)] for n in REPORTED[:7]] + [self.model.road_rows[1]])
         return self._rows_reported
+
+
+    # -- the knot register (delay = "register") ---------------------------------------------------------
+    def _slots(self, knots: np.ndarray) -> np.ndarray:
+        """The physical columns of logical knots (the ring buffer from its head)."""
+        return CORE + (self._head + np.asarray(knots)) % self.layout.knots
+
+    def logical_order(self) -> np.ndarray:
+        """The physical indices of the logical state (core, then knots g_0 … g_K−1)."""
+        return np.r_[np.arange(CORE), self._slots(np.arange(self.layout.knots))]
+
+    def _speed_sigma(self) -> float:
+        """σ_v rounded to a quarter octave (the phases' key)."""
+        sv = self.config.initial_sigma[4] if self.P is None else float(np.sqrt(max(self.P[self.layout.v, self.layout.v], 1e-24)))
+        return 2.0 ** (round(np.log2(max(sv, 1e-12)) * 4) / 4)
+
+    def _register_phases(self) -> PhaseSet:
+        """The periodic model at the model speed and σ_v (cached, shared)."""
+        key = (self.model, self.model_speed(), round(self._sample_dt * 1e9), self._speed_sigma())
+        hit = _PHASES.get(key)
+        if hit is None:
+            hit = _PHASES[key] = self.model.phases(key[1], self._sample_dt, key[3])
+            _bound(_PHASES)
+        return hit
+
+    def _register_stationary(self) -> np.ndarray:
+        """The stationary law of the car and the register at phase 0, in logical order (cached): the road's
+        law (`RegisterModel.register_covariance`) with the car at rest, run through whole knot periods."""
+        dt, v = self._sample_dt, self.model_speed()
+        key = (self.model, v, round(dt * 1e9), self._speed_sigma())
+        hit = _STATIONARY.get(key)
+        if hit is None:
+            phases = self._register_phases()
+            m = phases.spacing
+            steps = int(np.ceil(_RUN_IN / dt / m)) * m
+            P = self.model.register_covariance(v, dt, key[3])
+            x, P, head, _ = self._run(phases, np.array([steps]), np.full((1, 2), np.nan), np.zeros(P.shape[0]), P, 0, 0)
+            K = self.layout.knots
+            order = np.r_[np.arange(CORE), CORE + (head + np.arange(K)) % K]
+            hit = _STATIONARY[key] = P[np.ix_(order, order)]
+            _bound(_STATIONARY)
+        return hit
+
+    def _run(self, phases: PhaseSet, steps, y, x, P, head, phase):
+        return register_pass(phases.F_cc, phases.F_k, phases.F_knots, phases.Q_cc, phases.H_c, phases.H_k, phases.H_knots,
+                             phases.shift, self.model.noise.accel_density**2 / self._sample_dt, np.asarray(steps, dtype=np.int64),
+                             np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(x), np.ascontiguousarray(P), head, phase)
+
+    def _register_samples(self, times: np.ndarray, accel: np.ndarray) -> None:
+        """The samples (and frames: NaN rows) on the sample grid: each at its nearest grid index, after as many
+        steps of the model as the grid has samples since the state's; one at the state's index is an update."""
+        if times.size == 0:
+            return
+        if not self._grid:  # the grid's spacing from the first samples (1 ms until then)
+            self._grid = True
+            spacing = float(times[0] - self.t) if times[0] > self.t + _TIME_EPS else (
+                float(times[1] - times[0]) if times.size > 1 else self._sample_dt)
+            if abs(spacing - self._sample_dt) > 1e-9 and spacing > _TIME_EPS:
+                self._sample_dt = spacing
+                self.layout = self.model.layout(spacing)
+                self.x = np.concatenate((self.x[:CORE], np.zeros(self.layout.knots)))
+                self.P = None
+                self.P = self.initial_covariance()
+        k = np.rint((times - self._grid_t0) / self._sample_dt).astype(np.int64)
+        k = np.maximum.accumulate(np.maximum(k, self._k))
+        steps = np.diff(np.r_[self._k, k])
+        self.x, self.P, self._head, self._phase = self._run(self._register_phases(), steps, accel, self.x, self.P,
+                                                            self._head, self._phase)
+        self._k = int(k[-1])
+        self.t = max(self.t, float(times[-1]))
 
 
 __all__ = ["FullFrameReport", "KineticFull"]

@@ -489,3 +489,125 @@ def test_nees_with_wheel_states_on_a_matched_model():
             e = est.x - x
             nees[k] += e @ np.linalg.solve(est.P, e) / runs
     assert 0.7 * n < nees.mean() < 1.3 * n, nees
+
+
+# -- the knot register (delay = "register") ------------------------------------------------------------
+def _register(m=1, v=V, min_speed=8.0, **kw):
+    return KineticFullConfig(initial_state=(0.0, 0.0, 0.0, 0.0, v), delay="register", register_knot_samples=m,
+                             register_min_speed=min_speed, **kw)
+
+
+def test_register_with_every_sample_is_the_generating_model():
+    """m = 1, the speed known: the transition, the road noise and the accelerometer rows are the generating
+    model's (`studies.generating_bound.AccelerometerModel`: dense() and H), its states picked out of ours."""
+    from ridelog.estimator.road_register import CORE
+    from ridelog.recorder.scenario import load_scenario
+    from ridelog.studies.generating_bound import BIAS_IN_Y, DENSE, S_IN_Y, V_IN_Y, AccelerometerModel
+
+    sc = load_scenario("rough-road")
+    gen = AccelerometerModel(sc, 1e-4)
+    F_gen, g_gen = gen.dense()
+    model = _register(1, sc.speed, process_noise=(0.0, 0.0, 0.0, 0.0), speed_noise=0.0, bias_drift=0.0).model()
+    phases = model.phases(sc.speed, sc.dt, 0.0)
+    K = model.knots(sc.dt)
+    Phi, Q, H = phases.dense(0, K)
+    M = np.zeros((gen.n, CORE + K))  # y = M x
+    M[S_IN_Y, np.arange(8)] = 1.0
+    M[V_IN_Y, 8] = 1.0
+    M[list(BIAS_IN_Y), [9, 10]] = 1.0
+    M[DENSE + np.arange(gen.road.size), CORE + np.arange(gen.road.size)] = 1.0
+    assert gen.road.size <= K and phases.bridge_variance == 0.0
+    rng = np.random.default_rng(11)
+    for _ in range(4):
+        x = rng.normal(size=CORE + K)
+        x[11] = x[CORE]  # x01 is the newest sample g_0
+        x[12] = 0.0  # no bridge at m = 1
+        np.testing.assert_allclose(M @ Phi @ x, F_gen @ M @ x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(H @ x, gen.H @ M @ x, rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(M @ Q @ M.T, gen.road.q * np.outer(g_gen, g_gen), rtol=1e-12, atol=1e-20)
+
+
+@pytest.mark.parametrize("m", [5, 10])
+def test_register_knots_against_the_recorders_delay_line(m):
+    """The interpolation between knots of a generated road against `DelayLine`: its error RMS is the bridge σ
+    (the phase-averaged q (m² − 1)/(6 m)) within 15 %, and exact at m = 1."""
+    from ridelog.estimator.road_register import interpolation
+    from ridelog.recorder.roads import DelayLine
+
+    model = _register(m).model()
+    rho, q = model.road_sample_law(V, DT)
+    sigma_b = math.sqrt(model.bridge_variance(V, DT, 0.0))
+    D = model.delay_samples(V, DT)
+    K = model.knots(DT)
+    road = MarkovRoadGenerator(0.012, 0.4, V * DT, np.random.default_rng(5)).next(60_000)
+    line = DelayLine(D)
+    line.prime(road[:2000])
+    rear = line.process(road[2000:])
+    errors, exact = [], []
+    for k in range(2000 + m * K, road.size, 7):
+        p = k % m
+        k0 = k - p
+        state = np.r_[np.zeros(11), road[k], 0.0, road[k0 - m * np.arange(K)]]
+        cols, w = interpolation(D, p, m, K)
+        errors.append(w @ state[cols] - rear[k - 2000])
+        cols1, w1 = interpolation(D, 0, 1, m * K)
+        exact.append(w1 @ np.r_[np.zeros(11), road[k], 0.0, road[k - np.arange(m * K)]][cols1] - rear[k - 2000])
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    assert 0.85 * sigma_b < rms < 1.15 * sigma_b
+    assert np.abs(exact).max() < 1e-15
+
+
+def _dense_register_filter(est, phases, y, steps, x, P, phase):
+    """The Kalman filter on the logical state with the dense (Φ_p, Q_p, H_p)."""
+    K = est.layout.knots
+    r = est.model.noise.accel_density**2 / DT
+    m = phases.spacing
+    for row, s in zip(y, steps):
+        for _ in range(s):
+            Phi, Q, _ = phases.dense(phase, K)
+            x, P = Phi @ x, Phi @ P @ Phi.T + Q
+            phase = (phase + 1) % m
+        _, _, H = phases.dense(phase, K)
+        ok = np.isfinite(row)
+        if ok.any():
+            Hk = H[ok]
+            S = Hk @ P @ Hk.T + r * np.eye(ok.sum())
+            G = np.linalg.solve(S, Hk @ P).T
+            x = x + G @ (row[ok] - Hk @ x)
+            P = P - G @ S @ G.T
+            P = 0.5 * (P + P.T)
+    return x, P, phase
+
+
+def test_register_compiled_path_equals_a_dense_kalman_filter():
+    """register_pass (the ring buffer, the core rows, the knots' structure) against the dense filter on the
+    same periodic model: samples with a missing channel, a gap of three samples, an update at the state's time."""
+    est = KineticFull(_register(3, min_speed=12.0, register_speed_scale=0.0))
+    est.start(_landmarks(), _camera(), 0.0)
+    order = est.logical_order()
+    x, P, phase = est.x[order].copy(), est.P[np.ix_(order, order)].copy(), 0
+    rng = np.random.default_rng(8)
+    phases = est._register_phases()
+    times = DT * np.r_[0, np.arange(1, 40), np.arange(43, 120)]
+    y = rng.normal(scale=2.0, size=(times.size, 2))
+    y[5, 0] = y[17, 1] = np.nan
+    est.propagate(times[:60], y[:60])
+    est.propagate(times[60:], y[60:])
+    steps = np.diff(np.r_[0, np.rint(times / DT).astype(int)])
+    x, P, phase = _dense_register_filter(est, phases, y, steps, x, P, phase)
+    order = est.logical_order()
+    assert est._phase == phase and est._head != 0
+    np.testing.assert_allclose(est.x[order], x, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(est.P[np.ix_(order, order)], P, rtol=1e-6, atol=1e-13)
+
+
+def test_register_settings():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="register_knot_samples"):
+        KineticFullConfig(delay="register", register_knot_samples=0)
+    with pytest.raises(ValidationError, match="knots"):
+        KineticFullConfig(delay="register", register_min_speed=0.1)
+    with pytest.raises(ValidationError, match="wheel_state"):
+        KineticFullConfig(delay="register", wheel_state=True)
+    assert KineticFullConfig(delay="register").model().knots(DT) == 340  # ⌈(L / (8 m/s · 1 ms) + 1)⌉ + 2, L = 2.69 m

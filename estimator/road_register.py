@@ -1,0 +1,291 @@
+"""The rear road of `kinetic-full` from a register of front-road samples (`delay = "register"`).
+
+The recorder's rear road is the front road's samples delayed (eq 30, `recorder.roads.DelayLine`):
+x02[k] = (1 − f) r[k − W] + f r[k − W − 1], r the front road's AR(1) samples of eq (33) every Δt
+(ρ = e^(−a v Δt)). The filter keeps a register of knots of that sequence in its state:
+
+    g_i = r[k0 − i m],  i = 0 … K − 1        k0 the last knot sample, m the knot spacing in samples
+
+and reads the rear road at the delay D = L / (v Δt) samples by linear interpolation between the two
+knots around it (or between the current sample x01 = r[k] and g_0 when D < k − k0), plus a bridge
+residual b, the front road's deviation from that interpolation:
+
+    x02[k] = Σ w_i(p) g_i + b,   p = k − k0 the sample phase,   b AR(1) with rate 3/m a sample
+
+(m = 1: the knots are the samples themselves and x02 is the recorder's exactly, with b = 0.) The
+bridge's stationary variance is that of a random walk of step variance q = σ²(1 − ρ²) between knots,
+averaged over the phase, q (m² − 1)/(6 m), plus q δ with δ = D σ_v / v the delay's uncertainty in
+samples from the speed's σ; both scaled by the settings.
+
+The knots do not move between shifts: at phase m − 1 the step makes the new sample a knot (g_0 ← x01)
+and renames the others (g_i ← g_{i−1}). So a step is a map of the dense core (half-car, v, biases,
+x01, b) whose half-car rows read at most four knots: the first-order hold of eq (17) on (x01, x02) at
+both ends of the step, as the recorder steps the car (`vehicle.discretize.foh_discretize`). The
+accelerometer rows (eq 17 plus the biases) read the core and two knots. `RegisterModel.phases` gives
+those rows per phase (the periodic Φ_p, Q_p, H_p); `full_kernels.register_pass` runs the filter on
+them with the knots in a ring buffer (a shift moves its head).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from ridelog.errors import ConfigError
+from ridelog.estimator.plant import van_loan_noise
+from ridelog.estimator.road_prior import RoadPrior
+from ridelog.vehicle.discretize import foh_discretize
+from ridelog.vehicle.halfcar import FULL_STATE, HalfCarModel
+from ridelog.vehicle.parameters import VehicleParameters
+
+#: The dense core's size: the half-car's eight states, v, two biases, x01, the bridge b.
+CORE = 13
+#: The largest register the filter builds (its covariance is (13 + K)² doubles).
+MAX_KNOTS = 4096
+#: Knots read by a step's half-car rows (two at each end of the step) and by an accelerometer row.
+STEP_KNOTS, ROW_KNOTS = 4, 2
+
+
+def knot_count(wheelbase: float, min_speed: float, dt: float, spacing: int) -> int:
+    """K: enough knots for the delay L / (v Δt) at every v ≥ min_speed, at any phase, plus the pair
+    the interpolation reads."""
+    return int(math.ceil((wheelbase / (min_speed * dt) + spacing) / spacing)) + 2
+
+
+@dataclass(frozen=True)
+class RegisterLayout:
+    """The state: the core (FULL_STATE, v, biases, x01, b) then the K knots (in the filter, a ring)."""
+
+    knots: int
+
+    halfcar = slice(0, 8)
+    v = 8
+    bias = slice(9, 11)
+    road_front = 11
+    bridge = 12
+
+    @property
+    def size(self) -> int:
+        return CORE + self.knots
+
+    @cached_property
+    def body(self) -> np.ndarray:
+        """Indices of (x_c, ẋ_c, θ, θ̇, v)."""
+        return np.array([4, 5, 6, 7, self.v])
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return (*FULL_STATE, "v", "bias_front", "bias_rear", "road_front", "road_rear_bridge",
+                *(f"knot_{i}" for i in range(self.knots)))
+
+
+def interpolation(delay: float, phase: int, spacing: int, knots: int) -> tuple[np.ndarray, np.ndarray]:
+    """(columns, weights) of the rear road at `delay` samples behind the current sample, by linear
+    interpolation on the points x01 (lag 0) and g_i (lag phase + i·spacing); columns in the state."""
+    if delay <= phase:  # between the current sample and the last knot
+        f = delay / phase if phase > 0 else 0.0
+        return np.array([RegisterLayout.road_front, CORE]), np.array([1.0 - f, f])
+    u = (delay - phase) / spacing
+    i = min(int(math.floor(u)), knots - 2)
+    f = u - i
+    return np.array([CORE + i, CORE + i + 1]), np.array([1.0 - f, f])
+
+
+@dataclass(frozen=True)
+class PhaseSet:
+    """The periodic model over one knot period at one speed (logical knot columns CORE + i).
+
+    Per phase p (arrays stacked on the first axis): the core rows of the step, F_core x = the core at
+    the next sample (F_cc on the core, F_k on the knots `F_knots`), Q_cc the core's noise, the
+    accelerometer rows H (H_c on the core, H_k on the knots `H_knots`), `rear` the rear road's row
+    (x02 = rear_c · core + rear_k · knots) and whether the step ends with a shift."""
+
+    F_cc: np.ndarray  # (m, CORE, CORE)
+    F_k: np.ndarray  # (m, CORE, STEP_KNOTS)
+    F_knots: np.ndarray  # (m, STEP_KNOTS) int64 logical knot index (duplicates carry zero weight)
+    Q_cc: np.ndarray  # (m, CORE, CORE)
+    H_c: np.ndarray  # (m, 2, CORE)
+    H_k: np.ndarray  # (m, 2, ROW_KNOTS)
+    H_knots: np.ndarray  # (m, ROW_KNOTS) int64
+    rear_c: np.ndarray  # (m, CORE)
+    rear_k: np.ndarray  # (m, ROW_KNOTS)
+    shift: np.ndarray  # (m,) bool: phase m − 1
+    bridge_variance: float
+
+    @property
+    def spacing(self) -> int:
+        return self.shift.size
+
+    def dense(self, p: int, knots: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Φ_p, Q_p, H_p) on the whole logical state (for tests and the numpy reference filter)."""
+        n = CORE + knots
+        Phi, Q, H = np.zeros((n, n)), np.zeros((n, n)), np.zeros((2, n))
+        Phi[:CORE, :CORE] = self.F_cc[p]
+        np.add.at(Phi, (slice(0, CORE), CORE + self.F_knots[p]), self.F_k[p])
+        Q[:CORE, :CORE] = self.Q_cc[p]
+        if self.shift[p]:  # g_0 ← x01 (after the step), g_i ← g_{i−1}
+            Phi[CORE] = Phi[RegisterLayout.road_front]
+            Phi[CORE + 1:, CORE:n - 1] = np.eye(knots - 1)
+            Q[CORE, :] = Q[RegisterLayout.road_front, :]
+            Q[:, CORE] = Q[:, RegisterLayout.road_front]
+        else:
+            Phi[CORE:, CORE:] = np.eye(knots)
+        H[:, :CORE] = self.H_c[p]
+        np.add.at(H, (slice(None), CORE + self.H_knots[p]), self.H_k[p])
+        return Phi, Q, H
+
+
+@dataclass(frozen=True)
+class RegisterModel:
+    """The whole model of `kinetic-full` with the rear road from the knot register (module docstring)."""
+
+    vehicle: VehicleParameters
+    road: RoadPrior
+    noise: object  # full_model.NoiseSettings
+    spacing: int  # m, samples between knots
+    min_speed: float  # the register covers the delay at every v ≥ this [m/s]
+    bridge_scale: float  # on the bridge's phase-averaged variance q (m² − 1)/(6 m)
+    speed_scale: float  # on the delay uncertainty's q δ
+    bridge_rate: float  # the bridge's decorrelation, per knot interval (ρ_b = e^(−rate/m))
+
+    @cached_property
+    def halfcar(self) -> HalfCarModel:
+        return HalfCarModel(self.vehicle)
+
+    def knots(self, dt: float) -> int:
+        K = knot_count(self.vehicle.wheelbase, self.min_speed, dt, self.spacing)
+        if K > MAX_KNOTS:
+            raise ConfigError(f"kinetic_full: the register at register_min_speed {self.min_speed} m/s, "
+                              f"{self.spacing} samples a knot and {dt:g} s a sample needs {K} knots (at most {MAX_KNOTS})")
+        return K
+
+    def layout(self, dt: float) -> RegisterLayout:
+        return RegisterLayout(self.knots(dt))
+
+    def delay_samples(self, v: float, dt: float) -> float:
+        """D = L / (v Δt), limited to the register's reach."""
+        K = self.knots(dt)
+        return min(self.vehicle.wheelbase / (v * dt), float((K - 2) * self.spacing))
+
+    def road_sample_law(self, v: float, dt: float) -> tuple[float, float]:
+        """(ρ, q) of the front road's samples: r[k+1] = ρ r[k] + e, e ~ N(0, q) (eq 33)."""
+        rho = math.exp(-self.road.a * v * dt)
+        return rho, self.road.sigma**2 * (1.0 - rho**2)
+
+    def bridge_variance(self, v: float, dt: float, speed_sigma: float) -> float:
+        """Var b = q [bridge_scale (m² − 1)/(6 m) + speed_scale δ], δ = min(D σ_v / v, D)."""
+        _, q = self.road_sample_law(v, dt)
+        m, D = self.spacing, self.delay_samples(v, dt)
+        delta = min(D * speed_sigma / v, D)
+        return q * (self.bridge_scale * (m * m - 1) / (6.0 * m) + self.speed_scale * delta)
+
+    def phases(self, v: float, dt: float, speed_sigma: float) -> PhaseSet:
+        """The periodic model at speed v (module docstring): eq (17) stepped with the first-order hold on
+        (x01, x02), x02 from eq (30) on the knots, x01 by eq (33) on the samples."""
+        m, K, lay = self.spacing, self.knots(dt), RegisterLayout(self.knots(dt))
+        D = self.delay_samples(v, dt)
+        A8, B8 = self.halfcar.full_state_space
+        Phi8, G0, G1 = foh_discretize(A8, B8, dt)
+        rho, q = self.road_sample_law(v, dt)
+        var_b = self.bridge_variance(v, dt, speed_sigma)
+        rho_b = math.exp(-self.bridge_rate / m)
+        q_b = var_b * (1.0 - rho_b**2)
+        nz = self.noise
+        Q8 = van_loan_noise(A8, np.diag(np.array([0.0, nz.halfcar[0], 0.0, nz.halfcar[1], 0.0, nz.halfcar[2], 0.0, nz.halfcar[3]])), dt)
+        out = {k: [] for k in ("F_cc", "F_k", "F_knots", "Q_cc", "H_c", "H_k", "H_knots", "rear_c", "rear_k")}
+        for p in range(m):
+            shift = p == m - 1
+            cols, w = interpolation(D, p, m, K)
+            now = _row(cols, w, K)  # x02[k] on the state at k (logical)
+            now[lay.bridge] += 1.0
+            cols_n, w_n = interpolation(D, 0 if shift else p + 1, m, K)
+            nxt = np.zeros(CORE + K)  # x02[k+1] on the state at k; its innovation loadings (e, e_b)
+            load = np.array([0.0, 1.0])
+            for c, wc in zip(cols_n.tolist(), w_n.tolist()):
+                if c == lay.road_front or (shift and c == CORE):  # x01' = g_0' = ρ x01 + e
+                    nxt[lay.road_front] += wc * rho
+                    load[0] += wc
+                elif shift:  # g_i' = g_{i−1}
+                    nxt[c - 1] += wc
+                else:
+                    nxt[c] += wc
+            nxt[lay.bridge] += rho_b
+            front, front_n = np.zeros(CORE + K), np.zeros(CORE + K)
+            front[lay.road_front] = 1.0
+            front_n[lay.road_front] = rho
+            F = np.zeros((CORE, CORE + K))
+            F[:8, :8] = Phi8
+            F[:8] += G0 @ np.vstack((front, now)) + G1 @ np.vstack((front_n, nxt))
+            F[lay.v, lay.v] = F[9, 9] = F[10, 10] = 1.0
+            F[lay.road_front, lay.road_front] = rho
+            F[lay.bridge, lay.bridge] = rho_b
+            G = np.zeros((CORE, 2))  # the loadings of (e, e_b)
+            G[:8] = G1 @ np.array([[1.0, 0.0], load])
+            G[lay.road_front, 0] = 1.0
+            G[lay.bridge, 1] = 1.0
+            Q = (G * np.array([q, q_b])) @ G.T
+            Q[:8, :8] += Q8
+            Q[lay.v, lay.v] += nz.speed * dt
+            Q[9, 9] += nz.bias * dt
+            Q[10, 10] += nz.bias * dt
+            knots = np.unique(np.r_[cols, cols_n - (1 if shift else 0)])
+            knots = knots[(knots >= CORE) & (knots < CORE + K)] - CORE
+            knots = np.r_[knots, np.full(STEP_KNOTS - knots.size, knots[0] if knots.size else 0)].astype(np.int64)
+            F_k = np.zeros((CORE, STEP_KNOTS))
+            seen = set()
+            for j, i in enumerate(knots.tolist()):
+                if i not in seen:
+                    F_k[:, j] = F[:, CORE + i]
+                    seen.add(i)
+            if np.abs(np.delete(F[:, CORE:], knots, axis=1)).max(initial=0.0) > 0.0:  # pragma: no cover - by construction
+                raise AssertionError("a step reads a knot outside its list")
+            H = np.zeros((2, CORE + K))
+            H[:, :8] = A8[[1, 3]]
+            H += B8[[1, 3]] @ np.vstack((front, now))
+            H[0, 9] += 1.0
+            H[1, 10] += 1.0
+            h_knots, rear_k = _knot_part(now, K)
+            out["F_cc"].append(F[:, :CORE])
+            out["F_k"].append(F_k)
+            out["F_knots"].append(knots)
+            out["Q_cc"].append(0.5 * (Q + Q.T))
+            out["H_c"].append(H[:, :CORE])
+            out["H_k"].append(H[:, CORE + h_knots] * (rear_k != 0.0))  # the padding reads nothing
+            out["H_knots"].append(h_knots)
+            out["rear_c"].append(now[:CORE])
+            out["rear_k"].append(rear_k)
+        arrays = {k: np.ascontiguousarray(np.array(v)) for k, v in out.items()}
+        return PhaseSet(**arrays, shift=np.arange(m) == m - 1, bridge_variance=var_b)
+
+    def register_covariance(self, v: float, dt: float, speed_sigma: float) -> np.ndarray:
+        """The stationary law of the core's roads and the knots at phase 0 (lags 0, m, 2m, …):
+        σ² ρ^|lag_i − lag_j| (the recorder's road), the bridge at its variance; the rest zero."""
+        K = self.knots(dt)
+        rho, _ = self.road_sample_law(v, dt)
+        P = np.zeros((CORE + K, CORE + K))
+        idx = np.r_[RegisterLayout.road_front, CORE + np.arange(K)]
+        lags = np.r_[0, np.arange(K) * self.spacing].astype(float)
+        P[np.ix_(idx, idx)] = self.road.sigma**2 * rho ** np.abs(lags[:, None] - lags[None, :])
+        P[RegisterLayout.bridge, RegisterLayout.bridge] = self.bridge_variance(v, dt, speed_sigma)
+        return P
+
+
+def _row(cols: np.ndarray, w: np.ndarray, K: int) -> np.ndarray:
+    row = np.zeros(CORE + K)
+    np.add.at(row, cols, w)
+    return row
+
+
+def _knot_part(row: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """(knot indices, weights) of a row's knot part, padded to ROW_KNOTS with zero weights."""
+    nz = np.flatnonzero(row[CORE:])
+    idx = np.r_[nz, np.full(ROW_KNOTS - nz.size, nz[0] if nz.size else 0)].astype(np.int64)
+    w = np.zeros(ROW_KNOTS)
+    w[:nz.size] = row[CORE + nz]
+    return idx, w
+
+
+__all__ = ["CORE", "MAX_KNOTS", "PhaseSet", "RegisterLayout", "RegisterModel", "interpolation", "knot_count"]
