@@ -51,7 +51,7 @@ from ridelog.replay.messages import (
 )
 from ridelog.replay.outcome import ReplayOutcome
 from ridelog.replay.reports import EstimatorRun
-from ridelog.replay.rows import TRUTH_COLUMNS, StateTruth, result_rows
+from ridelog.replay.rows import TRUTH_COLUMNS, ResultRows, RowColumns, StateTruth, result_columns, result_rows
 from ridelog.replay.sinks import FrameRun, ReplaySink, ResultsSink, SinkSamples
 from ridelog.replay.source import MessageBlock, StreamStatus, iter_log_blocks
 from ridelog.replay.wheel_feed import WheelFeed, WheelRun, WheelSpan, wheel_sample_interval
@@ -102,7 +102,7 @@ class _Engine:
         self.truth = EncodedTruthBuffer(_TRUTH)
         self.channel_topics: dict[int, str] = {}
         self.frame_at_arrival = settings.replay.frame_time == "arrival"
-        self.rows: list[dict] = []
+        self.rows = ResultRows()  # kept as columns where the rows of a run are all alike
         self.counts: dict[str, int] = {}
         self.kept: dict[str, int] = {}  # samples kept per channel
         self.last_ns: dict[str, int] = {}  # the log time of the last sample kept per channel
@@ -303,22 +303,32 @@ class _Engine:
         states = self._state_truths(truths, frame_ns) if self.road_truth is not None else None
         if self.streamed is not None:
             tracked = [run for run, streamed in zip(tracked, self.streamed) if streamed]
-        rows = [result_rows(run, frames, truths, wheel_rejected, states, body) for run in tracked]
-        for k in range(len(frames)):
-            self.rows.extend(rows_of_e[k] for rows_of_e in rows)
+        columns = None
+        if states is None and body is not None:
+            observed = np.array([len(frame.ids) for frame in frames], dtype=np.int64)
+            parts = [result_columns(run, frames, truths, wheel_rejected, body, observed) for run in tracked]
+            if parts and all(p is not None for p in parts):
+                columns = RowColumns.interleaved(parts)
+        if columns is not None:
+            self.rows.add(columns)
+        else:
+            rows = [result_rows(run, frames, truths, wheel_rejected, states, body) for run in tracked]
+            self.rows.add([rows_of_e[k] for k in range(len(frames)) for rows_of_e in rows])
         if self.results is not None:
             self._hand_rows(self.batch_rows)
 
     def _hand_rows(self, batch: int) -> None:
-        """Give the results sink the rows kept, `batch` at a time (all of them if 0)."""
-        if not batch:
-            if self.rows:
-                self.results.rows(self.rows)
-            self.rows = []
-            return
-        while len(self.rows) >= batch:
-            self.results.rows(self.rows[:batch])
-            del self.rows[:batch]
+        """Give the results sink the rows kept, `batch` at a time (all of them if 0): as columns to a sink
+        that takes them (`ResultsSink.columns`), else as dicts."""
+        take_columns = getattr(self.results, "columns", None)
+        while len(self.rows) and len(self.rows) >= batch:
+            part = self.rows.take(batch or None)
+            if isinstance(part, RowColumns):
+                if callable(take_columns):
+                    take_columns(part)
+                    continue
+                part = part.dicts()
+            self.results.rows(part)
 
     def _show(self, frames: list[Observation], frame_ns: list[int], truths: list[np.ndarray | None], wheel: WheelRun,
               online: list[EstimatorRun]) -> None:
@@ -377,7 +387,7 @@ class _Engine:
                 self.results.offline_rows(e.name, rows)
             else:
                 rows = iter(rows)
-                self.rows = [next(rows) if row["estimator"] == e.name else row for row in self.rows]
+                self.rows = ResultRows([next(rows) if row["estimator"] == e.name else row for row in self.rows])
             for sink in self.sinks:
                 for report, s in zip(reports, self.frames_seen):
                     sink.frame(s.frame, s.truth, [(e.name, report)])

@@ -45,6 +45,8 @@ from ridelog.vehicle.halfcar import BODY_STATE
 if TYPE_CHECKING:
     import pandas as pd
 
+    from ridelog.replay.rows import RowColumns
+
 #: Frames per batch the engine hands a streaming sink by default (a Parquet row group each).
 BATCH_FRAMES = 1000
 _ERRORS = tuple(f"err_{state}" for state in BODY_STATE)
@@ -145,6 +147,16 @@ class StreamedResults(ResultsSink):
         self._see(rows, ((i // n_on) * n + self._online[i % n_on] for i in range(start, start + len(rows))))
         self._online_rows += len(rows)
         self._spool_frame(self._batch(rows))
+
+    def columns(self, rows: RowColumns) -> None:
+        """`rows` of a batch given as numpy columns: kept as they are (what `light_columns` makes of their dicts)."""
+        if not len(rows):
+            return
+        n_on, n = len(self._online), len(self.estimators)
+        start = self._online_rows
+        self._see([dict.fromkeys(rows.keys)], [(start // n_on) * n + self._online[start % n_on]])
+        self._online_rows += len(rows)
+        self._spool_frame(dict(rows.columns))
 
     def offline_rows(self, name: str, rows: list[dict]) -> None:
         n, k = len(self.estimators), self.estimators.index(name)

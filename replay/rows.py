@@ -8,7 +8,9 @@ them (NaN in a table that mixes both).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
@@ -114,8 +116,11 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
 
 
 _WITH_TRUTH_KEYS = (*_ROW_KEYS, *(name for pair in zip(_TRUE_NAMES, _ERR_NAMES) for name in pair), "nees")
+#: The dtypes of the numpy columns of rows (`RowColumns`): those pandas infers for float, int, bool and str values.
+_FLOAT, _INT, _BOOL, TEXT = np.dtype(float), np.dtype(np.int64), np.dtype(bool), np.dtype(object)
 
 
+@cache
 def _dicts_of(keys: tuple[str, ...]):
     """A function of columns (one list per key) giving the rows {keys[i]: columns[i][j]} as dicts, each
     made by one dict display of constant keys (its table sized once, not grown key by key as
@@ -125,7 +130,109 @@ def _dicts_of(keys: tuple[str, ...]):
     return eval(f"lambda columns: [{{{display}}} for {', '.join(names)} in zip(*columns)]")  # noqa: S307 (keys are ours)
 
 
-_rows_with_truth_of = _dicts_of(_WITH_TRUTH_KEYS)
+@dataclass(frozen=True)
+class RowColumns:
+    """Results rows that all have the same keys, as numpy columns (in key order), each in the dtype pandas
+    infers for its values: float64, int64, bool, or an object array of str (`TEXT`)."""
+
+    columns: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(next(iter(self.columns.values()))) if self.columns else 0
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return tuple(self.columns)
+
+    def dicts(self) -> list[dict]:
+        """The rows as dicts (the values as Python floats, ints, bools and str)."""
+        return _dicts_of(self.keys)([col.tolist() for col in self.columns.values()])
+
+    def cut(self, start: int, stop: int) -> RowColumns:
+        return RowColumns({key: col[start:stop] for key, col in self.columns.items()})
+
+    @staticmethod
+    def joined(parts: list[RowColumns]) -> RowColumns | None:
+        """The parts one after the other, if they have the same keys and dtypes (else None)."""
+        if len(parts) == 1:
+            return parts[0]
+        first = parts[0].columns
+        if any(p.keys != parts[0].keys or any(p.columns[k].dtype != c.dtype for k, c in first.items()) for p in parts[1:]):
+            return None
+        return RowColumns({key: np.concatenate([p.columns[key] for p in parts]) for key in first})
+
+    @staticmethod
+    def interleaved(parts: list[RowColumns]) -> RowColumns | None:
+        """Rows k of every part in turn, k = 0, 1, ... (frame by frame, the estimators in order within a
+        frame), if the parts have the same keys, dtypes and lengths (else None)."""
+        if len(parts) == 1:
+            return parts[0]
+        first = parts[0].columns
+        n = len(parts[0])
+        if any(p.keys != parts[0].keys or len(p) != n or any(p.columns[k].dtype != c.dtype for k, c in first.items())
+               for p in parts[1:]):
+            return None
+        return RowColumns({key: np.stack([p.columns[key] for p in parts], axis=1).reshape(-1) for key in first})
+
+
+def value_column(values: list) -> np.ndarray | None:
+    """Python values as the numpy column pandas infers for them (`results_sink.light_columns`' rule:
+    all floats, all bools, all ints or all str), else None."""
+    kinds = set(map(type, values))
+    if kinds <= {float, np.float64}:
+        return np.array(values, dtype=float)
+    if kinds <= {bool, np.bool_}:
+        return np.array(values, dtype=bool)
+    if kinds <= {int, np.int64}:
+        try:
+            return np.array(values, dtype=np.int64)
+        except OverflowError:
+            return None
+    if kinds == {str}:
+        return np.array(values, dtype=object)
+    return None
+
+
+def result_columns(run: EstimatorRun, frames: list[Observation], truths: list[np.ndarray | None],
+                   wheel_rejected: list[int], body: np.ndarray | None = None,
+                   observed: np.ndarray | None = None) -> RowColumns | None:
+    """`result_rows` as columns, where every frame has its truth (`body`: its body states, if the caller
+    has them) and the reports have no parameters or states beyond the body (else None): the same rows,
+    the same keys in the same order. `observed`: the frames' observation counts, if the caller has them."""
+    reports = run.reports
+    if not (reports and len(truths) == len(reports) == len(frames) == len(wheel_rejected)) \
+            or any(r.parameters for r in reports) or getattr(reports[0], "states", None) is not None:
+        return None
+    if body is None:
+        body = body_truth(truths)
+        if body is None:
+            return None
+    n = len(reports)
+    if observed is None:
+        observed = np.array([len(frame.ids) for frame in frames], dtype=np.int64)
+    values = {"t": [r.t for r in reports], "nis": [r.nis for r in reports], "dof": [r.dof for r in reports],
+              "iterations": [r.iterations for r in reports], "landmarks": [r.landmarks for r in reports],
+              "rejected": [r.rejected for r in reports], "diverged": [r.diverged for r in reports],
+              "wheel_rejected": list(wheel_rejected)}
+    of_reports = {key: value_column(column) for key, column in values.items()}
+    if any(col is None for col in of_reports.values()):
+        return None
+    X = run.x
+    SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
+    errors = X - body
+    nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P))
+    columns = {"t": of_reports["t"], "estimator": np.full(n, run.name, dtype=object)}
+    columns.update({name: X[:, i] for i, name in enumerate(BODY_STATE)})
+    columns.update({f"sd_{name}": SD[:, i] for i, name in enumerate(BODY_STATE)})
+    for key in ("nis", "dof", "iterations", "landmarks"):
+        columns[key] = of_reports[key]
+    columns["observed"] = observed
+    for key in ("rejected", "diverged", "wheel_rejected"):
+        columns[key] = of_reports[key]
+    for i, (true_name, err_name) in enumerate(zip(_TRUE_NAMES, _ERR_NAMES)):
+        columns[true_name], columns[err_name] = body[:, i], errors[:, i]
+    columns["nees"] = np.asarray(nees, dtype=float)
+    return RowColumns(columns)
 
 
 def _rows_with_truth(run: EstimatorRun, frames: list[Observation], true: np.ndarray,
@@ -146,4 +253,60 @@ def _rows_with_truth(run: EstimatorRun, frames: list[Observation], true: np.ndar
     for t_column, e_column in zip(true.T.tolist(), errors.T.tolist()):
         columns += (t_column, e_column)
     columns.append(nees.tolist())
-    return _rows_with_truth_of(columns)
+    return _dicts_of(_WITH_TRUTH_KEYS)(columns)
+
+
+class ResultRows(Sequence):
+    """A replay's results rows as they are kept, run after run (`RowColumns`, or lists of dicts where a
+    run's rows are not all alike), read as the list of dicts they stand for (made once, when first read)."""
+
+    def __init__(self, rows: list[dict] | None = None) -> None:
+        self._parts: list[RowColumns | list[dict]] = [rows] if rows else []
+        self._length = len(rows) if rows else 0
+
+    def add(self, part: RowColumns | list[dict]) -> None:
+        if len(part):
+            self._parts.append(part)
+            self._length += len(part)
+
+    def take(self, n: int | None = None) -> RowColumns | list[dict]:
+        """The first n rows (all of them if None), taken out: as columns where they all are alike, else as dicts."""
+        n = self._length if n is None else min(n, self._length)
+        taken, got = [], 0
+        while got < n:
+            part = self._parts[0]
+            want = n - got
+            if len(part) <= want:
+                taken.append(self._parts.pop(0))
+            else:
+                taken.append(part.cut(0, want) if isinstance(part, RowColumns) else part[:want])
+                self._parts[0] = part.cut(want, len(part)) if isinstance(part, RowColumns) else part[want:]
+            got += len(taken[-1])
+        self._length -= n
+        if taken and all(isinstance(p, RowColumns) for p in taken):
+            joined = RowColumns.joined(taken)
+            if joined is not None:
+                return joined
+        return [row for p in taken for row in (p.dicts() if isinstance(p, RowColumns) else p)]
+
+    def _dicts(self) -> list[dict]:
+        if len(self._parts) != 1 or not isinstance(self._parts[0], list):
+            rows = [row for p in self._parts for row in (p.dicts() if isinstance(p, RowColumns) else p)]
+            self._parts = [rows] if rows else []
+        return self._parts[0] if self._parts else []
+
+    def __len__(self) -> int:
+        return self._length
+
+    def __getitem__(self, index):
+        return self._dicts()[index]
+
+    def __iter__(self):
+        return iter(self._dicts())
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, (ResultRows, list)):
+            return self._dicts() == list(other)
+        return NotImplemented
+
+    __hash__ = None

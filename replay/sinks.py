@@ -50,6 +50,9 @@ class ResultsSink(Protocol):
     def offline_rows(self, name: str, rows: list[dict]) -> None:
         """An offline estimator's rows, one per frame, after the last `rows` call."""
 
+    # Optional: `columns(rows: RowColumns)` takes a batch `rows` would take, given as numpy columns
+    # (the rows all alike: the built-in estimators'); without it the engine gives their dicts to `rows`.
+
 
 class SinkSamples(NamedTuple):
     """The decimated truth (TruthState fields) and road (RoadInput fields) samples only the sinks get (times in ns)."""

@@ -342,3 +342,49 @@ def test_engine_keeps_its_public_names():
 
     for name in engine.__all__:
         assert hasattr(engine, name), name
+
+
+def test_result_columns_are_the_rows_light_columns_makes():
+    """`result_columns` (the rows as numpy columns) against `result_rows` (dicts) read by the streaming
+    sink's `light_columns`: the same keys, dtypes and bytes; `ResultRows` cut and joined back as they were."""
+    from ridelog.estimator.base import FrameReport, Observation
+    from ridelog.replay.reports import EstimatorRun
+    from ridelog.replay.results_sink import light_columns
+    from ridelog.replay.rows import ResultRows, RowColumns, result_columns, result_rows
+
+    rng = np.random.default_rng(3)
+    k = 9
+    frames = [Observation(t=0.1 * i, ids=np.arange(i % 4), xy=np.zeros((i % 4, 2))) for i in range(k)]
+    truths = [rng.normal(size=len(pb.TruthState.DESCRIPTOR.fields)) for _ in range(k)]
+    runs = []
+    for name in ("a", "b"):
+        reports = []
+        for i in range(k):
+            A = rng.normal(size=(5, 5))
+            reports.append(FrameReport(t=0.1 * i, x=rng.normal(size=5), P=A @ A.T + np.eye(5), nis=float(rng.random()),
+                                       dof=2 * (i % 4), iterations=i % 3, landmarks=i % 4, rejected=i % 2, diverged=i == 5))
+        runs.append(EstimatorRun.of(name, reports))
+    wheel_rejected = list(range(k))
+    parts = [result_columns(run, frames, truths, wheel_rejected) for run in runs]
+    for run, part in zip(runs, parts):
+        rows = result_rows(run, frames, truths, wheel_rejected)
+        assert part.dicts() == rows
+        want = light_columns(rows)
+        assert list(want) == list(part.columns)
+        for key, col in want.items():
+            assert part.columns[key].dtype == col.dtype
+            assert np.array_equal(part.columns[key], col) if col.dtype == object else \
+                np.ascontiguousarray(part.columns[key]).tobytes() == col.tobytes()
+    both = RowColumns.interleaved(parts)
+    expected = [row for pair in zip(parts[0].dicts(), parts[1].dicts()) for row in pair]
+    assert both.dicts() == expected
+    kept = ResultRows()
+    kept.add(both.cut(0, 5))
+    kept.add(both.cut(5, len(both)))
+    first = kept.take(7)
+    assert isinstance(first, RowColumns) and first.dicts() == expected[:7] and len(kept) == len(expected) - 7
+    kept.add(expected[:2])  # rows not alike: read as dicts
+    assert kept.take() == expected[7:] + expected[:2] and kept == []
+    with_params = EstimatorRun.of("c", [dataclasses.replace(r, parameters={"M_B": (1.0, 0.1)}) for r in runs[0].reports])
+    assert result_columns(with_params, frames, truths, wheel_rejected) is None
+    assert result_columns(runs[0], frames, [None] + truths[1:], wheel_rejected) is None

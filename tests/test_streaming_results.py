@@ -72,11 +72,16 @@ def test_the_engine_hands_bounded_batches_and_keeps_no_rows(rough_log):
     class Spy(StreamedResults):
         def __init__(self):
             super().__init__(None, batch_frames=7)
-            self.sizes, self.offline_sizes = [], []
+            self.sizes, self.offline_sizes, self.as_columns = [], [], 0
 
         def rows(self, rows):
             self.sizes.append(len(rows))
             super().rows(rows)
+
+        def columns(self, rows):
+            self.sizes.append(len(rows))
+            self.as_columns += 1
+            super().columns(rows)
 
         def offline_rows(self, name, rows):
             self.offline_sizes.append((name, len(rows)))
@@ -87,6 +92,7 @@ def test_the_engine_hands_bounded_batches_and_keeps_no_rows(rough_log):
     outcome = replay_log(rough_log, [make_estimator(n, settings) for n in names], settings, results=spy)
     assert outcome.rows == []
     assert set(spy.sizes[:-1]) == {7 * 2} and 0 < spy.sizes[-1] <= 7 * 2  # two online estimators, 7 frames a batch
+    assert spy.as_columns == len(spy.sizes)  # the built-in estimators' rows, all as numpy columns
     frames = sum(spy.sizes) // 2
     assert spy.offline_sizes == [("kinetic-smoother", frames)]
     table = spy.finish()
