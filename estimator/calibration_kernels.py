@@ -16,8 +16,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from ridelog.compiled import njit
 from ridelog.estimator.kernels import camera_iterated_update, camera_measurement, cholesky_into, propagate_linear
 from ridelog.estimator.schedule import HELD_STEP, STEP_RUN
 

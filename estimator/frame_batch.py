@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from ridelog.compiled import njit
 from ridelog.estimator.base import Observation
 from ridelog.estimator.kernels import camera_iterated_update, propagate_linear
 from ridelog.estimator.observations import UsableObservations

@@ -21,7 +21,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from ridelog.compiled import njit
 
 #: Times closer than this [s] are one time.
 TIME_TOLERANCE = 1e-12

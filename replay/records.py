@@ -12,7 +12,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from ridelog.compiled import njit
 
 _MESSAGE = 0x05
 _HEAD = 9  # opcode + length

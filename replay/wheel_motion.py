@@ -22,7 +22,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from ridelog.compiled import njit
 
 
 def _digital(num: list[float], den: list[float], dt: float) -> tuple[np.ndarray, np.ndarray]:

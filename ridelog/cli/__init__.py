@@ -127,6 +127,21 @@ def _cmd_view(args: argparse.Namespace) -> int:
         raise RidelogFailure(f"cannot start the Rerun viewer: {exc}") from None
 
 
+def _cmd_build_kernels(args: argparse.Namespace) -> int:
+    from ridelog import compiled
+    from ridelog.compiled_build import build
+
+    directory = compiled.install_dir()
+    if not args.force and compiled.load(directory) is not None:
+        if not args.quiet:
+            print(f"{directory}: the compiled kernels match the sources (--force to rebuild)")
+        return 0
+    path, done, left = build(directory)
+    if not args.quiet:
+        print(f"wrote {path}: {len(done)} kernels compiled ahead of time" + (f", {len(left)} left to the JIT" if left else ""))
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error, like every other ridelog error (exit status 2)."""
 
@@ -180,6 +195,11 @@ def build_parser() -> argparse.ArgumentParser:
     view.set_defaults(func=_cmd_view)
 
     add_study_parsers(sub)
+
+    kernels = sub.add_parser("build-kernels", help="compile the kernels ahead of time, so that a replay starts without numba "
+                                                   "(needs a C compiler and the Python headers; see docs/install.md)")
+    kernels.add_argument("--force", action="store_true", help="rebuild even if the compiled kernels match the sources")
+    kernels.set_defaults(func=_cmd_build_kernels)
 
     info = sub.add_parser("info", help="describe a log (topics, counts, rates, scenario, modes) or a scenario")
     info.add_argument("target", help="an .mcap log, or a scenario name / .toml")

@@ -1,0 +1,188 @@
+"""The ahead-of-time compiled kernels (ridelog.compiled, `ridelog build-kernels`): the same replays as the
+JIT, never a stale module, the JIT for any call the export does not match, no numba in a replay.
+
+The tests that need the compiled module use the installed one (scripts/setup.sh builds it, so CI has
+it), else build one into a temporary directory; they are skipped only when no module can be built (no C
+compiler or Python headers: `compiled_build.check_toolchain`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+from numba.core import types
+
+from ridelog import compiled
+from ridelog.compiled_build import argument_spec
+from ridelog.errors import RidelogFailure
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def kernel_dir(tmp_path_factory) -> Path:
+    """A directory holding a compiled module that matches the sources."""
+    installed = compiled.install_dir()
+    if compiled.load(installed) is not None:
+        return installed
+    from ridelog.compiled_build import check_toolchain
+
+    try:
+        check_toolchain()
+    except RidelogFailure as exc:
+        pytest.skip(f"no compiled kernels can be built here: {exc}")
+    directory = tmp_path_factory.mktemp("kernels")
+    subprocess.run([sys.executable, "-m", "ridelog.cli", "build-kernels", "-q"], check=True,
+                   env={**os.environ, "RIDELOG_KERNELS": str(directory)}, capture_output=True)
+    return directory
+
+
+def _python(code: str, kernels: str | Path, cwd: Path) -> dict:
+    """Run code in a new interpreter with RIDELOG_KERNELS=kernels; the JSON its last line prints."""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd,
+                         env={**os.environ, "RIDELOG_KERNELS": str(kernels)})
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+_REPLAY = """
+import contextlib, io, json, sys
+from ridelog.cli import main
+text = io.StringIO()
+with contextlib.redirect_stdout(text):
+    main(["replay", {log!r}, "-o", {out!r}, "--no-progress", *{extra!r}])
+print(json.dumps({{"digest": text.getvalue().split()[-1], "numba": "numba" in sys.modules, "llvmlite": "llvmlite" in sys.modules}}))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("extra", [[], ["--config", str(ROOT / "data" / "estimators" / "bump-accelerometer.toml"),
+                                        "--estimator", "kinetic", "--estimator", "kinetic-full"]], ids=["default", "kinetic-full"])
+def test_a_replay_through_the_compiled_kernels_is_the_jit_replay_bit_for_bit_without_numba(kernel_dir, bump_log, tmp_path, extra):
+    runs = {}
+    for mode in (kernel_dir, "jit"):
+        name = "aot" if mode == kernel_dir else "jit"
+        out = tmp_path / f"{name}.parquet"
+        runs[name] = _python(_REPLAY.format(log=str(bump_log), out=str(out), extra=extra), mode, tmp_path)
+        runs[name]["parquet"] = out.read_bytes()
+    assert runs["aot"]["digest"] == runs["jit"]["digest"]
+    assert runs["aot"]["parquet"] == runs["jit"]["parquet"]
+    if not extra:
+        assert runs["aot"]["digest"] == "d25dbc37fd6b4969"
+        assert not runs["aot"]["numba"] and not runs["aot"]["llvmlite"]  # every kernel of the default replay compiled
+    assert runs["jit"]["numba"]
+
+
+_CALLS = """
+import json, sys
+import numpy as np
+from ridelog.estimator import kernels
+rng = np.random.default_rng(3)
+E = rng.normal(size=(6, 5))
+A = rng.normal(size=(6, 5, 5))
+P = A @ A.transpose(0, 2, 1) + 5 * np.eye(5)
+results = {"compiled": kernels.normalized_squared_errors.compiled}
+results["matching"] = kernels.normalized_squared_errors(E, P).tolist()
+results["numba_after_matching"] = "numba" in sys.modules
+readonly = E.copy()
+readonly.setflags(write=False)
+for name, (e, p) in {"float32": (E.astype(np.float32), P), "fortran": (np.asfortranarray(E), P), "list": (E.tolist(), P),
+                     "readonly": (readonly, P), "strided": (np.repeat(E, 2, axis=0)[::2], P),
+                     "3d": (E[None], P)}.items():
+    try:
+        results[name] = np.asarray(kernels.normalized_squared_errors(e, p)).tolist()
+    except Exception as exc:
+        results[name] = type(exc).__name__
+results["numba_after"] = "numba" in sys.modules
+print(json.dumps(results))
+"""
+
+
+@pytest.mark.slow
+def test_a_call_the_export_does_not_match_goes_to_the_jit(kernel_dir, tmp_path):
+    """float32, Fortran order, a readonly array (not captured readonly), a strided view: the JIT's result
+    (e_iᵀ P_i⁻¹ e_i by numpy); a list, a wrong rank: the JIT's typing error, no crash."""
+    got = _python(_CALLS, kernel_dir, tmp_path)
+    rng = np.random.default_rng(3)
+    E = rng.normal(size=(6, 5))
+    A = rng.normal(size=(6, 5, 5))
+    P = A @ A.transpose(0, 2, 1) + 5 * np.eye(5)
+    expected = np.einsum("ki,ki->k", E, np.linalg.solve(P, E[..., None])[..., 0])
+    assert got["compiled"] and not got["numba_after_matching"]
+    np.testing.assert_allclose(got["matching"], expected, rtol=1e-12)
+    for name in ("float32", "fortran", "readonly", "strided"):
+        np.testing.assert_allclose(got[name], expected, rtol=1e-5 if name == "float32" else 1e-12, err_msg=name)
+    assert got["list"] == got["3d"] == "TypingError"  # the JIT's, not a crash
+    assert got["numba_after"]
+
+
+@pytest.mark.slow
+def test_a_module_compiled_from_other_sources_is_never_loaded(kernel_dir, tmp_path):
+    copy = tmp_path / "stale"
+    shutil.copytree(kernel_dir, copy)
+    assert compiled.load(copy) is not None
+    manifest = json.loads((copy / compiled.MANIFEST).read_text())
+    manifest["digest"] = "0" * 64  # as if a kernel's source had changed since the build
+    (copy / compiled.MANIFEST).write_text(json.dumps(manifest))
+    assert compiled.load(copy) is None
+    code = ("import json, sys\nfrom ridelog.estimator import kernels\n"
+            "print(json.dumps([type(kernels.spd_inverse).__name__, 'numba' in sys.modules]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "RIDELOG_KERNELS": str(copy)})
+    assert json.loads(out.stdout) == ["CPUDispatcher", True]  # numba's own dispatchers
+    shutil.copytree(kernel_dir, tmp_path / "fresh")
+    manifest["sources"].append(str(tmp_path / "missing.py"))
+    manifest["digest"] = json.loads((kernel_dir / compiled.MANIFEST).read_text())["digest"]
+    (copy / compiled.MANIFEST).write_text(json.dumps(manifest))
+    assert compiled.load(copy) is None  # a source gone
+    assert compiled.load(tmp_path / "fresh") is not None
+    assert compiled.load(tmp_path / "nothing") is None
+
+
+def test_the_digest_covers_every_source_byte(tmp_path):
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("x = 1\n")
+    b.write_text("y = 2\n")
+    first = compiled.source_digest([str(a), str(b)])
+    assert first == compiled.source_digest([str(b), str(a)])
+    b.write_text("y = 3\n")
+    assert compiled.source_digest([str(a), str(b)]) != first
+    assert compiled.source_digest([str(a), str(tmp_path / "gone.py")]) is None
+
+
+def test_the_argument_check_accepts_exactly_what_numba_types_as_the_exported_signature():
+    """The check (numpy alone) against numba's typeof, a second implementation: a value is accepted iff
+    numba types it as the exported type (or its readonly variant where readonly is allowed)."""
+    from ridelog.estimator.kernels import CameraArgs, IterationSettings
+
+    rng = np.random.default_rng(0)
+    C = rng.normal(size=(3, 4))
+    readonly = C.copy()
+    readonly.setflags(write=False)
+    values = [C, C.T, np.asfortranarray(C), C[:, ::2], C.astype(np.float32), C.astype(">f8"), readonly, C[0], C[None],
+              C.tolist(), np.arange(4), np.arange(4, dtype=np.int32), np.zeros(3, np.uint8), np.zeros(3, bool),
+              1, 1.0, True, np.int64(1), np.int32(1), np.float64(1.0), np.float32(1.0), np.bool_(True), None, "x",
+              CameraArgs(1.0, 2.0, 3.0), CameraArgs(1.0, 2.0, 3), (1.0, 2.0, 3.0),
+              IterationSettings(3, 1e-3), IterationSettings(3.0, 1e-3), (1.0, 2.0)]
+    exported = [numba.typeof(C), numba.typeof(np.zeros(3, np.uint8)), numba.typeof(np.arange(4)), types.int64, types.float64,
+                types.boolean, numba.typeof(CameraArgs(1.0, 2.0, 3.0)), numba.typeof(IterationSettings(3, 1e-3)),
+                numba.typeof((1.0, 2.0, 3.0))]
+    for t in exported:
+        for allow_readonly in (False, True):
+            check = compiled.arguments_check([argument_spec([t.copy(readonly=True) if allow_readonly else t]
+                                                            if isinstance(t, types.Array) else [t])])
+            for value in values:
+                try:
+                    typed = numba.typeof(value)
+                except Exception:  # noqa: BLE001  # numba cannot type it (a non-native byte order)
+                    typed = None
+                allowed = {t, t.copy(readonly=True)} if isinstance(t, types.Array) and allow_readonly else {t}
+                assert check((value,)) == (typed in allowed), (t, allow_readonly, value)
+            assert not check(()) and not check((values[0], values[0]))
