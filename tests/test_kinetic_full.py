@@ -276,7 +276,7 @@ def test_settings_files_load_and_reject_unknown_keys(tmp_path):
     from ridelog.errors import ConfigError
 
     rough, bump = (load_settings(ESTIMATOR_DIR / name).kinetic_full for name in ("accelerometer.toml", "bump-accelerometer.toml"))
-    assert (rough.delay, rough.road.a, bump.delay, bump.road.a) == ("pade", 0.4, "none", 10.0)
+    assert (rough.delay, rough.road.a, bump.delay, bump.road.a) == ("pade", 0.4, "register", 10.0)
     assert load_settings(ESTIMATOR_DIR / "default.toml").kinetic_full == KineticFullConfig()  # no table: the defaults
     bad = tmp_path / "bad.toml"
     for text, expected in (
@@ -284,6 +284,7 @@ def test_settings_files_load_and_reject_unknown_keys(tmp_path):
         ("[kinetic_full]\nroad = { kind = 'iso8608', iso_class = 'E' }\nunknown = 1\n", "kinetic_full.unknown: unknown key"),
         ("[kinetic_full]\ninitial_sigma = [0.1, 0.1, 0.0, 0.1, 0.1]\n", "kinetic_full: initial_sigma values must be > 0"),
         ("[kinetic_full.road]\nkind = 'iso8608'\niso_class = 'Z'\n", "kinetic_full.road.iso_class: "),
+        ("[kinetic_full]\ndelay = 'register'\nregister_min_speed = 0.2\n", "kinetic_full: register_min_speed 0.2 m/s"),
     ):
         bad.write_text(text)
         with pytest.raises(ConfigError) as info:

@@ -119,6 +119,35 @@ def test_api_replay(short_log):
     assert df.loc[df["estimator"] == "kinematic", "road_rear"].isna().all()
 
 
+@pytest.mark.slow
+def test_register_on_a_recorded_bump_log(tmp_path):
+    """The bump file's kinetic-full (the rear road from the knot register) through the engine on a recorded bump
+    log: the filter driven by hand gives the same rows, the rear road follows /truth/road within its σ once the
+    front wheel has crossed the bump, and the body beats the independent rear road's (delay = "none") after it."""
+    from ridelog.recorder.recorder import record
+    from ridelog.recorder.scenario import load_scenario
+
+    path = tmp_path / "bump.mcap"
+    record(load_scenario("bump", seed=7), path, progress=False)
+    settings = load_settings(ESTIMATOR_DIR / "bump-accelerometer.toml")
+    assert settings.kinetic_full.delay == "register"
+    rows = results_frame(replay_log(path, [make_estimator("kinetic-full", settings)], settings, progress=False).rows)
+    sys.path.insert(0, str(ESTIMATOR_DIR.parents[1] / "scripts"))
+    from kinetic_full_replay import read_log, run_kinetic_full
+
+    _, reports = run_kinetic_full(read_log(path), settings.kinetic_full)
+    np.testing.assert_allclose(rows[["x_c", "x_c_dot", "theta", "theta_dot", "v"]].to_numpy(), [r.x for r in reports],
+                               rtol=1e-6, atol=1e-9)
+    late = rows[rows["t"] >= 3.0]
+    z = late["err_road_rear"] / late["sd_road_rear"]
+    assert np.sqrt(np.mean(z**2)) < 3.0
+    none = dataclasses.replace(settings, kinetic_full=dataclasses.replace(settings.kinetic_full, delay="none"))
+    other = results_frame(replay_log(path, [make_estimator("kinetic-full", none)], none, progress=False).rows)
+    other = other[other["t"] >= 3.0]
+    for state in ("x_c", "x_c_dot"):
+        assert np.sqrt(np.mean(late[f"err_{state}"] ** 2)) < np.sqrt(np.mean(other[f"err_{state}"] ** 2))
+
+
 # -- the wheel states (/wheel/state) beside the accelerometers ------------------------------------
 
 WHEEL_STATE_SETTINGS = ESTIMATOR_DIR / "kinetic-full-wheel-state.toml"
