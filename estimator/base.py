@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from bisect import bisect_right
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar, NamedTuple
 
@@ -76,6 +78,47 @@ class FrameReport:
     parameters: dict[str, tuple[float, float]] = field(default_factory=dict)  # estimated (value, σ), if any
 
 
+_NO_INNOVATION, _NO_PREDICTED = np.empty(0), np.empty((0, 2))
+
+
+class FrameReports(Sequence):
+    """An estimator's reports on a run of frames, their numbers stacked: what `track` may give instead
+    of a list (the batched camera filters do); each `FrameReport` made only when asked for.
+
+    A frame's innovation and predicted points are `innovation[m0:m1]` and `predicted[m0:m1]` of its
+    part (`parts`: the first frame, the measurement bounds of its frames, the stacked innovation and h),
+    none where `dof` is 0; `made` holds the frames reported as `FrameReport`s (frame by frame)."""
+
+    def __init__(self, t: np.ndarray, x: np.ndarray, P: np.ndarray, nis: np.ndarray, dof: np.ndarray,
+                 iterations: np.ndarray, landmarks: np.ndarray, rejected: np.ndarray, diverged: np.ndarray,
+                 parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]], made: dict[int, FrameReport]) -> None:
+        self.t, self.x, self.P, self.nis, self.dof = t, x, P, nis, dof
+        self.iterations, self.landmarks, self.rejected, self.diverged = iterations, landmarks, rejected, diverged
+        self.parts, self.made = parts, made
+        self._starts = [part[0] for part in parts]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return [self[k] for k in range(*index.indices(len(self)))]
+        k = index + len(self) if index < 0 else index
+        if not 0 <= k < len(self):
+            raise IndexError(index)
+        report = self.made.get(k)
+        if report is not None:
+            return report
+        innovation, predicted = _NO_INNOVATION, _NO_PREDICTED
+        if self.dof[k]:
+            first, bounds, nu, h = self.parts[bisect_right(self._starts, k) - 1]
+            m0, m1 = int(bounds[k - first]), int(bounds[k - first + 1])
+            innovation, predicted = nu[m0:m1], h[m0:m1].reshape(-1, 2)
+        return FrameReport(t=float(self.t[k]), x=self.x[k], P=self.P[k], innovation=innovation, nis=float(self.nis[k]),
+                           dof=int(self.dof[k]), iterations=int(self.iterations[k]), landmarks=int(self.landmarks[k]),
+                           rejected=int(self.rejected[k]), diverged=bool(self.diverged[k]), predicted_xy=predicted)
+
+
 class Estimator(ABC):
     """One estimator of the body state. Subclasses are one class each (kinetic, kinematic, ...).
 
@@ -134,10 +177,11 @@ class Estimator(ABC):
     def update(self, frame: Observation) -> FrameReport:
         """Process one camera frame at frame.t (after the samples up to frame.t were propagated)."""
 
-    def track(self, steps: list[tuple[np.ndarray, np.ndarray, Observation]]) -> list[FrameReport]:
+    def track(self, steps: list[tuple[np.ndarray, np.ndarray, Observation]]) -> Sequence[FrameReport]:
         """For each (wheel times, wheel samples, frame) in order: `propagate` through the samples, then `update`
         on the frame; one report per frame. The engine hands over every frame it can process in one
-        go; an estimator may override this with a batched equivalent (the camera filters do)."""
+        go; an estimator may override this with a batched equivalent (the camera filters do, giving
+        `FrameReports`)."""
         reports = []
         for times, x_w, frame in steps:
             self.propagate(times, x_w)

@@ -3,13 +3,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import fields as dataclass_fields
 from typing import ClassVar, NamedTuple
 
 import numpy as np
 from numpy.linalg import LinAlgError
 
-from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, FrameReports, LandmarkMap, Observation
 from ridelog.estimator.config import FilterConfig
 from ridelog.estimator.divergence import DIVERGENCE_FRAMES, DIVERGENCE_QUANTILE, NisWatch, divergence_threshold
 from ridelog.estimator.frame_batch import FrameBatch, PlantTables, TrackOutputs, covered_until, frame_batch, track_frames
@@ -42,6 +43,42 @@ def _predicted_report(t: float, x: np.ndarray, P: np.ndarray, rejected: int, div
     report.__dict__.update(t=t, x=x, P=P, innovation=_NO_INNOVATION, nis=_NAN, dof=0, iterations=0, landmarks=0,
                            rejected=rejected, diverged=diverged, predicted_xy=_NO_PREDICTED, parameters={})
     return report
+
+
+class _StackedReports:
+    """The reports of a run of frames as `track` makes them: the batched frames' numbers in arrays, the
+    others' `FrameReport`s as they come; `stacked` gives the `FrameReports`."""
+
+    def __init__(self, frames: int, batch: FrameBatch) -> None:
+        self.t = batch.measurements.frame_t
+        self.x, self.P = np.empty((frames, 5)), np.empty((frames, 5, 5))
+        self.nis = np.full(frames, np.nan)
+        self.dof, self.iterations = np.zeros(frames, dtype=np.int64), np.zeros(frames, dtype=np.int64)
+        self.rejected = np.array(batch.rejected, dtype=np.int64)
+        self.diverged = np.zeros(frames, dtype=bool)
+        self.parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.made: dict[int, FrameReport] = {}
+
+    def batch(self, start: int, x: np.ndarray, P: np.ndarray, nis: np.ndarray, dof: np.ndarray, iterations: np.ndarray,
+              diverged: np.ndarray, bounds: np.ndarray, innovation: np.ndarray, h: np.ndarray) -> None:
+        stop = start + len(x)
+        self.x[start:stop], self.P[start:stop], self.nis[start:stop] = x, P, nis
+        self.dof[start:stop], self.iterations[start:stop], self.diverged[start:stop] = dof, iterations, diverged
+        self.parts.append((start, bounds, innovation, h))
+
+    def one(self, k: int, report: FrameReport) -> None:
+        """A frame reported frame by frame (its x and P the body state's)."""
+        self.made[k] = report
+        self.x[k], self.P[k] = np.asarray(report.x)[:5], np.asarray(report.P)[:5, :5]
+        self.nis[k], self.dof[k], self.iterations[k] = report.nis, report.dof, report.iterations
+        self.rejected[k], self.diverged[k] = report.rejected, report.diverged
+
+    def stacked(self) -> FrameReports:
+        landmarks = self.dof // 2
+        for k, report in self.made.items():
+            landmarks[k] = report.landmarks
+        return FrameReports(self.t, self.x, self.P, self.nis, self.dof, self.iterations, landmarks, self.rejected,
+                            self.diverged, self.parts, self.made)
 
 
 class MeasurementUpdate(NamedTuple):
@@ -127,28 +164,28 @@ class CameraFilter(Estimator):
             self.u_prev = x_w[schedule.input_after[0]]
         self.t = float(schedule.t_after[0])
 
-    def track(self, steps: list[tuple[np.ndarray, np.ndarray, Observation]]) -> list[FrameReport]:
+    def track(self, steps: list[tuple[np.ndarray, np.ndarray, Observation]]) -> Sequence[FrameReport]:
         """`propagate` + `update` for each (times, x_w, frame): where the class declares `batch_frames`,
         the frames whose schedule is one run of equal steps in one call of `track_frames` (same
-        arithmetic, same results), the others frame by frame."""
+        arithmetic, same results), the others frame by frame; the reports stacked (`FrameReports`)."""
         if not (self.batch_frames and len(steps) > 1):
             return super().track(steps)
         batch = frame_batch(steps, self.t, self.u_prev is not None, self.usable_observations, self.measurement_noise,
                             self._rows, self.uses_camera)
-        reports: list[FrameReport] = []
+        reports = _StackedReports(len(steps), batch)
         k = 0
         while k < len(steps):
-            done = self._track_batch(batch, steps, k, reports)
+            done = self._track_batch(batch, k, reports)
             if done == k:  # not covered by the tables: this one frame by frame
                 times, x_w, frame = steps[k]
                 self.propagate(times, x_w)
-                reports.append(self.update(frame))
+                reports.one(k, self.update(frame))
                 done = k + 1
             k = done
-        return reports
+        return reports.stacked()
 
-    def _track_batch(self, batch: FrameBatch, steps, start: int, reports: list[FrameReport]) -> int:
-        """Frames start, ... through `track_frames`, their reports appended; returns the next frame."""
+    def _track_batch(self, batch: FrameBatch, start: int, reports: _StackedReports) -> int:
+        """Frames start, ... through `track_frames`, their numbers kept in `reports`; returns the next frame."""
         stop = covered_until(batch, start)
         if stop == start:
             return start
@@ -157,7 +194,7 @@ class CameraFilter(Estimator):
         dt = int(batch.step_ns[start]) / 1e9
         Phi, G0, G1, _ = self.plant.step(dt)
         powers, sums = self.plant.stacked_tables(dt, largest)
-        n_frames, measurements = len(steps), batch.measurements
+        n_frames, measurements = len(batch.rejected), batch.measurements
         out = TrackOutputs(x=np.empty((n_frames, 5)), P=np.empty((n_frames, 5, 5)),
                            iterations=np.zeros(n_frames, dtype=np.int64), nis=np.full(n_frames, np.nan),
                            innovation=np.empty(measurements.z.size), h=np.empty(measurements.z.size),
@@ -169,32 +206,28 @@ class CameraFilter(Estimator):
                                       self.uses_camera, out)
         except (ValueError, ZeroDivisionError):  # a failed update: frame by frame, which flags it
             return start
+        if done == start:
+            return start
         schedule = batch.schedule
         self.t = float(schedule.t_after[done - 1])
         if schedule.input_after[done - 1] != CARRIED:
             self.u_prev = batch.inputs[schedule.input_after[done - 1]]
-        bounds = measurements.bounds[start:done + 1].tolist()
-        positive = out.positive[start:done].tolist()
-        nis_all, iterations = out.nis[start:done].tolist(), out.iterations[start:done].tolist()
-        xs, Ps = list(out.x[start:done]), list(out.P[start:done])
-        camera = self.uses_camera
-        for i, k in enumerate(range(start, done)):
-            m0, m1 = bounds[i], bounds[i + 1]
-            x_k, P_k = xs[i], Ps[i]
-            if not positive[i]:
-                P_k = self._repaired(P_k)
-            if camera and m1 > m0:
-                nis, dof = nis_all[i], m1 - m0
-                if self._nis.exceeded(nis, dof):
-                    self.diverged = True
-                report = FrameReport(t=steps[k][2].t, x=x_k, P=P_k, innovation=out.innovation[m0:m1], nis=nis, dof=dof,
-                                     iterations=iterations[i], landmarks=(m1 - m0) // 2, rejected=batch.rejected[k],
-                                     diverged=self.diverged, predicted_xy=out.h[m0:m1].reshape(-1, 2))
-            else:
-                report = _predicted_report(steps[k][2].t, x_k, P_k, batch.rejected[k], self.diverged)
-            reports.append(report)
-        if done > start:
-            self.x, self.P = reports[-1].x, reports[-1].P
+        bounds = measurements.bounds[start:done + 1]
+        P = out.P[start:done]
+        flags = ~out.positive[start:done]  # a covariance repaired flags divergence
+        for i in np.flatnonzero(flags).tolist():
+            P[i] = self._repaired(P[i])
+        dof = np.diff(bounds) if self.uses_camera else np.zeros(done - start, dtype=np.int64)
+        updated = dof > 0
+        nis = np.where(updated, out.nis[start:done], _NAN)
+        for i, nis_i, dof_i in zip(np.flatnonzero(updated).tolist(), nis[updated].tolist(), dof[updated].tolist()):
+            if self._nis.exceeded(nis_i, dof_i):
+                flags[i] = True
+        diverged = np.logical_or.accumulate(flags) | self.diverged
+        self.diverged = bool(diverged[-1])
+        reports.batch(start, out.x[start:done], P, nis, dof, np.where(updated, out.iterations[start:done], 0), diverged,
+                      bounds, out.innovation, out.h)
+        self.x, self.P = out.x[done - 1], P[-1]
         return done
 
     def update(self, frame: Observation) -> FrameReport:

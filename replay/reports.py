@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from ridelog.estimator.base import FrameReport
+from ridelog.estimator.base import FrameReport, FrameReports
 from ridelog.vehicle.halfcar import BODY_STATE
 
 
@@ -15,7 +16,7 @@ class EstimatorRun:
     """One estimator's reports on a run of frames, their numbers stacked."""
 
     name: str
-    reports: list[FrameReport]
+    reports: Sequence[FrameReport]  # a list, or `FrameReports` (numbers stacked already)
     x: np.ndarray  # (k, 5) body state
     P: np.ndarray  # (k, 5, 5) its covariance
     nis: np.ndarray  # (k,)
@@ -23,8 +24,10 @@ class EstimatorRun:
     iterations: np.ndarray  # (k,) int
 
     @classmethod
-    def of(cls, name: str, reports: list[FrameReport]) -> EstimatorRun:
+    def of(cls, name: str, reports: Sequence[FrameReport]) -> EstimatorRun:
         n = len(BODY_STATE)
+        if isinstance(reports, FrameReports):
+            return cls(name, reports, reports.x, reports.P, reports.nis, reports.dof, reports.iterations)
         try:  # every report's x (m,) and P (m, m) of one size m >= n: stacked at once, then cut
             x = np.array([r.x for r in reports], dtype=float)
             P = np.array([r.P for r in reports], dtype=float)

@@ -14,7 +14,7 @@ from functools import cache
 
 import numpy as np
 
-from ridelog.estimator.base import Observation
+from ridelog.estimator.base import FrameReports, Observation
 from ridelog.estimator.kernels import normalized_squared_errors
 from ridelog.logformat import messages as pb
 from ridelog.logformat.blocks import BlockDecoder
@@ -80,6 +80,8 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
     `body`: the truths' body states (`body_truth`), where the caller has them for every frame."""
     reports, X = run.reports, run.x
     SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
+    if isinstance(reports, FrameReports):
+        reports = list(reports)
     if reports and len(truths) == len(reports) == len(frames) == len(wheel_rejected) \
             and not any(r.parameters for r in reports) and getattr(reports[0], "states", None) is None:
         if body is None:
@@ -200,8 +202,9 @@ def result_columns(run: EstimatorRun, frames: list[Observation], truths: list[np
     has them) and the reports have no parameters or states beyond the body (else None): the same rows,
     the same keys in the same order. `observed`: the frames' observation counts, if the caller has them."""
     reports = run.reports
+    stacked = isinstance(reports, FrameReports)  # no parameters, no states beyond the body
     if not (reports and len(truths) == len(reports) == len(frames) == len(wheel_rejected)) \
-            or any(r.parameters for r in reports) or getattr(reports[0], "states", None) is not None:
+            or not stacked and (any(r.parameters for r in reports) or getattr(reports[0], "states", None) is not None):
         return None
     if body is None:
         body = body_truth(truths)
@@ -210,11 +213,16 @@ def result_columns(run: EstimatorRun, frames: list[Observation], truths: list[np
     n = len(reports)
     if observed is None:
         observed = np.array([len(frame.ids) for frame in frames], dtype=np.int64)
-    values = {"t": [r.t for r in reports], "nis": [r.nis for r in reports], "dof": [r.dof for r in reports],
-              "iterations": [r.iterations for r in reports], "landmarks": [r.landmarks for r in reports],
-              "rejected": [r.rejected for r in reports], "diverged": [r.diverged for r in reports],
-              "wheel_rejected": list(wheel_rejected)}
-    of_reports = {key: value_column(column) for key, column in values.items()}
+    if stacked:
+        of_reports = {"t": reports.t, "nis": reports.nis, "dof": reports.dof, "iterations": reports.iterations,
+                      "landmarks": reports.landmarks, "rejected": reports.rejected, "diverged": reports.diverged,
+                      "wheel_rejected": value_column(list(wheel_rejected))}
+    else:
+        values = {"t": [r.t for r in reports], "nis": [r.nis for r in reports], "dof": [r.dof for r in reports],
+                  "iterations": [r.iterations for r in reports], "landmarks": [r.landmarks for r in reports],
+                  "rejected": [r.rejected for r in reports], "diverged": [r.diverged for r in reports],
+                  "wheel_rejected": list(wheel_rejected)}
+        of_reports = {key: value_column(column) for key, column in values.items()}
     if any(col is None for col in of_reports.values()):
         return None
     X = run.x
@@ -240,7 +248,7 @@ def _rows_with_truth(run: EstimatorRun, frames: list[Observation], true: np.ndar
     """`result_rows` where every frame has its truth (its body states `true`) and the reports have no
     parameters or states beyond the body: the same rows, the same keys in the same order, built column
     by column."""
-    reports, X = run.reports, run.x
+    reports, X = list(run.reports), run.x
     errors = X - true
     nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P))
     n = len(reports)

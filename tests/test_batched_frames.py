@@ -103,8 +103,8 @@ def test_the_batch_takes_most_frames_of_a_paper_log(rough_log, monkeypatch):
     done = {"frames": 0}
     original = CameraFilter._track_batch
 
-    def counting(self, batch, steps, start, reports):
-        end = original(self, batch, steps, start, reports)
+    def counting(self, batch, start, reports):
+        end = original(self, batch, start, reports)
         done["frames"] += end - start
         return end
 
