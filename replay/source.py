@@ -280,8 +280,13 @@ class _Damage(Exception):
         self.offset, self.why = offset, why
 
 
-def _records(f, size: int) -> Iterator[tuple[int, int, bytes]]:
-    """(offset, opcode, body) of each record after the magic, up to and including the footer.
+#: The records `iter_log_blocks` reads the bodies of; the others (message indexes, the summary) are skipped by seeking.
+_READ = frozenset((Opcode.HEADER, Opcode.FOOTER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK))
+
+
+def _records(f, size: int) -> Iterator[tuple[int, int, int, bytes | None]]:
+    """(offset, opcode, length, body) of each record after the magic, up to and including the footer;
+    the body None for a record not in `_READ` (skipped by seeking).
 
     Raises `_Damage` where a record header cannot be right: cut short, an opcode MCAP does not
     define, a length past the end of the file, a first record that is not the header, a footer that
@@ -300,7 +305,11 @@ def _records(f, size: int) -> Iterator[tuple[int, int, bytes]]:
             raise _Damage(offset, "no header record" if offset == 8 else "a second header record")
         if opcode == Opcode.FOOTER and offset + 9 + length != size - 8:
             raise _Damage(offset, "a footer before the end of the file")
-        yield offset, opcode, f.read(length)
+        if opcode in _READ:
+            yield offset, opcode, length, f.read(length)
+        else:
+            f.seek(length, io.SEEK_CUR)
+            yield offset, opcode, length, None
         offset += 9 + length
         if opcode == Opcode.FOOTER:
             return
@@ -327,7 +336,7 @@ def iter_log_blocks(path: str | Path, status: StreamStatus, topics: set[str] | N
     with open(path, "rb") as f:
         f.read(8)  # magic, checked by check_file
         try:
-            for offset, opcode, body in _records(f, size):
+            for offset, opcode, length, body in _records(f, size):
                 if opcode != Opcode.MESSAGE:
                     piece = loose.piece()  # the unchunked messages before this record, in file order
                     if piece is not None:
@@ -379,7 +388,7 @@ def iter_log_blocks(path: str | Path, status: StreamStatus, topics: set[str] | N
                         raise _Damage(offset, f"damaged header record: {exc}") from None
                 elif opcode == Opcode.FOOTER:
                     footer = True
-                status.readable_bytes = offset + 9 + len(body)
+                status.readable_bytes = offset + 9 + length
         except _Damage as damage:
             status.note(f"cut short or damaged after byte {damage.offset} of {size} ({damage.why})")
     if status.duplicate_chunks:
