@@ -112,8 +112,8 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
     A step at phase p: the core's rows Z = F_p P (F_p reads the core and at most four knots), the core
     block F_p P F_pᵀ + Q_p, the core-knot block Z's knot columns; the knot block does not move. At the
     shift (phase m − 1) the head moves back one slot, which becomes g_0 = x01 (its row and column copied).
-    An accelerometer row reads the core and two knots; the update is one rank-1 pass per channel over
-    the upper triangle. Returns (x, P, head, phase), x and P updated in place."""
+    An accelerometer row reads the core and two knots; a sample's channels are one pass over P.
+    Returns (x, P, head, phase), x and P updated in place."""
     n = P.shape[0]
     nc = F_cc.shape[1]
     K = n - nc
@@ -127,6 +127,7 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
     hslots = np.empty(nh, dtype=np.int64)
     ph = np.empty((2, n))
     g = np.empty((2, n))
+    inv = np.empty(2)
     for j in range(y.shape[0]):
         for _ in range(steps[j]):
             p = phase
@@ -212,24 +213,24 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
                 s_i += H_c[p, i, c] * ph[used, c]
             for t in range(nh):
                 s_i += H_k[p, i, t] * ph[used, hslots[t]]
+            inv[used] = 1.0 / s_i
             for a in range(n):
-                g[used, a] = ph[used, a] / s_i
+                g[used, a] = ph[used, a] * inv[used]
                 x[a] += g[used, a] * nu
             used += 1
+        # P −= Σ_u ph_u ph_uᵀ / s_u row by row: (ph_a ph_b) / s is symmetric in a, b bit for bit
         if used == 1:
+            i0 = inv[0]
             for a in range(n):
-                ga = g[0, a]
-                for b in range(a, n):
-                    v = P[a, b] - ga * ph[0, b]
-                    P[a, b] = v
-                    P[b, a] = v
+                pa = ph[0, a]
+                for b in range(n):
+                    P[a, b] -= (pa * ph[0, b]) * i0
         elif used == 2:
+            i0, i1 = inv[0], inv[1]
             for a in range(n):
-                ga, gb = g[0, a], g[1, a]
-                for b in range(a, n):
-                    v = P[a, b] - ga * ph[0, b] - gb * ph[1, b]
-                    P[a, b] = v
-                    P[b, a] = v
+                pa, qa = ph[0, a], ph[1, a]
+                for b in range(n):
+                    P[a, b] -= (pa * ph[0, b]) * i0 + (qa * ph[1, b]) * i1
     return x, P, head, phase
 
 
