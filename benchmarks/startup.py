@@ -8,7 +8,9 @@ subprocesses, best of N (default 5) each, all in the same run so that they share
 * `python -c pass`: the interpreter alone, the floor;
 * `ridelog --version` and `ridelog replay LOG --estimator nope` (an error found before the heavy imports);
 * `ridelog replay LOG -o OUT.parquet --no-progress` (the default estimators, wheel-state input) and the
-  same with `--config data/estimators/accelerometer.toml` (accelerometer input);
+  same with `--config data/estimators/accelerometer.toml` (accelerometer input), through the compiled
+  kernels if `ridelog build-kernels` installed them (the table says which), and the first again with
+  `RIDELOG_KERNELS=jit` (numba's JIT, its cache warm);
 * `python -X importtime -c "import ridelog.cli; import ridelog.replay.engine"`: the import time of
   the replay path, the sum of the modules' own times (less sensitive to the load than the wall time).
 
@@ -37,20 +39,28 @@ RIDELOG = str(Path(PYTHON).with_name("ridelog"))
 GOAL_WALL_S, GOAL_RSS_MIB = 0.6, 200.0
 
 
-def run_once(argv: list[str]) -> tuple[float, float, float, int]:
-    """(wall s, CPU s, peak RSS MiB, exit status) of one run of argv, its output discarded."""
+def run_once(argv: list[str], env: dict | None = None) -> tuple[float, float, float, int]:
+    """(wall s, CPU s, peak RSS MiB, exit status) of one run of argv (extra environment `env`), its output discarded."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **(env or {})})
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
     return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, proc.returncode
 
 
-def best_of(argv: list[str], repeat: int) -> dict:
-    runs = [run_once(argv) for _ in range(repeat)]
+def best_of(argv: list[str], repeat: int, env: dict | None = None) -> dict:
+    runs = [run_once(argv, env) for _ in range(repeat)]
     return {"wall_s": min(r[0] for r in runs), "cpu_s": min(r[1] for r in runs), "rss_mib": min(r[2] for r in runs),
             "status": runs[-1][3]}
+
+
+def compiled_kernels() -> str | None:
+    """The compiled kernels a replay would use (`ridelog build-kernels`), asked in a subprocess (an import
+    here would count in the children's peak RSS, which rusage carries over from the fork)."""
+    code = ("from ridelog.compiled import compiled_kernels as c\nk = c()\n"
+            "print(f'{k.directory}, {len(k.kernels)} kernels' if k else '')")
+    return subprocess.run([PYTHON, "-c", code], capture_output=True, text=True, check=True).stdout.strip() or None
 
 
 def import_time(repeat: int) -> float:
@@ -69,6 +79,7 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=5, help="runs of each command; the best is kept")
     parser.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = parser.parse_args()
+    kernels = compiled_kernels()
     with tempfile.TemporaryDirectory() as tmp:
         log, out = Path(tmp) / "rough.mcap", Path(tmp) / "r.parquet"
         subprocess.run([RIDELOG, "record", "rough-road", "-o", str(log), "--no-progress", "-q"], check=True)
@@ -80,12 +91,19 @@ def main() -> int:
             "ridelog replay (accelerometer)": [RIDELOG, "replay", str(log), "-o", str(out), "--no-progress",
                                                "--config", str(ROOT / "data" / "estimators" / "accelerometer.toml")],
         }
-        figures = {name: best_of(argv, args.repeat) for name, argv in commands.items()}
+        commands["ridelog replay (JIT)"] = commands["ridelog replay"]
+        env = {"ridelog replay (JIT)": {"RIDELOG_KERNELS": "jit"}}
+        for argv in commands.values():  # the kernels' caches (numba's, the compiled module's pages) warm
+            run_once(argv)
+        figures = {name: best_of(argv, args.repeat, env.get(name)) for name, argv in commands.items()}
         imports = import_time(args.repeat)
     rows = [[name, f"{f['wall_s']:.3f}", f"{f['cpu_s']:.3f}", f"{f['rss_mib']:.0f}", str(f["status"])]
             for name, f in figures.items()]
     print(f"start-up, 2.5 s rough-road log, best of {args.repeat} (goal for `ridelog replay`: "
-          f"<= {GOAL_WALL_S} s wall, <= {GOAL_RSS_MIB:.0f} MiB)")
+          f"<= {GOAL_WALL_S} s wall, <= {GOAL_RSS_MIB:.0f} MiB); kernels: "
+          + (f"compiled ({kernels})" if kernels else "JIT (no compiled module: ridelog build-kernels)"))
+    if compiled_kernels() != kernels:
+        print("note: kernel sources changed during the run; some runs may have used the JIT")
     print(format_table(["command", "wall s", "cpu s", "peak RSS MiB", "exit"], rows))
     print(f"import time of ridelog.cli + ridelog.replay.engine (-X importtime, own times summed): {imports:.3f} s")
     replay = figures["ridelog replay"]
@@ -93,7 +111,8 @@ def main() -> int:
     print(f"replay wall <= {GOAL_WALL_S} s: {'PASS' if replay['wall_s'] <= GOAL_WALL_S else 'FAIL'}")
     print(f"replay peak RSS <= {GOAL_RSS_MIB:.0f} MiB: {'PASS' if replay['rss_mib'] <= GOAL_RSS_MIB else 'FAIL'}")
     if args.json:
-        args.json.write_text(json.dumps({"commands": figures, "import_time_s": imports}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"commands": figures, "import_time_s": imports, "compiled_kernels": kernels},
+                                        indent=2) + "\n")
     return 0
 
 

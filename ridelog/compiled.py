@@ -10,9 +10,10 @@ kernel's dispatcher (`Kernel._numba_type_`).
 
 The module is made by `ridelog build-kernels` (ridelog.compiled_build) and lives, with its manifest
 ``kernels.json``, in ``ridelog/__pycache__/kernels/`` if the package directory is writable, else in
-``$XDG_CACHE_HOME/ridelog/kernels/`` (``~/.cache``). The manifest names the module, the sources it was
-compiled from and a digest of them with the Python and numpy versions; a module whose digest differs from
-the current sources' is never loaded. ``RIDELOG_KERNELS=jit`` ignores any module; ``RIDELOG_KERNELS=DIR``
+``$XDG_CACHE_HOME/ridelog/kernels/`` (``~/.cache``). The manifest names the module, a digest of the
+Python and numpy versions (another: the module is not loaded), the sha256 of each source file, and per
+kernel the files its compiled code comes from (its module, its callees', its globals'): a kernel one of
+whose files changed since the build is left to the JIT. ``RIDELOG_KERNELS=jit`` ignores any module; ``RIDELOG_KERNELS=DIR``
 reads the module from DIR only.
 """
 
@@ -66,27 +67,29 @@ def install_dir() -> Path:
     return package if os.access(parent, os.W_OK) else user_kernel_dir()
 
 
-def source_digest(sources: Sequence[str]) -> str | None:
-    """sha256 of the source files (path and bytes) with the interpreter, numpy and machine; None if one is missing."""
+def environment_digest() -> str:
+    """sha256 of what every export depends on besides its sources: the interpreter, numpy, the machine and
+    the package's location."""
     import numpy
 
-    h = hashlib.sha256(json.dumps([sys.version, sys.implementation.cache_tag, numpy.__version__, os.uname().machine,
-                                   str(Path(__file__).resolve().parent)]).encode())
-    for path in sorted(sources):
-        try:
-            data = Path(path).read_bytes()
-        except OSError:
-            return None
-        h.update(path.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
-    return h.hexdigest()
+    return hashlib.sha256(json.dumps([FORMAT, sys.version, sys.implementation.cache_tag, numpy.__version__, os.uname().machine,
+                                      str(Path(__file__).resolve().parent)]).encode()).hexdigest()
+
+
+def file_digest(path: str) -> str | None:
+    """sha256 of a source file's bytes; None if it cannot be read."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 class CompiledKernels:
-    """A loaded compiled module and, per kernel (``module.qualname``), its export and argument check."""
+    """A loaded compiled module and, per kernel (``module.qualname``) whose sources are unchanged, its
+    export; `stale`: the kernels compiled from sources changed since (and those the build found edited)."""
 
-    def __init__(self, module: Any, manifest: dict, directory: Path):
-        self.module, self.directory = module, directory
-        self.kernels: dict[str, dict] = manifest["kernels"]
+    def __init__(self, module: Any, kernels: dict[str, dict], directory: Path, stale: list[str]):
+        self.module, self.kernels, self.directory, self.stale = module, kernels, directory, stale
 
     def export_of(self, name: str) -> tuple[Callable, Callable[[tuple], bool], str | None] | None:
         entry = self.kernels.get(name)
@@ -96,19 +99,25 @@ class CompiledKernels:
 
 
 def load(directory: Path) -> CompiledKernels | None:
-    """The compiled module in `directory` if its manifest matches the current sources, else None."""
+    """The compiled module in `directory` with the exports whose source files (the kernel's module, its
+    callees', its globals') are as they were compiled; None if there is none, or the environment differs."""
     try:
         manifest = json.loads((directory / MANIFEST).read_text())
-        if manifest.get("format") != FORMAT or source_digest(manifest["sources"]) != manifest["digest"]:
+        if manifest.get("format") != FORMAT or manifest["environment"] != environment_digest():
+            return None
+        changed = {path for path, digest in manifest["files"].items() if file_digest(path) != digest}
+        kernels = {name: entry for name, entry in manifest["kernels"].items() if not changed.intersection(entry["sources"])}
+        if not kernels:
             return None
         import importlib.util
 
         spec = importlib.util.spec_from_file_location(manifest["module"], directory / manifest["file"])
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
-    except (OSError, ValueError, KeyError, TypeError, ImportError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, ImportError):
         return None
-    return CompiledKernels(module, manifest, directory)
+    stale = sorted(set(manifest["kernels"]) - set(kernels)) + manifest.get("edited", [])
+    return CompiledKernels(module, kernels, directory, stale)
 
 
 def compiled_kernels() -> CompiledKernels | None:

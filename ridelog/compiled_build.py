@@ -185,6 +185,7 @@ def plan_export(index: int, kernel: str, counter: collections.Counter, dispatche
     elif _contains_named_tuple(ret):
         raise Unsupported(f"NamedTuple inside the return {ret}")
     entry["export"] = name
+    entry["sources"] = sorted(kernel_sources(dispatcher))
     return Export(kernel, name, ret(*argtys), py_func, entry)
 
 
@@ -208,28 +209,31 @@ def _origin(module_name: str, name: str, seen: frozenset = frozenset()) -> str:
     return module_name
 
 
-def kernel_sources(dispatchers: dict[str, object]) -> list[str]:
-    """The source files the compiled code depends on: every module defining a kernel, and the ridelog
-    module each global a kernel reads comes from (functions, classes and modules by their module; other
-    values by the module defining them, through ``from X import name``)."""
-    files = set()
-    for dispatcher in dispatchers.values():
-        func = dispatcher.py_func
-        origins = {func.__module__}
-        for name in set(_code_names(func.__code__)):
-            if name not in func.__globals__:
-                continue
-            value = func.__globals__[name]
-            if isinstance(value, pytypes.ModuleType):
-                origins.add(value.__name__)
-            elif hasattr(value, "py_func"):
-                origins.add(value.py_func.__module__)
-            elif inspect.isclass(value) or inspect.isfunction(value):
-                origins.add(value.__module__)
-            else:
-                origins.add(_origin(func.__module__, name))
-        files.update(sys.modules[m].__file__ for m in origins if m.startswith("ridelog") and getattr(sys.modules.get(m), "__file__", None))
-    return sorted(str(Path(f).resolve()) for f in files)
+def kernel_sources(dispatcher, seen: set | None = None) -> set[str]:
+    """The source files a kernel's compiled code comes from: its module, the ridelog module each global it
+    reads comes from (functions, classes and modules by their module; other values by the module defining
+    them, through ``from X import name``), and the same for the kernels it calls."""
+    seen = set() if seen is None else seen
+    func = dispatcher.py_func
+    if func in seen:
+        return set()
+    seen.add(func)
+    origins, files = {func.__module__}, set()
+    for name in set(_code_names(func.__code__)):
+        if name not in func.__globals__:
+            continue
+        value = func.__globals__[name]
+        if isinstance(value, pytypes.ModuleType):
+            origins.add(value.__name__)
+        elif hasattr(value, "py_func"):
+            files |= kernel_sources(value, seen)
+        elif inspect.isclass(value) or inspect.isfunction(value):
+            origins.add(value.__module__)
+        else:
+            origins.add(_origin(func.__module__, name))
+    files.update(str(Path(sys.modules[m].__file__).resolve()) for m in origins
+                 if m.startswith("ridelog") and getattr(sys.modules.get(m), "__file__", None))
+    return files
 
 
 def ridelog_dispatchers() -> dict[str, object]:
@@ -283,6 +287,13 @@ def up_to_date(directory: Path) -> bool:
     return compiled.load(directory) is not None
 
 
+def _modified_since(path: str, time_ns: int) -> bool:
+    try:
+        return os.stat(path).st_mtime_ns >= time_ns
+    except OSError:
+        return True
+
+
 def build(directory: Path | None = None) -> tuple[Path, list[str], list[str]]:
     """Capture, compile and install the module into `directory` (default `compiled.install_dir()`).
     Returns (module path, kernels compiled, kernels left to the JIT)."""
@@ -290,7 +301,7 @@ def build(directory: Path | None = None) -> tuple[Path, list[str], list[str]]:
     if not compiled.use_jit():
         raise RidelogFailure("the kernels were loaded compiled in this process; build them in a new one")
     directory = directory or compiled.install_dir()
-    start = time.perf_counter()
+    start, start_ns = time.perf_counter(), time.time_ns()
     with tempfile.TemporaryDirectory(prefix="ridelog-kernels-") as tmp:
         work = Path(tmp)
         calls = capture_calls(work)
@@ -310,7 +321,6 @@ def build(directory: Path | None = None) -> tuple[Path, list[str], list[str]]:
                 left.append(kernel)
         if not exports:
             raise RidelogFailure("no kernel call captured; nothing to compile")
-        sources = kernel_sources(dispatchers)
         module_name = f"ridelog_kernels_{os.urandom(6).hex()}"
         _note(f"compiling {len(exports)} kernels into {module_name} (numba.pycc, ~30 s)")
         path, kept = compile_module(module_name, exports, work / "out")
@@ -318,9 +328,15 @@ def build(directory: Path | None = None) -> tuple[Path, list[str], list[str]]:
         directory.mkdir(parents=True, exist_ok=True)
         installed = directory / path.name
         shutil.copyfile(path, installed)
+    edited = {e.kernel for e in kept if any(_modified_since(path, start_ns) for path in e.entry["sources"])}
+    for kernel in sorted(edited):
+        _note(f"{kernel}: left to the JIT (a source file changed during the build; build again)")
+    kept = [e for e in kept if e.kernel not in edited]
+    left += sorted(edited)
+    files = sorted({path for e in kept for path in e.entry["sources"]})
     manifest = {"format": compiled.FORMAT, "module": module_name, "file": installed.name,
-                "digest": compiled.source_digest(sources), "sources": sources,
-                "kernels": {e.kernel: e.entry for e in kept}}
+                "environment": compiled.environment_digest(), "files": {path: compiled.file_digest(path) for path in files},
+                "kernels": {e.kernel: e.entry for e in kept}, "edited": sorted(edited)}
     partial = directory / f".{compiled.MANIFEST}.{os.getpid()}"
     partial.write_text(json.dumps(manifest, indent=1) + "\n")
     os.replace(partial, directory / compiled.MANIFEST)

@@ -7,9 +7,10 @@ quarter of a second of a short replay's start-up. The command line pauses the co
 the collector's sight (``gc.freeze``) and turns it back on, so the work itself is collected as usual.
 Used as a library, nothing is paused and `resume` does nothing.
 
-numba, as it loads the first compiled kernel, imports ``scipy.linalg.cython_blas`` (the BLAS its
-``np.dot`` calls); importing it runs all of ``scipy.linalg``'s package (0.2 s, numpy.f2py and
-numpy.testing among it) for one extension module. `preload_blas` loads that module alone.
+A kernel's first matrix product, through numba's JIT or the ahead-of-time compiled module
+(ridelog.compiled), imports ``scipy.linalg.cython_blas`` (the BLAS numba's ``np.dot`` calls);
+importing it runs all of ``scipy.linalg``'s package (0.2 s, numpy.f2py and numpy.testing among it) for
+one extension module. `preload_blas` loads that module alone.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def resume() -> None:
 
 def preload_blas() -> None:
     """Put scipy's ``cython_blas`` extension in ``sys.modules`` without running ``scipy.linalg``'s
-    ``__init__`` (numba asks for the module by its full name; a later ``import scipy.linalg`` imports the
+    ``__init__`` (the kernels ask for the module by its full name; a later ``import scipy.linalg`` imports the
     package as usual). Does nothing if the module is there already, or cannot be found or loaded."""
     name = "scipy.linalg.cython_blas"
     if name in sys.modules or "scipy.linalg" in sys.modules:

@@ -22,7 +22,12 @@ mkdir "$work/run"
 cd "$work/run"
 "$work/venv/bin/ridelog" --help >/dev/null
 "$work/venv/bin/ridelog" record bump -o bump.mcap --no-progress
-"$work/venv/bin/ridelog" replay bump.mcap --no-progress
+"$work/venv/bin/ridelog" replay bump.mcap --no-progress  # the JIT: no compiled kernels yet
+# the compiled kernels in the installed package (or the user cache): the same digest, no numba in the replay
+"$work/venv/bin/ridelog" build-kernels -q || echo "note: no compiled kernels (no C compiler); skipping their check"
+jit_digest=$(RIDELOG_KERNELS=jit "$work/venv/bin/ridelog" replay bump.mcap -q -o jit.parquet | tail -1)
+aot_digest=$("$work/venv/bin/ridelog" replay bump.mcap -q -o aot.parquet | tail -1)
+[ "$jit_digest" = "$aot_digest" ] || { echo "compiled kernels: $aot_digest, JIT: $jit_digest" >&2; exit 1; }
 "$work/venv/bin/python" -c "import ridelog, ridelog.recorder, ridelog.estimator; print('import ridelog from', ridelog.__file__)"
 case "$("$work/venv/bin/python" -c "import ridelog; print(ridelog.__file__)")" in
   "$work/venv/"*) ;;

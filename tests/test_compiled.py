@@ -124,37 +124,46 @@ def test_a_call_the_export_does_not_match_goes_to_the_jit(kernel_dir, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_module_compiled_from_other_sources_is_never_loaded(kernel_dir, tmp_path):
-    copy = tmp_path / "stale"
+def test_a_kernel_compiled_from_other_sources_is_never_used(kernel_dir, tmp_path):
+    """A source file's digest differs (as after an edit): the kernels compiled from it are left to the JIT,
+    the others stay compiled; another environment (Python, numpy): nothing is loaded."""
+    manifest = json.loads((kernel_dir / compiled.MANIFEST).read_text())
+    kernels_file = str((ROOT / "estimator" / "kernels.py").resolve())
+    schedule_file = str((ROOT / "estimator" / "schedule.py").resolve())
+    assert compiled.load(kernel_dir) is not None
+
+    def load_with(**changes) -> compiled.CompiledKernels | None:
+        copy = tmp_path / f"copy{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(kernel_dir, copy)
+        (copy / compiled.MANIFEST).write_text(json.dumps({**manifest, **changes}))
+        return compiled.load(copy)
+
+    edited = load_with(files={**manifest["files"], kernels_file: "0" * 64})
+    assert "ridelog.estimator.kernels.normalized_squared_errors" not in edited.kernels
+    assert "ridelog.estimator.frame_batch.track_frames" not in edited.kernels  # calls camera_iterated_update
+    assert "ridelog.estimator.schedule._schedule" in edited.kernels
+    assert load_with(files={**manifest["files"], kernels_file: None, schedule_file: None}).kernels.keys() == \
+        {k for k, e in manifest["kernels"].items() if not {kernels_file, schedule_file} & set(e["sources"])}
+    assert load_with(files={path: "0" * 64 for path in manifest["files"]}) is None
+    assert load_with(environment="0" * 64) is None
+    assert compiled.load(tmp_path / "nothing") is None
+    copy = tmp_path / "subprocess"
     shutil.copytree(kernel_dir, copy)
-    assert compiled.load(copy) is not None
-    manifest = json.loads((copy / compiled.MANIFEST).read_text())
-    manifest["digest"] = "0" * 64  # as if a kernel's source had changed since the build
-    (copy / compiled.MANIFEST).write_text(json.dumps(manifest))
-    assert compiled.load(copy) is None
+    (copy / compiled.MANIFEST).write_text(json.dumps({**manifest, "environment": "0" * 64}))
     code = ("import json, sys\nfrom ridelog.estimator import kernels\n"
             "print(json.dumps([type(kernels.spd_inverse).__name__, 'numba' in sys.modules]))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "RIDELOG_KERNELS": str(copy)})
     assert json.loads(out.stdout) == ["CPUDispatcher", True]  # numba's own dispatchers
-    shutil.copytree(kernel_dir, tmp_path / "fresh")
-    manifest["sources"].append(str(tmp_path / "missing.py"))
-    manifest["digest"] = json.loads((kernel_dir / compiled.MANIFEST).read_text())["digest"]
-    (copy / compiled.MANIFEST).write_text(json.dumps(manifest))
-    assert compiled.load(copy) is None  # a source gone
-    assert compiled.load(tmp_path / "fresh") is not None
-    assert compiled.load(tmp_path / "nothing") is None
 
 
-def test_the_digest_covers_every_source_byte(tmp_path):
-    a, b = tmp_path / "a.py", tmp_path / "b.py"
+def test_the_file_digest_covers_every_byte(tmp_path):
+    a = tmp_path / "a.py"
     a.write_text("x = 1\n")
-    b.write_text("y = 2\n")
-    first = compiled.source_digest([str(a), str(b)])
-    assert first == compiled.source_digest([str(b), str(a)])
-    b.write_text("y = 3\n")
-    assert compiled.source_digest([str(a), str(b)]) != first
-    assert compiled.source_digest([str(a), str(tmp_path / "gone.py")]) is None
+    first = compiled.file_digest(str(a))
+    a.write_text("x = 2\n")
+    assert compiled.file_digest(str(a)) != first
+    assert compiled.file_digest(str(tmp_path / "gone.py")) is None
 
 
 def test_the_argument_check_accepts_exactly_what_numba_types_as_the_exported_signature():

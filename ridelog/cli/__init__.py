@@ -132,7 +132,8 @@ def _cmd_build_kernels(args: argparse.Namespace) -> int:
     from ridelog.compiled_build import build
 
     directory = compiled.install_dir()
-    if not args.force and compiled.load(directory) is not None:
+    current = None if args.force else compiled.load(directory)
+    if current is not None and not current.stale:
         if not args.quiet:
             print(f"{directory}: the compiled kernels match the sources (--force to rebuild)")
         return 0
