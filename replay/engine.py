@@ -24,6 +24,7 @@ and counted (`ReplayOutcome.time_rejected`): each channel reaches the filters st
 from __future__ import annotations
 
 import gc
+from bisect import bisect_left
 from pathlib import Path
 from typing import NamedTuple
 
@@ -135,27 +136,60 @@ class _Engine:
         stops = set(events)
         if self.pending:
             stops.update(np.searchsorted(log_time, [_frame_ns(f) for f in self.pending], side="right").tolist())
-        frames_at = np.array([p for p, topic in events.items() if topic == T.CAMERA_LANDMARKS.topic], dtype=np.int64)
+        frames_at = np.sort(np.array([p for p, topic in events.items() if topic == T.CAMERA_LANDMARKS.topic], dtype=np.int64))
         if frames_at.size:
             t_ns = (log_time if self.frame_at_arrival else block.publish_time)[frames_at]
             stops.update(np.maximum(frames_at + 1, np.searchsorted(log_time, t_ns, side="right")).tolist())
         parsed = dict(zip(frames_at.tolist(), parse_frames(block, frames_at))) if frames_at.size else {}
-        for p in sorted(stops):
-            if p >= len(block):
+        visits = sorted(stops)
+        visits = visits[: bisect_left(visits, len(block))]
+        # camera frames alone: the visits only move frames to `ready`
+        if not (len(events) == frames_at.size and self._frames_alone(block, frames_at, parsed, visits[-1] if visits else None)):
+            self._visit(block, events, parsed, visits)
+        if self.sinks or len(self.ready) >= RUN_FRAMES:  # sinks see each block's frames as it is read
+            self.process_ready()
+
+    def _frames_alone(self, block: MessageBlock, frames_at: np.ndarray, parsed: dict, last: int | None) -> bool:
+        """`_visit` of a block whose messages handled one by one are all camera frames: nothing is processed
+        before the block's end, so the frames are taken in order and made ready at the last visit (the
+        pending frames before the last visit's time, as the visits one after the other would). True: done."""
+        positions = frames_at.tolist()
+        for p, log_ns, publish_ns in zip(positions, block.log_time[frames_at].tolist(), block.publish_time[frames_at].tolist()):
+            if p == last:  # a frame at the last visit comes after its flush
                 break
+            self._frame_at(block, p, parsed, log_ns, publish_ns)
+        if last is None:
+            return True
+        if self.pending:
+            self.flush_frames_before(int(block.log_time[last]))
+        if positions and positions[-1] == last:
+            self._frame_at(block, last, parsed, int(block.log_time[last]), int(block.publish_time[last]))
+        return True
+
+    def _frame_at(self, block: MessageBlock, p: int, parsed: dict, log_ns: int, publish_ns: int) -> None:
+        frame = parsed.get(p)
+        if frame is not None:
+            self._frame(frame, log_ns, publish_ns)
+        else:
+            self.handle_message(T.CAMERA_LANDMARKS.topic, block.payload(p), log_ns, publish_ns)
+
+    def _visit(self, block: MessageBlock, events: dict[int, str], parsed: dict, visits: list[int]) -> None:
+        """Go through the block's visits (positions) in order: the pending frames before each one's time
+        made ready, then its message handled (the ready frames processed before a map or camera message)."""
+        log_time = block.log_time
+        at = np.array(visits, dtype=np.int64)
+        for p, log_ns, publish_ns in zip(visits, log_time[at].tolist(), block.publish_time[at].tolist()):
             if self.pending:
-                self.flush_frames_before(int(log_time[p]))
+                self.flush_frames_before(log_ns)
             topic = events.get(p)
             if topic is not None:
                 if topic != T.CAMERA_LANDMARKS.topic:
                     self.process_ready()  # the frames before a map or camera message see the old ones
                 frame = parsed.get(p)
                 if frame is not None:
-                    self._frame(frame, int(log_time[p]), int(block.publish_time[p]))
+                    self._frame(frame, log_ns, publish_ns)
                 else:
-                    self.handle_message(topic, block.payload(p), int(log_time[p]), int(block.publish_time[p]))
-        if self.sinks or len(self.ready) >= RUN_FRAMES:  # sinks see each block's frames as it is read
-            self.process_ready()
+                    self.handle_message(topic, block.payload(p), log_ns, publish_ns)
 
     def _topic(self, cid: int) -> str:
         topic = self.channel_topics.get(cid)

@@ -388,3 +388,52 @@ def test_result_columns_are_the_rows_light_columns_makes():
     with_params = EstimatorRun.of("c", [dataclasses.replace(r, parameters={"M_B": (1.0, 0.1)}) for r in runs[0].reports])
     assert result_columns(with_params, frames, truths, wheel_rejected) is None
     assert result_columns(runs[0], frames, [None] + truths[1:], wheel_rejected) is None
+
+
+@pytest.mark.slow
+def test_blocks_of_camera_frames_alone_give_what_visiting_every_stop_gives(rough_log, tmp_path, monkeypatch):
+    """`_Engine._frames_alone` (a block's frames made ready at once) against `_Engine._visit` (every
+    stop in order), on time and with camera latency (frames stamped before they arrive), with a sink
+    (each block processed as it is read) and without."""
+    from ridelog.replay import engine
+
+    late = record(load_scenario("rough-road", ["camera.latency=0.05", "camera.latency_jitter=0.02"], seed=8),
+                  tmp_path / "late.mcap", progress=False).path
+    settings = load_settings(settings_path_for("rough-road"))
+    taken = {"blocks": 0}
+    original = engine._Engine._frames_alone
+
+    def counted(self, *args):
+        taken["blocks"] += 1
+        return original(self, *args)
+
+    class Watch:
+        """What a sink sees, in order: the samples it is given and the frames, block by block."""
+
+        truth_decimation = 0
+
+        def __init__(self):
+            self.seen = []
+
+        def begin(self, *args):
+            pass
+
+        def samples(self, accel_t, accel, wheel_t, x_w, *truth):
+            self.seen.append(("samples", len(accel_t), len(wheel_t)))
+
+        def frame(self, frame, truth, reports):
+            self.seen.append(("frame", frame.t, tuple(r.x.tobytes() for _, r in reports)))
+
+    def table(log, sinks=()):
+        outcome = replay_log(log, [make_estimator(n, settings) for n in DEFAULT_ESTIMATORS], settings, progress=False,
+                             sinks=sinks)
+        return digest(results_frame(outcome.rows)), [sink.seen for sink in sinks]
+
+    for log in (rough_log, late):
+        for with_sink in (False, True):
+            monkeypatch.setattr(engine._Engine, "_frames_alone", counted)
+            fast = table(log, (Watch(),) if with_sink else ())
+            monkeypatch.setattr(engine._Engine, "_frames_alone", lambda self, *args: False)
+            slow = table(log, (Watch(),) if with_sink else ())
+            assert fast == slow
+    assert taken["blocks"] > 0
