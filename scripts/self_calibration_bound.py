@@ -1,5 +1,5 @@
 """What the information in the logs allows a self-calibrating kinetic filter (docs/estimators.md,
-"What the information bound allows").
+"What the information bound allows": the p-unknown bound against the p-known one).
 
     .venv/bin/python scripts/self_calibration_bound.py [--runs 20] [--seed 0] [--case SCENARIO[:SETTINGS] ...]
     .venv/bin/python scripts/self_calibration_bound.py --noise wheel-states    # the data's own process noise
@@ -29,7 +29,8 @@ thing that moves the body off the plant's prediction is the error of the wheel s
 stand-in for the uniform errors and the plant's discretisation of the true wheel motion, ~10 % of the
 wheel-state errors' effect per step): the kinetic filter's RMSE is then at or above its p-known
 bound, and the script also prints √bound(p unknown) over the correct filter's RMSE, below which the
-goal's ratio cannot go.
+ratio of an estimator with p unknown to the correct filter cannot go (the goal itself, the
+whole-log bound with p unknown of the generating model, is `ridelog study mismatch`'s).
 
 - *causal*: from the frames up to each frame (`pcrlb_with_parameters`): what any filter (an
   estimator using the data up to frame k) can reach with p unknown; *p known* is `pcrlb`, the bound of
@@ -230,7 +231,8 @@ def summarize(case: str, settings_path: str, noise: str, runs: list[RunBounds]) 
                 extra = ""
             lines.append(f"{label:36}" + fmt(mean(sd) / known) + extra)
     if noise == "wheel-states":  # a bound on these logs: set beside what the correct filter reaches
-        lines.append("√bound(p unknown) / kinetic filter RMSE (the goal's ratio can be no lower), W_A, M_B, I_yy jointly:")
+        lines.append("√bound(p unknown) / kinetic filter RMSE (no estimator with p unknown is closer to that filter), "
+                     "W_A, M_B, I_yy jointly:")
         lines.append(f"{'  causal':36}" + fmt(mean(_sd([r.causal[NAMES][0] for r in runs])) / rmse))
         lines.append(f"{'  offline':36}" + fmt(mean(_sd([r.offline[NAMES] for r in runs])) / rmse))
     return "\n".join(lines)

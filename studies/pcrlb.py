@@ -14,7 +14,8 @@ log scale factors of vehicle parameters (λ = λ_nominal e^p) with a prior N(0, 
 ∂x[k+1]/∂p over each frame interval comes from the sensitivity system of eq (38)
 (`ParameterSensitivity`), the camera informs x only. Its x block bounds any estimator of x that
 does not know p (causal: the frames up to k; smoothed: the whole log), its p block the parameters;
-docs/estimators.md ("What the information bound allows") uses it for kinetic-adaptive.
+`studies/generating_bound.py` (`wheel_state_parameter_bound`) runs it on the generating model of
+wheel-state logs: the bound kinetic-adaptive is held to (docs/estimators.md, "What the information bound allows").
 """
 
 from __future__ import annotations
