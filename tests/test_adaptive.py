@@ -110,12 +110,13 @@ def test_calibration_does_not_depend_on_the_mismatch(case, request):
 
 @pytest.mark.parametrize(("case", "within"), [("rough", 2.0), ("bump", 8.0)])
 def test_adaptive_filter_against_the_plain_and_the_correct_kinetic_filter(case, within, request):
-    """The self-calibration goal in the form the data support (docs/estimators.md): with W_A, M_B or I_yy at −50 % the
-    plain kinetic filter degrades by one to two orders of magnitude on the paper's wheel states; the
-    adaptive filter's steady-window RMSE is at least 4× smaller than the plain filter's on every state,
-    but only within 2× (rough road; 1.54× measured on this log) and 8× (bump; 6.2×) of the correctly
-    parameterised filter, not 1.2×: 50-60 frames pin the parameters to 0.5-5 %, and the correct
-    filter, fed the paper's nearly exact wheel states, is that sensitive to them."""
+    """Against the plain and the correctly parameterised kinetic filter (docs/estimators.md, "Results"):
+    with W_A, M_B or I_yy at −50 % the plain kinetic filter degrades by one to two orders of magnitude
+    on the paper's wheel states; the adaptive filter's steady-window RMSE is at least 4× smaller than
+    the plain filter's on every state, and within 2× (rough road) and 8× (bump) of the correct filter:
+    50-60 frames pin the parameters to 0.5-5 %, and the correct filter, fed the paper's nearly exact
+    wheel states, is that sensitive to them. (The goal itself is the whole-log bound with the
+    parameters unknown: `ridelog study mismatch`, tests/test_studies.py.)"""
     rmse = _steady_rmse(request.getfixturevalue(f"{case}_mismatch"))
     correct = rmse.loc["kinetic"]
     for param in ("W_A", "M_B", "I_yy"):
