@@ -199,8 +199,9 @@ class EncodedTruthBuffer:
         self.times, self.part = np.concatenate(times), np.concatenate(part)
         self.offset, self.length = np.concatenate(offset), np.concatenate(length)
         self.head = 0
-        live = set(np.unique(self.part).tolist())
-        self.data = {k: v for k, v in self.data.items() if k in live}
+        # the part numbers go up along the rows, each part with rows: those from the first row's on are live
+        first = int(self.part[0]) if self.part.size else self._next
+        self.data = {k: v for k, v in self.data.items() if k >= first}
 
     def rows_at(self, times_ns: list[int]) -> TruthRows:
         """The last truth at or before each of the increasing times, decoded at once (`TruthRows`)."""
@@ -217,13 +218,13 @@ class EncodedTruthBuffer:
         log_ns = np.full(len(times_ns), -1, dtype=np.int64)
         log_ns[found] = self.times[used]
         errors: dict[int, str] = {}
-        parts = self.part[used]
-        for p in np.unique(parts).tolist():
-            which = np.flatnonzero(parts == p)
-            rows = used[which]
-            decoded = self.decoder.decode(self.data[p], self.offset[rows], self.length[rows])
-            values[found[which]] = decoded.values
-            errors.update({int(found[which[i]]): e for i, e in decoded.errors.items()})
+        parts = self.part[used]  # non-decreasing, as `used` is: each part's rows are one run
+        bounds = [0, *(np.flatnonzero(parts[1:] != parts[:-1]) + 1).tolist(), parts.size] if parts.size else [0]
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            rows = used[a:b]
+            decoded = self.decoder.decode(self.data[int(parts[a])], self.offset[rows], self.length[rows])
+            values[found[a:b]] = decoded.values
+            errors.update({int(found[a + i]): e for i, e in decoded.errors.items()})
         return TruthRows(values, ok, log_ns, errors)
 
     def at(self, t_ns: int) -> TruthSample | None:

@@ -303,7 +303,9 @@ def test_encoded_truth_rows_are_what_the_decoded_buffer_finds():
     rng = np.random.default_rng(5)
     encoded, decoded = EncodedTruthBuffer(decoder), TruthBuffer(len(decoder.field_names))
     row = 0
-    for part in range(3):
+
+    def extend(part):
+        nonlocal row
         times = (np.arange(5) * 10 + 100 * part + 10).astype(np.int64)
         values = rng.normal(size=(5, len(decoder.field_names)))
         payloads = encoder.encode(values)
@@ -313,7 +315,14 @@ def test_encoded_truth_rows_are_what_the_decoded_buffer_finds():
         encoded.extend(times, data, offset, length)
         decoded.extend(times, decoder.decode(data, offset, length), row)
         row += 5
-    for frame_ns in ([0, 5, 10, 25], [25, 99, 130, 131], [260, 400]):
+
+    for part in range(3):
+        extend(part)
+    for frame_ns in ([0, 5, 10, 25], [25, 99, 130, 131], [260, 400], "more", [405, 520, 521], [700, 705]):
+        if frame_ns == "more":  # parts added after the first ones were used: the used ones let go
+            for part in (4, 5, 6):
+                extend(part)
+            continue
         found = encoded.rows_at(frame_ns)
         expected = decoded.at_each(frame_ns)
         assert found.found.tolist() == [e is not None for e in expected] and not found.errors
@@ -321,6 +330,7 @@ def test_encoded_truth_rows_are_what_the_decoded_buffer_finds():
             if e is not None:
                 assert found.log_ns[k] == e.log_ns and np.array_equal(found.values[k], e.row)
         assert [r is None for r in found.as_list()] == [e is None for e in expected]
+    assert set(encoded.data) == {2, 3, 4, 5}  # from the part of the oldest row wanted when the last parts came
 
 
 def test_channel_rows_are_the_blocks_rows_of():
