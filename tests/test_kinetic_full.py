@@ -612,3 +612,28 @@ def test_register_settings():
     with pytest.raises(ValidationError, match="wheel_state"):
         KineticFullConfig(delay="register", wheel_state=True)
     assert KineticFullConfig(delay="register").model().knots(DT) == 340  # ⌈(L / (8 m/s · 1 ms) + 1)⌉ + 2, L = 2.69 m
+
+
+def test_register_frame_between_samples_steps_to_the_nearest_grid_sample():
+    """A frame 0.4 ms after sample 50 is taken at sample 50 of the grid (no step beyond it); the next samples
+    follow on the grid as without the frame's offset: the same state as the frame at 50 ms, up to the camera's
+    own time (eq 28 at v t)."""
+    rng = np.random.default_rng(9)
+    y = rng.normal(scale=2.0, size=(101, 2))
+    times = DT * np.arange(101)
+    out = []
+    for t_frame in (0.050, 0.0504):
+        est = KineticFull(_register(5, min_speed=12.0))
+        est.start(_landmarks(), _camera(), 0.0)
+        est.propagate(times[:51], y[:51])
+        rows = _landmarks().positions - np.array([2.0, 0.0, 0.0])
+        g = _camera().geometry
+        h, H = np.empty(8), np.empty((8, 5))
+        camera_measurement(est.x[est.layout.body] + np.array([0.002, 0.0, 0.001, 0.0, 0.01]), t_frame, rows, g.focal_length, g.d0,
+                           g.l, h, H)
+        est.update(Observation(t=t_frame, ids=np.array([5, 6, 7, 8]), xy=h.reshape(-1, 2)))
+        assert est._k == 50
+        est.propagate(times[51:], y[51:])
+        assert est._k == 100 and est._phase == 0
+        out.append(est.x[est.logical_order()])
+    np.testing.assert_allclose(out[0][:13], out[1][:13], rtol=0.05, atol=1e-4)
