@@ -46,16 +46,22 @@ def nees_band(runs: int, dim: int = 5, level: float = 0.95) -> tuple[float, floa
     return chi2.ppf(a, runs * dim) / runs, chi2.ppf(1 - a, runs * dim) / runs
 
 
-def consistency(df: pd.DataFrame, level: float = 0.95) -> pd.DataFrame:
-    """Per estimator: mean NEES and NIS, and the share of frames whose run-average is in its band."""
+def consistency(df: pd.DataFrame, level: float = 0.95, t_steady: float | None = None) -> pd.DataFrame:
+    """Per estimator: mean NEES and NIS, and the share of frames whose run-average is in its band;
+    with t_steady, the same over the steady window (t ≥ t_steady) beside them ("steady ...")."""
     rows = []
     for name, g in df.groupby("estimator", sort=False):
         per_t = g.groupby("t")
+        t = np.asarray(list(per_t.groups), dtype=float)
         runs = per_t.size().to_numpy()
         nees = per_t["nees"].mean().to_numpy()
         lo, hi = nees_band(runs, 5, level)
+        nees_in = (nees >= lo) & (nees <= hi)
         row = {"estimator": name, "runs": int(runs.max()), "mean NEES": float(np.nanmean(nees)),
-               "NEES dof": 5, "NEES inside": float(np.mean((nees >= lo) & (nees <= hi)))}
+               "NEES dof": 5, "NEES inside": float(np.mean(nees_in))}
+        steady = t >= t_steady if t_steady is not None else None
+        if steady is not None and steady.any():
+            row.update({"steady mean NEES": float(np.nanmean(nees[steady])), "steady NEES inside": float(np.mean(nees_in[steady]))})
         if g["nis"].notna().any():
             nis_sum = per_t["nis"].sum().to_numpy()
             dof_sum = per_t["dof"].sum().to_numpy()
@@ -64,5 +70,7 @@ def consistency(df: pd.DataFrame, level: float = 0.95) -> pd.DataFrame:
             inside = (nis_sum >= chi2.ppf(a, np.maximum(dof_sum, 1))) & (nis_sum <= chi2.ppf(1 - a, np.maximum(dof_sum, 1)))
             row.update({"mean NIS": float(np.nanmean(per_t["nis"].mean())), "mean NIS dof": float(g["dof"].mean()),
                         "NIS inside": float(np.mean(inside[ok])) if ok.any() else float("nan")})
+            if steady is not None and (ok & steady).any():
+                row["steady NIS inside"] = float(np.mean(inside[ok & steady]))
         rows.append(row)
     return pd.DataFrame(rows).set_index("estimator")

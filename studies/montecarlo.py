@@ -141,7 +141,7 @@ def summarize(scenario: str, df: pd.DataFrame, spec: RunSpec, matched: bool) -> 
     bounds, ratios, kind, what = study_bounds(df, spec, curves, matched)
     return MonteCarloResult(
         scenario=scenario, runs=df, curves=curves, steady=steady_rmse(curves, t_steady),
-        consistency=consistency(df), bounds=bounds, t_steady=t_steady, matched=matched, ratios=ratios,
+        consistency=consistency(df, t_steady=t_steady), bounds=bounds, t_steady=t_steady, matched=matched, ratios=ratios,
         bound_kind=kind, bound_what=what,
     )
 
@@ -238,7 +238,7 @@ def format_summary(result: MonteCarloResult) -> str:
         "Average RMSE over the steady window:",
         result.steady.to_string(float_format=lambda v: f"{v:.4g}"),
         "",
-        "Consistency (share of frames whose run-averaged NEES / NIS is inside its 95 % χ² band):",
+        "Consistency (share of frames whose run-averaged NEES / NIS is inside its 95 % χ² band; \"steady\": the steady window alone):",
         result.consistency.to_string(float_format=lambda v: f"{v:.3g}"),
     ]
     lines += bound_lines(result)

@@ -216,3 +216,19 @@ def test_mismatch_reports_kinetic_adaptive_against_the_whole_log_bound(tmp_path)
     report = write_mismatch_report(low, tmp_path / "report", 2, "rough-road").read_text(encoding="utf-8")
     assert BOUND_LABEL in report and "below the bound — a modelling error" in report
     assert (tmp_path / "report" / "bound_ratio.csv").is_file()
+
+
+def test_consistency_steady_columns_count_the_steady_frames_only():
+    """The steady share is the share of the frames t ≥ t_steady alone: NEES in band before, out after."""
+    from ridelog.studies.consistency import consistency, nees_band
+
+    runs, t = 4, np.arange(10) * 0.1
+    lo, hi = nees_band(np.array([runs]), 5, 0.95)
+    inside, outside = 0.5 * (lo[0] + hi[0]), 2.0 * hi[0]
+    rows = [{"estimator": "f", "t": ti, "nees": inside if ti < 0.55 else outside, "nis": np.nan, "dof": 0}
+            for ti in t for _ in range(runs)]
+    c = consistency(pd.DataFrame(rows), t_steady=0.55).loc["f"]
+    assert c["NEES inside"] == pytest.approx(0.6)
+    assert c["steady NEES inside"] == 0.0
+    assert c["steady mean NEES"] == pytest.approx(outside)
+    assert "steady NEES inside" not in consistency(pd.DataFrame(rows)).columns
