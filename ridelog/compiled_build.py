@@ -25,6 +25,7 @@ import sysconfig
 import tempfile
 import time
 import types as pytypes
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,7 +69,9 @@ def check_toolchain() -> None:
         raise RidelogFailure(f"cannot compile the kernels: no Python headers ({include} missing); "
                              "the JIT is used (install them, e.g. apt-get install python3-dev)")
     try:
-        import numba.pycc  # noqa: F401
+        with warnings.catch_warnings():  # numba.pycc is "pending deprecation" (numba >= 0.57), with no replacement yet
+            warnings.simplefilter("ignore")
+            import numba.pycc  # noqa: F401
         import setuptools  # noqa: F401
     except ImportError as exc:
         raise RidelogFailure(f"cannot compile the kernels: {exc}; the JIT is used") from None
@@ -134,16 +137,6 @@ def argument_spec(variants: list) -> dict:
     raise Unsupported(f"argument type {t}")
 
 
-def _writable(t):
-    from numba.core import types
-
-    if isinstance(t, types.Array) and not t.mutable:
-        return t.copy(readonly=False)
-    if isinstance(t, types.BaseTuple) and any(isinstance(x, (types.Array, types.BaseTuple)) for x in t.types):
-        raise Unsupported(f"arrays in a tuple with readonly variants: {t}")  # only top-level arrays are merged
-    return t
-
-
 def _contains_named_tuple(t) -> bool:
     from numba.core import types
 
@@ -158,7 +151,7 @@ def plan_export(index: int, kernel: str, counter: collections.Counter, dispatche
     merged: dict[tuple, list] = collections.defaultdict(list)
     counts: collections.Counter = collections.Counter()
     for sig, n in counter.items():
-        writable = tuple(t if not isinstance(t, types.Array) else _writable(t) for t in sig)
+        writable = tuple(t.copy(readonly=False) if isinstance(t, types.Array) and not t.mutable else t for t in sig)
         merged[writable].append(sig)
         counts[writable] += n
     (argtys, _), *others = counts.most_common()
