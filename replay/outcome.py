@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from ridelog.logformat import topics as T
@@ -13,7 +14,7 @@ from ridelog.replay.source import StreamStatus
 class ReplayOutcome:
     """The results rows, what the log held and how far it was readable, and what was rejected."""
 
-    rows: list[dict]
+    rows: Sequence[dict]  # `rows.ResultRows`: kept as columns, read as dicts
     summary: LogSummary
     status: StreamStatus
     counts: dict[str, int] = field(default_factory=dict)  # messages read per topic
