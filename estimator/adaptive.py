@@ -53,6 +53,7 @@ import math
 import numpy as np
 from scipy.optimize import OptimizeResult, least_squares
 
+from ridelog.errors import ConfigError
 from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
 from ridelog.estimator.buffered_log import BufferedFrame, BufferedLog
 from ridelog.estimator.calibration_plan import CalibrationPlan, calibration_plan, plan_residuals
@@ -92,7 +93,11 @@ class KineticAdaptive(KineticIEKF):
     @classmethod
     def from_settings(cls, settings: EstimatorSettings) -> KineticAdaptive:
         """The filter of the `[kinetic]` table, calibrating as the `[calibration]` table says."""
-        return cls(settings.kinetic, settings.calibration)
+        calibration = settings.calibration
+        if calibration.smoother_noise == "wheel-states" and settings.wheel_motion.source != "wheel-state":
+            raise ConfigError(f'calibration: smoother_noise = "wheel-states" needs wheel_motion.source = "wheel-state" '
+                              f'(the wheel motion here comes from the {settings.wheel_motion.source}s)')
+        return cls(settings.kinetic, calibration)
 
     # -- online: the nominal kinetic filter, and the log buffered ------------------------------
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
@@ -169,15 +174,31 @@ class KineticAdaptive(KineticIEKF):
                            np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
                            IterationSettings(int(self.config.max_iterations), float(tolerance)), reports, terms)
 
+    def smoother_plant(self) -> LinearPlant:
+        """The whole-log pass's plant: `calibration_plant` at p̂, with no process noise on v if
+        `smoother_constant_speed` and none at all with the wheel-state noise (its noise is the wheel
+        states' errors)."""
+        A, B = HalfCarModel(self.vehicle(self.log_scale)).body_matrices
+        q = np.array(self.config.process_noise, dtype=float)
+        if self.calibration.smoother_noise == "wheel-states":
+            q[:] = 0.0
+        elif self.calibration.smoother_constant_speed:
+            q[4] = 0.0
+        return LinearPlant(A, B, np.diag(q))
+
     def _smoothed(self) -> FilterPass:
         """The states from the whole log (`smoothed_pass`): p in the state with its prior N(0, σ_p²),
-        the dynamics linearised at p̂ (the whole log's calibration), forward and backward."""
+        the dynamics linearised at p̂ (the whole log's calibration), forward and backward; the noise of
+        the dynamics the `[kinetic]` table's Q (`smoother_noise = "filter"`) or the wheel states' errors."""
+        cal = self.calibration
         k = len(self.parameters)
         sensitivity = LinearPlant(*sensitivity_system(self.vehicle(self.log_scale), self.parameters, relative=True),
                                   np.zeros((5 * (k + 1),) * 2))
-        parameters = EstimatedParameters(np.zeros(k), np.eye(k) * self.calibration.prior_sigma**2, sensitivity,
-                                         np.asarray(self.log_scale, dtype=float))
-        return smoothed_pass(self._log(), len(self._frames), self.calibration_plant(self.log_scale), self.camera,
+        ratio = np.array(cal.wheel_state_variance_ratio, dtype=float) if cal.smoother_noise == "wheel-states" else None
+        parameters = EstimatedParameters(np.zeros(k), np.eye(k) * cal.prior_sigma**2, sensitivity,
+                                         np.asarray(self.log_scale, dtype=float), ratio)
+        plant = self.smoother_plant() if ratio is not None or cal.smoother_constant_speed else self.calibration_plant(self.log_scale)
+        return smoothed_pass(self._log(), len(self._frames), plant, self.camera,
                              np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
                              IterationSettings(int(self.config.max_iterations), float(self.config.tolerance)), parameters)
 

@@ -99,6 +99,13 @@ class CalibrationSettings:
     consider: bool = Field(True, strict=True, description="the final pass a consider filter over Σ_p (else the plain filter at p̂)")
     checkpoint_every: int = Field(10, ge=1, description="the parameters over time: a calibration every so many frames with landmarks")
     checkpoint_growth: float = Field(1.25, ge=1.0, description="or, later, when the window has grown by this factor (whichever is later)")
+    smoother_noise: Literal["filter", "wheel-states"] = Field(
+        "filter", description="the whole-log pass's noise: the [kinetic] table's process noise, or the wheel states' errors "
+                              "(Var ε_i = c_i |x̃_w,i|, Section 4.1; wheel_motion.source = \"wheel-state\" only)")
+    wheel_state_variance_ratio: tuple[float, float, float, float] = Field(
+        (1e-5, 1e-4, 1e-5, 1e-4), description="c_i of the wheel-state errors for x1 [m], ẋ1 [m/s], x2 [m], ẋ2 [m/s]")
+    smoother_constant_speed: bool = Field(False, strict=True, description="the whole-log pass holds v constant (no process "
+                                                                          "noise on v; always so with the wheel-state noise)")
 
     @field_validator("parameters")
     @classmethod
@@ -112,6 +119,13 @@ class CalibrationSettings:
         if len(set(names)) != len(names):
             raise ValueError(f"a parameter named twice in {list(names)}")
         return names
+
+    @field_validator("wheel_state_variance_ratio")
+    @classmethod
+    def _non_negative(cls, c: tuple[float, ...]) -> tuple[float, ...]:
+        if any(v < 0 for v in c):
+            raise ValueError("wheel_state_variance_ratio values must be >= 0")
+        return c
 
 
 @dataclass(frozen=True, config=_STRICT)

@@ -70,19 +70,26 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
     given, gets per frame (augmented prior mean, prior covariance, transition from the previous frame,
     posterior mean, posterior covariance) for a smoother."""
     augmented = consider if estimate is None else estimate
-    p_hat = None
+    p_hat, ratio = None, None
     if estimate is not None:
-        consider, p_hat = estimate, estimate.linearised_at
+        consider, p_hat, ratio = estimate, estimate.linearised_at, estimate.wheel_state_ratio
     k = 0 if consider is None else len(consider.log_scale)
+    e = 0 if ratio is None else 4  # the carried wheel-state error ε of the last sample
+    n = 5 + k + e
+    ps, es = slice(5, 5 + k), slice(5 + k, n)
+    inputs = log.inputs
     body = np.arange(5)
     g = camera.geometry
     camera_args = CameraArgs(float(g.focal_length), float(g.d0), float(g.l))
     cg = np.array([camera.cg_height, 0.0, 0.0])
     x, P = x0, P0
     if augmented is not None:  # p estimated: started at the point the dynamics are linearised at
-        x = np.concatenate((x, augmented.log_scale if p_hat is None else p_hat))
-        P = np.block([[P, np.zeros((5, k))], [np.zeros((k, 5)), augmented.covariance]])
-    moved = np.eye(5 + k)  # the transition since the previous frame (for `trace`)
+        x = np.concatenate((x, augmented.log_scale if p_hat is None else p_hat, np.zeros(e)))
+        P = np.zeros((n, n))
+        P[:5, :5], P[ps, ps] = P0, augmented.covariance
+        if e and len(inputs):  # the error of the log's first sample
+            P[es, es] = np.diag(ratio * np.abs(inputs[0]))
+    moved = np.eye(n)  # the transition since the previous frame (for `trace`)
 
     def advance(x, P, u0, u, dt):  # len(u) equal steps of dt
         nonlocal moved
@@ -91,36 +98,48 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
         z = np.concatenate((x[:5], np.zeros(5 * k)))
         z, _ = consider.sensitivity.propagate(z, np.zeros((z.size, z.size)), u0, u, dt)
         Phi_n, Q_n = plant.transition(dt, len(u))
-        F = np.eye(5 + k)
-        F[:5, :5], F[:5, 5:] = Phi_n, z[5:].reshape(k, 5).T
+        F = np.eye(n)
+        F[:5, :5], F[:5, ps] = Phi_n, z[5:].reshape(k, 5).T
+        x_next = z[:5] if p_hat is None else z[:5] + F[:5, ps] @ (x[ps] - p_hat)
+        if e:  # the errors of the run's samples instead of the plant's process noise
+            F[:5, es], Q = _wheel_state_noise(plant, dt, ratio * np.abs(u), n, es)
+            F[es, es] = 0.0
+            x_next = x_next + F[:5, es] @ x[es]
+        else:
+            Q = np.zeros((n, n))
+            Q[:5, :5] = Q_n
         moved = F @ moved
-        P = F @ P @ F.T
-        P[:5, :5] += Q_n
-        x_next = z[:5] if p_hat is None else z[:5] + F[:5, 5:] @ (x[5:] - p_hat)
-        return np.concatenate((x_next, x[5:])), 0.5 * (P + P.T)
+        P = F @ P @ F.T + Q
+        x = np.concatenate((x_next, x[ps], np.zeros(e)))
+        return x, 0.5 * (P + P.T)
 
-    def held(x, P, u, dt):  # one step of dt with the input held (its sensitivity to p neglected)
+    def held(x, P, r, dt):  # one step of dt with the input row r held (its sensitivity to p neglected)
         nonlocal moved
+        u = row(r)
         if consider is None:
             return plant.propagate_held(x, P, u, dt)
         Phi, G0, G1, Qd = plant.step(dt)
-        F = np.eye(5 + k)
+        F = np.eye(n)
         F[:5, :5] = Phi
+        x_next = Phi @ x[:5] + (G0 + G1) @ u
+        if e and r != CARRIED:  # the held sample's error, carried on
+            F[:5, es] = -(G0 + G1)
+            x_next = x_next + F[:5, es] @ x[es]
         moved = F @ moved
         P = F @ P @ F.T
-        P[:5, :5] += Qd
-        return np.concatenate((Phi @ x[:5] + (G0 + G1) @ u, x[5:])), 0.5 * (P + P.T)
+        if not e:
+            P[:5, :5] += Qd
+        return np.concatenate((x_next, x[5:])), 0.5 * (P + P.T)
 
-    inputs = log.inputs
     row = lambda r: _ZERO_INPUT if r == CARRIED else inputs[r]  # noqa: E731
     residuals: list[np.ndarray] = []
     out: list[FrameReport] = []
     watch, diverged = NisWatch(), False
     for i, fr in enumerate(log.frames[:frames]):
-        moved = np.eye(5 + k)
+        moved = np.eye(n)
         for step in segment_steps(log.schedule, i):
             if isinstance(step, HeldStep):
-                x, P = held(x, P, row(step.input), step.dt)
+                x, P = held(x, P, step.input, step.dt)
             else:
                 x, P = advance(x, P, row(step.before), inputs[step.first:step.last], step.dt)
         report = FrameReport(t=fr.t, x=x[:5], P=P[:5, :5], rejected=fr.rejected, diverged=diverged)
@@ -146,8 +165,8 @@ def filter_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Camer
                 x, P = lift_marginal_update(x, P, body, update)
             else:  # consider: the update lifted to [x; p], then p and its covariance stay
                 x, P = lift_marginal_update(x, P, body, update)
-                x[5:] = consider.log_scale
-                P[5:, 5:] = consider.covariance
+                x[ps] = consider.log_scale
+                P[ps, ps] = consider.covariance
             if reports:
                 dof = len(fr.z)
                 nis = float(update.nis)
@@ -170,12 +189,45 @@ class EstimatedParameters(NamedTuple):
     covariance: np.ndarray
     sensitivity: LinearPlant
     linearised_at: np.ndarray
+    #: c of the wheel-state errors, Var ε_i = c_i |x̃_w,i| (Section 4.1): the noise of the dynamics
+    #: instead of the plant's process noise (`_wheel_state_noise`); None: the plant's.
+    wheel_state_ratio: np.ndarray | None = None
+
+
+def _wheel_state_noise(plant: LinearPlant, dt: float, D: np.ndarray, n: int, es: slice) -> tuple[np.ndarray, np.ndarray]:
+    """A first-order-hold run of N = len(D) steps of eq (21) driven by x̃_w = x_w + ε, ε[j] white with
+    Var diag(D[j]) (the run's samples 1 … N): x[j+1] = Φ x[j] + Γ0 x̃_w[j] + Γ1 x̃_w[j+1] − Γ0 ε[j] −
+    Γ1 ε[j+1], consecutive steps sharing ε[j+1], so the last sample's error is carried in the state
+    (the model of `studies/generating_bound.py`'s wheel-state bound). Returns the run's x ← ε[0] block
+    −Φᴺ⁻¹ Γ0 and its noise Q (n, n) on (x, p, ε), ε at `es`: Q_xx = Σ_{j<N} M_{N−j} D_j M_{N−j}ᵀ +
+    Γ1 D_N Γ1ᵀ, M_m = Φᵐ Γ1 + Φᵐ⁻¹ Γ0; Q_xε = −Γ1 D_N; Q_εε = D_N (ε ← ε[0] is 0: a new sample's)."""
+    N = len(D)
+    _, G0, G1, _ = plant.step(dt)
+    powers = plant.stacked_tables(dt, N)[0]
+    M = powers[1:N] @ G1 + powers[: N - 1] @ G0  # (N − 1, 5, 4): M_1 … M_{N−1}
+    D_last = np.diag(D[-1])
+    Q = np.zeros((n, n))
+    Q[:5, :5] = np.einsum("mij,mj,mkj->ik", M, D[-2::-1], M) + G1 @ D_last @ G1.T
+    Q[:5, es] = -G1 @ D_last
+    Q[es, :5] = Q[:5, es].T
+    Q[es, es] = D_last
+    return -powers[N - 1] @ G0, Q
 
 
 def _gain(P: np.ndarray, F: np.ndarray, P_next: np.ndarray) -> np.ndarray:
-    """The RTS gain P Fᵀ P̄⁻¹, P̄ equilibrated (its diagonal spans many decades)."""
-    d = 1.0 / np.sqrt(np.diag(P_next))
-    return (d[:, None] * np.linalg.solve(d[:, None] * P_next * d[None, :], d[:, None] * (F @ P))).T
+    """The RTS gain P Fᵀ P̄⁻¹, P̄ equilibrated (its diagonal spans many decades); components P̄ knows
+    exactly (a zero variance: a wheel-state error of a sample at x̃_w = 0) get no gain (P̄'s
+    pseudo-inverse)."""
+    var = np.diag(P_next)
+    keep = var > 0.0
+    if keep.all():
+        d = 1.0 / np.sqrt(var)
+        return (d[:, None] * np.linalg.solve(d[:, None] * P_next * d[None, :], d[:, None] * (F @ P))).T
+    G = np.zeros_like(P)
+    d = 1.0 / np.sqrt(var[keep])
+    sub = P_next[np.ix_(keep, keep)]
+    G[:, keep] = (d[:, None] * np.linalg.solve(d[:, None] * sub * d[None, :], d[:, None] * (F @ P)[keep])).T
+    return G
 
 
 def smoothed_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: CameraModel, x0: np.ndarray,
@@ -200,8 +252,9 @@ def smoothed_pass(log: BufferedLog, frames: int, plant: LinearPlant, camera: Cam
     # the forward pass started p at p̂ (its camera linearised along a trajectory near the answer); the
     # smoothed mean is linear in the prior's mean, ∂ŷ/∂m = P^s_·p Σ⁻¹, so this moves it to the prior's
     shift = np.linalg.solve(parameters.covariance, parameters.log_scale - parameters.linearised_at)
+    ps = slice(5, 5 + len(shift))
     for report, (x, P) in zip(forward.reports, smoothed):
-        report.x, report.P = x[:5] + P[:5, 5:] @ shift, P[:5, :5]
+        report.x, report.P = x[:5] + P[:5, ps] @ shift, P[:5, :5]
     return forward
 
 

@@ -175,6 +175,87 @@ def test_smoothed_pass_with_p_known_is_the_kinetic_smoother(rough_mismatch_run, 
     np.testing.assert_allclose(sd, their_sd, rtol=1e-5)
 
 
+def test_wheel_state_noise_of_a_run_is_the_bounds_sample_by_sample_model():
+    """`_wheel_state_noise` over N samples against the wheel-state bound's model stepped sample by
+    sample (studies/generating_bound.py): y = (x, ε), y[j+1] = [[Φ, −Γ0], [0, 0]] y[j] + [−Γ1; I] ε[j+1],
+    its transition's x ← ε block and noise, with two parameters between x and ε (their rows zero)."""
+    from ridelog.estimator.consider import _wheel_state_noise
+    from ridelog.estimator.plant import LinearPlant
+
+    A, B = HalfCarModel(TRUTH).body_matrices
+    plant, dt = LinearPlant(A, B, np.zeros((5, 5))), 1e-3
+    Phi, G0, G1, _ = plant.step(dt)
+    F = np.zeros((9, 9))
+    F[:5, :5], F[:5, 5:] = Phi, -G0
+    Gn = np.vstack((-G1, np.eye(4)))
+    rng = np.random.default_rng(3)
+    for N in (1, 2, 37):
+        D = np.array([1e-5, 1e-4, 1e-5, 1e-4]) * np.abs(rng.normal(0.0, 0.02, (N, 4)))
+        Q = np.zeros((9, 9))
+        for j in range(N):
+            Q = F @ Q @ F.T + (Gn * D[j]) @ Gn.T
+        block, ours = _wheel_state_noise(plant, dt, D, 11, slice(7, 11))
+        np.testing.assert_allclose(block, np.linalg.matrix_power(F, N)[:5, 5:], rtol=1e-12, atol=1e-18)
+        keep = np.r_[0:5, 7:11]
+        np.testing.assert_allclose(ours[np.ix_(keep, keep)], Q, rtol=1e-10, atol=1e-22)
+        assert not ours[5:7].any() and not ours[:, 5:7].any()
+
+
+def _smoothed_with(e: KineticAdaptive, **calibration):
+    """e's whole-log pass with the `[calibration]` keys changed (its calibration p̂ kept)."""
+    shipped = e.calibration
+    e.calibration = dataclasses.replace(shipped, **calibration)
+    try:
+        return e._smoothed().reports
+    finally:
+        e.calibration = shipped
+
+
+@pytest.mark.parametrize("noise", [{"smoother_noise": "wheel-states"}, {"smoother_noise": "filter", "smoother_constant_speed": True}])
+def test_whole_log_pass_with_a_constant_speed_gives_one_speed(noise, rough_mismatch_run):
+    """With the wheel states' errors as the noise (whose dynamics leave v alone, eq 21) or v's process
+    noise off, the smoother estimates v as a constant: one value at every frame (to 10⁻¹⁰ of its σ),
+    its σ the same at every frame; the states stay consistent (mean NEES over the steady window below
+    the 99 % χ²(5) quantile)."""
+    df, estimators = rough_mismatch_run
+    e = estimators["kinetic-adaptive M_B"]
+    reports = _smoothed_with(e, **noise)
+    v = np.array([r.x[4] for r in reports])
+    sd_v = np.sqrt(np.array([r.P[4, 4] for r in reports]))
+    assert np.ptp(v) <= 1e-10 * sd_v.min(), np.ptp(v) / sd_v.min()
+    np.testing.assert_allclose(sd_v, sd_v[0], rtol=1e-6)
+    truth = df[df["estimator"] == "kinetic-adaptive M_B"]
+    t0 = steady_window(truth["t"].to_numpy())
+    true_x = truth[[f"true_{s}" for s in STATES]].to_numpy()
+    nees = [float(d @ np.linalg.solve(r.P, d)) for r, d in zip(reports, np.array([r.x for r in reports]) - true_x) if r.t >= t0]
+    assert np.mean(nees) < 15.1, np.mean(nees)
+
+
+def test_whole_log_pass_with_the_filters_noise_is_unchanged_by_the_new_keys(rough_mismatch_run):
+    """The wheel-state ratios matter only with the wheel-state noise: with the filter's the states are
+    the same, bit for bit."""
+    e = rough_mismatch_run[1]["kinetic-adaptive M_B"]
+    ours = _smoothed_with(e, smoother_noise="filter", wheel_state_variance_ratio=(1.0, 1.0, 1.0, 1.0))
+    theirs = _smoothed_with(e, smoother_noise="filter")
+    assert all((a.x == b.x).all() and (a.P == b.P).all() for a, b in zip(ours, theirs))
+
+
+def test_rts_gain_ignores_components_known_exactly():
+    """A predicted covariance with a zero row (a wheel-state error of a sample at x̃_w = 0): the gain is
+    P Fᵀ P̄⁺ (the pseudo-inverse), and without the zero row the equilibrated solve."""
+    from ridelog.estimator.consider import _gain
+
+    rng = np.random.default_rng(5)
+    L = rng.normal(size=(6, 6))
+    P = L @ L.T
+    F = rng.normal(size=(6, 6))
+    F[3] = 0.0
+    P_next = F @ P @ F.T + np.diag([1e-3, 1e-6, 1.0, 0.0, 1e-9, 1e2])
+    np.testing.assert_allclose(_gain(P, F, P_next), P @ F.T @ np.linalg.pinv(P_next), rtol=1e-8, atol=1e-12)
+    P_next[3, 3] = 1.0
+    np.testing.assert_allclose(_gain(P, F, P_next), P @ F.T @ np.linalg.inv(P_next), rtol=1e-8)
+
+
 @pytest.mark.slow
 def test_recovers_parameters_mismatched_the_other_way(rough_log):
     """Not tuned to −50 %: from W_A or M_B at +50 % and I_yy at −25 % the calibration lands within 2σ too."""

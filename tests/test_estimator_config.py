@@ -3,6 +3,8 @@ with one line naming the file and the key; here the `[calibration]` table of `ki
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from ridelog.errors import ConfigError
@@ -16,8 +18,14 @@ SHIPPED = sorted(ESTIMATOR_DIR.glob("*.toml"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_shipped_files_load_with_the_default_calibration(path):
+    """Every shipped file calibrates as the defaults say; the whole-log pass's noise model is chosen per
+    file (docs/estimators.md), the wheel states' only where the wheel motion is /wheel/state's."""
     settings = load_settings(path)
-    assert settings.calibration == CalibrationSettings() == KineticAdaptive.calibration
+    smoother = ("smoother_noise", "smoother_constant_speed")
+    cal = settings.calibration
+    assert dataclasses.replace(cal, **{k: getattr(CalibrationSettings(), k) for k in smoother}) == CalibrationSettings()
+    assert KineticAdaptive.calibration == CalibrationSettings()
+    assert cal.smoother_noise == "filter" or settings.wheel_motion.source == "wheel-state"
     e = make_estimator("kinetic-adaptive", settings)
     assert e.calibration == settings.calibration and e.parameters == ("W_A", "M_B", "I_yy")
     assert e.config == settings.kinetic
@@ -60,6 +68,12 @@ consider = false
         ("checkpoint_every = 0", "calibration.checkpoint_every: Input should be greater than or equal to 1 (got 0)"),
         ("checkpoint_growth = 0.5", "calibration.checkpoint_growth: Input should be greater than or equal to 1 (got 0.5)"),
         ('consider = "yes"', "calibration.consider: Input should be a valid boolean (got 'yes')"),
+        ('smoother_noise = "wheel"', "calibration.smoother_noise: Input should be 'filter' or 'wheel-states' (got 'wheel')"),
+        ("wheel_state_variance_ratio = [1e-5, -1e-4, 1e-5, 1e-4]",
+         "calibration.wheel_state_variance_ratio: wheel_state_variance_ratio values must be >= 0"),
+        ("wheel_state_variance_ratio = [1e-5, 1e-4]",
+         "calibration.wheel_state_variance_ratio.2: Field required (and 1 more)"),
+        ("smoother_constant_speed = 1", "calibration.smoother_constant_speed: Input should be a valid boolean (got 1)"),
     ],
 )
 def test_bad_calibration_values_name_the_key_and_file(tmp_path, table, expected):
@@ -109,3 +123,18 @@ def test_one_toml_loader_below_everything():
     for module in (ridelog.estimator.config, ridelog.recorder.scenario):
         source = inspect.getsource(module)
         assert "read_toml(" in source and ".read_text(" not in source and "tomllib.load(" not in source
+
+
+def test_the_wheel_state_noise_needs_the_wheel_states(tmp_path):
+    """The whole-log pass's wheel-state noise model is the errors of /wheel/state (Section 4.1): with
+    the wheel motion from the accelerometers the settings are rejected in one line."""
+    path = tmp_path / "acc.toml"
+    path.write_text('[wheel_motion]\nsource = "accelerometer"\n\n[calibration]\nsmoother_noise = "wheel-states"\n')
+    with pytest.raises(ConfigError) as info:
+        make_estimator("kinetic-adaptive", load_settings(path))
+    assert str(info.value) == ('calibration: smoother_noise = "wheel-states" needs wheel_motion.source = "wheel-state" '
+                               '(the wheel motion here comes from the accelerometers)')
+    path.write_text('[wheel_motion]\nsource = "wheel-state"\n\n[calibration]\nsmoother_noise = "wheel-states"\n')
+    e = make_estimator("kinetic-adaptive", load_settings(path))
+    assert e.calibration.smoother_noise == "wheel-states"
+    assert e.calibration.wheel_state_variance_ratio == (1e-5, 1e-4, 1e-5, 1e-4)  # the paper's c (Section 4.1)
