@@ -2,14 +2,15 @@
 module that ridelog.compiled loads.
 
 The exported signatures are the ones real replays use: the rough-road and bump logs are recorded in a
-temporary directory and replayed with the JIT (RUNS: the default estimators, them and kinetic-full with
-accelerometers, kinetic-full with the wheel states), recording the argument types of every kernel call
-made from Python. Per kernel, its most frequent signature is exported (readonly arrays as
-writable ones; readonly arrays are accepted at the positions where the JIT compiled them readonly, which it
-does only if the kernel does not write them). A kernel returning a NamedTuple is exported through a wrapper
-returning a plain tuple (the class is rebuilt in Python: boxing it in the module would import its module
-and numba). A kernel whose signature the loader cannot check, or that fails to compile, is left to the JIT
-with a note. Needs a C compiler and the Python headers; the JIT keeps working without them.
+temporary directory and replayed with the JIT (RUNS: the main job's replays: the default estimators,
+them and kinetic-full with accelerometers, kinetic-full with the wheel states, the smoother, UKF and
+kinetic-adaptive), recording the argument types of every kernel call made from Python. Per kernel, its
+most frequent signature is exported (readonly arrays as writable ones; readonly arrays are accepted at
+the positions where the JIT compiled them readonly, which it does only if the kernel does not write
+them). A kernel returning a NamedTuple is exported through a wrapper returning a plain tuple (the class
+is rebuilt in Python: boxing it in the module would import its module and numba). A kernel whose
+signature the loader cannot check, or that fails to compile, is left to the JIT with a note. Needs a C
+compiler and the Python headers; the JIT keeps working without them.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ RUNS = (
     ("rough-road", ("kinetic", "kinematic", "direct", "kinetic-full"), "accelerometer.toml"),
     ("rough-road", ("kinetic-full",), "kinetic-full-wheel-state.toml"),
     ("bump", ("kinetic", "kinematic", "direct"), "bump.toml"),
+    ("bump", ("kinetic", "kinematic", "direct", "kinetic-full"), "bump-accelerometer.toml"),
+    ("rough-road", ("kinetic-smoother", "kinetic-ukf", "kinetic-adaptive"), "rough-road.toml"),
 )
 
 
