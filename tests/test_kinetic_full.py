@@ -276,7 +276,7 @@ def test_settings_files_load_and_reject_unknown_keys(tmp_path):
     from ridelog.errors import ConfigError
 
     rough, bump = (load_settings(ESTIMATOR_DIR / name).kinetic_full for name in ("accelerometer.toml", "bump-accelerometer.toml"))
-    assert (rough.delay, rough.road.a, bump.delay, bump.road.a) == ("pade", 0.4, "register", 10.0)
+    assert (rough.delay, rough.register_knot_samples, rough.road.a, bump.delay, bump.road.a) == ("register", 2, 0.4, "register", 10.0)
     assert load_settings(ESTIMATOR_DIR / "default.toml").kinetic_full == KineticFullConfig()  # no table: the defaults
     bad = tmp_path / "bad.toml"
     for text, expected in (

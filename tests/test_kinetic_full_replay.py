@@ -172,7 +172,7 @@ def test_joined_samples_on_the_union_of_times():
 
 def test_required_topics_with_wheel_states():
     settings = load_settings(ACCEL_SETTINGS)
-    on = KineticFull(dataclasses.replace(settings.kinetic_full, wheel_state=True))
+    on = KineticFull(dataclasses.replace(settings.kinetic_full, delay="pade", wheel_state=True))
     assert T.WHEEL_STATE.topic in {s.topic for s in required_topics([on], settings)}
     assert T.WHEEL_STATE.topic not in {s.topic for s in required_topics([make_estimator("kinetic-full", settings)], settings)}
 
@@ -209,7 +209,7 @@ def test_wheel_states_without_the_channel(tmp_path):
     record(load_scenario("rough-road", overrides=["duration=0.2", "wheel_state.enabled=false"], seed=22), path, progress=False)
     assert T.WHEEL_STATE.topic not in read_summary(path).channels
     settings = load_settings(ACCEL_SETTINGS)
-    on = KineticFull(dataclasses.replace(settings.kinetic_full, wheel_state=True))
+    on = KineticFull(dataclasses.replace(settings.kinetic_full, delay="pade", wheel_state=True))
     with pytest.raises(LogError) as info:
         replay_log(path, [on], settings, progress=False)
     message = str(info.value)
