@@ -160,3 +160,17 @@ def test_light_columns_are_written_as_pandas_writes_their_table(tmp_path):
     ours, theirs = _LightTable.arrow_table(columns, schema), pq.read_table(tmp_path / "pandas.parquet")
     assert ours.equals(theirs) and ours.schema.equals(theirs.schema, check_metadata=True)
     assert np.isnan(columns["t"][2]) and ours["t"].null_count == 1
+
+
+def test_an_accelerometer_replay_imports_no_scipy_signal(bump_log):
+    """With the accelerometer settings (kinetic-full's register delay among them, validated when they
+    load) the replay of the default estimators imports no scipy.signal (the recorder's road shaping)."""
+    from ridelog.paths import ESTIMATOR_DIR
+
+    config = str(ESTIMATOR_DIR / "accelerometer.toml")
+    code = ("import contextlib, io\nfrom ridelog.cli import main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()):\n    main(['replay', {str(bump_log)!r}, '-q', '--config', {config!r}])\n")
+    _loaded_after(code)  # the kernels and the plants' exponentials cached
+    loaded = _loaded_after(code)
+    assert "ridelog.replay.engine" in loaded
+    assert not {"scipy.signal", "scipy.stats", "pandas"} & loaded, {"scipy.signal", "scipy.stats", "pandas"} & loaded
