@@ -19,6 +19,12 @@ covariance of this linear-Gaussian model's smoother). The forward pass starts p 
 camera is linearised near the answer (from the prior's mean, −50 % off, the early frames' x is
 extrapolated far along ∂x/∂p); the smoothed mean, linear in the prior's mean, is then moved to the
 prior's (P^s_·p Σ_prior⁻¹ (p_prior − p̂)).
+
+The noise of its dynamics: the plant's process noise, or (`EstimatedParameters.wheel_state_ratio`)
+the data's own, the errors of the wheel states x̃_w = x_w + ε, Var ε_i = c_i |x̃_w,i| (Section 4.1),
+propagated through the plant's first-order hold with the last sample's error carried in the state,
+(x, p, ε), so that the noise is white (`_wheel_state_noise`): the model of the wheel-state bound
+(`studies/generating_bound.py`), whose smoother this pass then is, up to the linearisation.
 """
 
 from __future__ import annotations
