@@ -18,7 +18,10 @@ covariance. Last, the kinetic IEKF runs once more at λ(p̂) as a consider (Schm
 rides along in the state, held at p̂ with covariance Σ_p, its cross-covariance with x carried by the
 transition [[Φⁿ, ∂x/∂p], [0, I]] with ∂x/∂p from the sensitivity system of eq (38)
 (`vehicle/derivatives.py`), so the state's σ and the camera gain see what is not known about λ. The
-states are those of the correctly structured causal filter given the calibrated parameters.
+states are those of the correctly structured causal filter given the calibrated parameters. By
+default (`smoothed_states`) they come from the whole log instead (`smoothed_pass`: p estimated with
+its prior, forward and Rauch-Tung-Striebel backward), the noise of its dynamics the `[kinetic]` Q or
+the wheel states' own errors (`[calibration] smoother_noise`, `/wheel/state` logs only).
 
 Why not the causal joint filter (the state augmented with p and updated by every frame, with the
 same transition)? It linearises the dynamics in p at the current, possibly far-off estimate, and
