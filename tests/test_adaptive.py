@@ -96,6 +96,7 @@ def test_recovers_a_mismatched_parameter_within_two_sigma(case, param, request):
         assert abs(last[f"param_{other}"] - getattr(TRUTH, other)) <= 2 * last[f"sd_param_{other}"], (param, other)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["rough", "bump"])
 def test_calibration_does_not_depend_on_the_mismatch(case, request):
     """From the nominal values or from any one of them at −50 %, the calibration lands on the same
@@ -108,6 +109,7 @@ def test_calibration_does_not_depend_on_the_mismatch(case, request):
             assert abs(a[f"param_{other}"] - b[f"param_{other}"]) < 0.5 * b[f"sd_param_{other}"], (param, other)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("case", "within"), [("rough", 2.0), ("bump", 8.0)])
 def test_adaptive_filter_against_the_plain_and_the_correct_kinetic_filter(case, within, request):
     """Against the plain and the correctly parameterised kinetic filter (docs/estimators.md, "Results"):
@@ -412,7 +414,7 @@ def _buffered(log: Path, settings) -> KineticAdaptive:
     return e
 
 
-@pytest.mark.parametrize("case", ["rough", "rough accelerometers", "bump", "late arrival"])
+@pytest.mark.parametrize("case", ["rough", "rough accelerometers", "bump", pytest.param("late arrival", marks=pytest.mark.slow)])
 def test_compiled_calibration_runs_equal_the_python_path(case, request):
     """The calibration's filter runs in one compiled call (`compiled_residuals`) give the whitened
     innovations of the Python pass (`_run`, `estimator/consider.py`) to 1e-9 (measured: ~1e-12), at the nominal values, at grid
@@ -464,6 +466,7 @@ def test_compiled_calibration_gives_the_python_paths_history(rough_log):
         np.testing.assert_allclose(np.sqrt(np.diag(a.log_scale_cov)), sd, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_whole_log_calibration_does_not_depend_on_the_checkpoints_path(tmp_path):
     """On this seed of the mismatch study the warm start through the early checkpoints ends in a wrong
     basin (M_B at e^-0.97, a local minimum where W_A is traded against M_B); the last checkpoint, which
