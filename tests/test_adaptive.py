@@ -143,6 +143,7 @@ def _smoothed_at(e: KineticAdaptive, prior_mean: np.ndarray, prior_cov: np.ndarr
                          EstimatedParameters(prior_mean, prior_cov, sensitivity, np.asarray(e.log_scale, dtype=float))).reports
 
 
+@pytest.mark.slow
 def test_states_sigma_includes_the_parameters_share(rough_mismatch_run):
     """The states come from the smoother with p estimated (`smoothed_pass`): their σ exceeds that of
     the same smoother with p known at p̂ (its prior σ 10⁻⁹) at every steady frame, and the errors stay
@@ -297,7 +298,7 @@ def test_checkpoint_schedule():
     assert sum(long) < 6 * 400  # the history costs a bounded multiple of one calibration on the window
 
 
-@pytest.mark.parametrize("case", ["rough", "bump"])
+@pytest.mark.parametrize("case", ["rough", pytest.param("bump", marks=pytest.mark.slow)])
 def test_parameter_history_starts_at_the_prior_and_sharpens(case, request):
     """Each frame reports the latest checkpoint at or before it: the prior (the filter's nominal value,
     σ = λ σ_p) before the first, a step at every checkpoint. σ is below the prior's at every
