@@ -26,7 +26,7 @@ import numpy as np
 import rerun as rr
 from scipy.stats import chi2
 
-from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.base import CameraModel, Estimator, FrameReport, FrameReports, LandmarkMap, Observation
 from ridelog.logformat import topics as T
 from ridelog.replay.logfile import LogSummary
 from ridelog.replay.sinks import FrameRun
@@ -254,14 +254,16 @@ class RerunRecording:
             block[:, _ITER] = er.iterations
             block[:, _NIS] = er.nis
             block[:, _DOF] = er.dof
+            stacked = isinstance(er.reports, FrameReports) and not er.reports.made
             if est.camera:
-                predicted = [np.asarray(r.predicted_xy, dtype=float).reshape(-1, 2) for r in er.reports]
-                lengths = [len(p) for p in predicted]
+                lengths, predicted = _stacked_predictions(er.reports) if stacked else _predictions(er.reports)
                 block[:, _NPRED] = lengths
-                if sum(lengths):
-                    est.predicted.reserve(sum(lengths))[:] = np.concatenate(predicted)
+                if len(predicted):
+                    est.predicted.reserve(len(predicted))[:] = predicted
             else:
                 block[:, _NPRED] = 0.0
+            if stacked and est.state_rows is None:
+                continue  # the batched camera filters report no parameters and no further states
             for t, r in zip(times, er.reports):
                 for param, (value, sigma) in r.parameters.items():  # self-calibrating estimators
                     buffer = est.parameters.get(param)
@@ -580,5 +582,29 @@ def open_stream(recording_id: str, rrd: Path | None = None, spawn: bool = False,
 def send_blueprint(rec: rr.RecordingStream, blueprint) -> None:
     rec.send_blueprint(blueprint, make_active=True, make_default=True)
 
+
+
+def _predictions(reports) -> tuple[list[int], np.ndarray]:
+    """The predicted image points of each report, stacked, and how many each frame has."""
+    predicted = [np.asarray(r.predicted_xy, dtype=float).reshape(-1, 2) for r in reports]
+    lengths = [len(p) for p in predicted]
+    return lengths, (np.concatenate(predicted) if sum(lengths) else np.empty((0, 2)))
+
+
+def _stacked_predictions(reports: FrameReports) -> tuple[np.ndarray, np.ndarray]:
+    """`_predictions` of stacked reports, read from their parts without a `FrameReport` per frame."""
+    lengths = np.zeros(len(reports), dtype=int)
+    points = []
+    for first, bounds, _, h in reports.parts:
+        frames = np.arange(first, first + len(bounds) - 1)
+        seen = reports.dof[frames] != 0
+        m = np.diff(bounds)
+        lengths[frames[seen]] = m[seen] // 2
+        if np.all(seen | (m == 0)):  # the part's points in frame order, as they are stacked
+            points.append(np.asarray(h[int(bounds[0]):int(bounds[-1])], dtype=float).reshape(-1, 2))
+            continue
+        for k in np.flatnonzero(seen & (m > 0)).tolist():
+            points.append(np.asarray(h[int(bounds[k]):int(bounds[k + 1])], dtype=float).reshape(-1, 2))
+    return lengths, (np.concatenate(points) if points else np.empty((0, 2)))
 
 __all__ = ["RerunRecording", "comparison_markdown", "open_stream", "send_blueprint"]
