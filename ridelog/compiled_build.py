@@ -4,19 +4,20 @@ module that ridelog.compiled loads.
 The exported signatures are the ones real replays use: the rough-road and bump logs are recorded in a
 temporary directory and replayed with the JIT (RUNS: the main job's replays: the default estimators,
 them and kinetic-full with accelerometers, kinetic-full with the wheel states, the smoother, UKF and
-kinetic-adaptive), recording the argument types of every kernel call made from Python. Per kernel, its
-most frequent signature is exported (readonly arrays as writable ones; readonly arrays are accepted at
-the positions where the JIT compiled them readonly, which it does only if the kernel does not write
-them). A kernel returning a NamedTuple is exported through a wrapper returning a plain tuple (the class
-is rebuilt in Python: boxing it in the module would import its module and numba). A kernel whose
-signature the loader cannot check, or that fails to compile, is left to the JIT with a note. Needs a C
-compiler and the Python headers; the JIT keeps working without them.
+kinetic-adaptive; kinetic-full with the Padé delay), recording the argument types of every kernel call
+made from Python. Per kernel, its most frequent signature is exported (readonly arrays as writable ones;
+readonly arrays are accepted at the positions where the JIT compiled them readonly, which it does only
+if the kernel does not write them). A kernel returning a NamedTuple is exported through a wrapper
+returning a plain tuple (the class is rebuilt in Python: boxing it in the module would import its module
+and numba). A kernel whose signature the loader cannot check, or that fails to compile, is left to the
+JIT with a note. Needs a C compiler and the Python headers; the JIT keeps working without them.
 """
 
 from __future__ import annotations
 
 import ast
 import collections
+import dataclasses
 import inspect
 import json
 import os
@@ -34,7 +35,8 @@ from pathlib import Path
 from ridelog import compiled
 from ridelog.errors import RidelogFailure
 
-#: The replays whose kernel calls are exported: (scenario, estimators, settings file in data/estimators).
+#: The replays whose kernel calls are exported: (scenario, estimators, settings file in data/estimators[,
+#: changes to its [kinetic_full] table]).
 #: The scenarios' own lengths: their logs' blocks span one chunk (readonly bytes) or several (copied).
 RUNS = (
     ("rough-road", ("kinetic", "kinematic", "direct"), "rough-road.toml"),
@@ -43,6 +45,7 @@ RUNS = (
     ("bump", ("kinetic", "kinematic", "direct"), "bump.toml"),
     ("bump", ("kinetic", "kinematic", "direct", "kinetic-full"), "bump-accelerometer.toml"),
     ("rough-road", ("kinetic-smoother", "kinetic-ukf", "kinetic-adaptive"), "rough-road.toml"),
+    ("rough-road", ("kinetic-full",), "accelerometer.toml", {"delay": "pade"}),  # its interval tables
 )
 
 
@@ -85,6 +88,7 @@ def capture_calls(work: Path) -> dict[str, collections.Counter]:
     from numba.core.dispatcher import Dispatcher
 
     from ridelog.api import record, replay
+    from ridelog.estimator.config import load_settings
     from ridelog.paths import ESTIMATOR_DIR
 
     calls: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
@@ -103,9 +107,14 @@ def capture_calls(work: Path) -> dict[str, collections.Counter]:
         logs[scenario] = record(scenario, work / f"{scenario}.mcap")
     Dispatcher.__call__ = recording_call
     try:
-        for scenario, estimators, settings in RUNS:
-            _note(f"replaying {scenario} through {', '.join(estimators)} ({settings}) with the JIT")
-            replay(logs[scenario], estimators, settings=ESTIMATOR_DIR / settings, output=work / "results.parquet", results=False)
+        for scenario, estimators, settings, *kinetic_full in RUNS:
+            changes = kinetic_full[0] if kinetic_full else {}
+            shown = settings + "".join(f", {key} = {value!r}" for key, value in changes.items())
+            _note(f"replaying {scenario} through {', '.join(estimators)} ({shown}) with the JIT")
+            chosen = load_settings(ESTIMATOR_DIR / settings)
+            if changes:  # a variant of the file's [kinetic_full] table
+                chosen = dataclasses.replace(chosen, kinetic_full=dataclasses.replace(chosen.kinetic_full, **changes))
+            replay(logs[scenario], estimators, settings=chosen, output=work / "results.parquet", results=False)
     finally:
         if had_call:
             Dispatcher.__call__ = base
