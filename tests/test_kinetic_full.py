@@ -270,10 +270,20 @@ def test_nees_on_a_matched_model_is_inside_its_band():
     assert 0.8 * n < nees.mean() < 1.2 * n
 
 
+def _assert_config_error(path, text: str, expected: str) -> None:
+    """The settings `text` written to `path` is refused in one line starting with the file and `expected`."""
+    from ridelog.errors import ConfigError
+
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_settings(path)
+    assert str(info.value).startswith(f"{path}: {expected}"), str(info.value)
+    assert "\n" not in str(info.value)
+
+
 def test_settings_files_load_and_reject_unknown_keys(tmp_path):
     """The `[kinetic_full]` tables of the accelerometer settings files, read with the others; bad
     values named by their dotted key, in one line."""
-    from ridelog.errors import ConfigError
 
     rough, bump = (load_settings(ESTIMATOR_DIR / name).kinetic_full for name in ("accelerometer.toml", "bump-accelerometer.toml"))
     assert (rough.delay, rough.register_knot_samples, rough.road.a, bump.delay, bump.road.a) == ("register", 2, 0.4, "register", 10.0)
@@ -286,11 +296,7 @@ def test_settings_files_load_and_reject_unknown_keys(tmp_path):
         ("[kinetic_full.road]\nkind = 'iso8608'\niso_class = 'Z'\n", "kinetic_full.road.iso_class: "),
         ("[kinetic_full]\ndelay = 'register'\nregister_min_speed = 0.2\n", "kinetic_full: register_min_speed 0.2 m/s"),
     ):
-        bad.write_text(text)
-        with pytest.raises(ConfigError) as info:
-            load_settings(bad)
-        assert str(info.value).startswith(f"{bad}: {expected}"), str(info.value)
-        assert "\n" not in str(info.value)
+        _assert_config_error(bad, text, expected)
 
 
 def test_same_log_same_result(rough_log):
@@ -387,7 +393,6 @@ def test_wheel_state_settings():
 
 
 def test_wheel_state_settings_file_errors(tmp_path):
-    from ridelog.errors import ConfigError
 
     bad = tmp_path / "bad.toml"
     for text, expected in (
@@ -396,11 +401,7 @@ def test_wheel_state_settings_file_errors(tmp_path):
         ("[kinetic_full]\nwheel_state_variance_ratio = [1e-5, 1e-4, 1e-5]\n", "kinetic_full.wheel_state_variance_ratio"),
         ("[kinetic_full]\nwheel_state = 'yes'\n", "kinetic_full.wheel_state"),
     ):
-        bad.write_text(text)
-        with pytest.raises(ConfigError) as info:
-            load_settings(bad)
-        assert str(info.value).startswith(f"{bad}: {expected}"), str(info.value)
-        assert "\n" not in str(info.value)
+        _assert_config_error(bad, text, expected)
 
 
 def test_wheel_state_update_equals_a_plain_kalman_filter():
