@@ -185,19 +185,31 @@ class RegisterModel:
         delta = min(D * speed_sigma / v, D)
         return q * (self.bridge_scale * (m * m - 1) / (6.0 * m) + self.speed_scale * delta)
 
+    def halfcar_step(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Φ8, Γ0, Γ1, Q8): eq (17)'s FOH step over dt and its process noise, which depend on neither v
+        nor σ_v (kept per dt: a filter rebuilds its phases as v̂ and σ_v move)."""
+        steps = self.__dict__.setdefault("_halfcar_steps", {})
+        hit = steps.get(dt)
+        if hit is None:
+            A8, B8 = self.halfcar.full_state_space
+            nz = self.noise
+            Q8 = van_loan_noise(A8, np.diag(np.array([0.0, nz.halfcar[0], 0.0, nz.halfcar[1], 0.0, nz.halfcar[2], 0.0,
+                                                       nz.halfcar[3]])), dt)
+            hit = steps[dt] = (*foh_discretize(A8, B8, dt), Q8)
+        return hit
+
     def phases(self, v: float, dt: float, speed_sigma: float) -> PhaseSet:
         """The periodic model at speed v (module docstring): eq (17) stepped with the first-order hold on
         (x01, x02), x02 from eq (30) on the knots, x01 by eq (33) on the samples."""
         m, K, lay = self.spacing, self.knots(dt), RegisterLayout(self.knots(dt))
         D = self.delay_samples(v, dt)
         A8, B8 = self.halfcar.full_state_space
-        Phi8, G0, G1 = foh_discretize(A8, B8, dt)
+        Phi8, G0, G1, Q8 = self.halfcar_step(dt)
         rho, q = self.road_sample_law(v, dt)
         var_b = self.bridge_variance(v, dt, speed_sigma)
         rho_b = math.exp(-self.bridge_rate / m)
         q_b = var_b * (1.0 - rho_b**2)
         nz = self.noise
-        Q8 = van_loan_noise(A8, np.diag(np.array([0.0, nz.halfcar[0], 0.0, nz.halfcar[1], 0.0, nz.halfcar[2], 0.0, nz.halfcar[3]])), dt)
         out = {k: [] for k in ("F_cc", "F_k", "F_knots", "Q_cc", "H_c", "H_k", "H_knots", "rear_c", "rear_k")}
         for p in range(m):
             shift = p == m - 1

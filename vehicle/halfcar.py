@@ -110,8 +110,9 @@ class HalfCarModel:
     def full_state_space(self) -> tuple[np.ndarray, np.ndarray]:
         """(A8, B8) with ṡ = A8 s + B8 x0, s ordered as FULL_STATE."""
         Kd, Ls, Mr, _ = self.eq17_matrices
-        A = np.zeros((8, 8))
-        B = np.zeros((8, 2))
+        dtype = np.result_type(Kd, Ls, Mr)  # complex for complex-step derivatives (vehicle.derivatives)
+        A = np.zeros((8, 8), dtype=dtype)
+        B = np.zeros((8, 2), dtype=dtype)
         for i in range(4):
             A[2 * i, 2 * i + 1] = 1.0
             A[2 * i + 1, 0::2] = -Ls[i]
