@@ -17,7 +17,7 @@ _EXPORTS = {
     "Estimator": "base", "CameraModel": "base", "FrameReport": "base", "LandmarkMap": "base", "Observation": "base",
     "KineticIEKF": "iekf", "KinematicIEKF": "iekf", "DirectIntegration": "iekf",
     "KineticUKF": "ukf", "KineticSmoother": "smoother", "KineticAdaptive": "adaptive",
-    "KineticFull": "kinetic_full", "FullFrameReport": "kinetic_full",
+    "KineticFull": "kinetic_full", "FullFrameReport": "kinetic_full", "KineticFullAdaptive": "full_adaptive",
     "EstimatorSettings": "config", "FilterConfig": "config", "KineticFullConfig": "full_config", "load_settings": "config",
     "make_estimator": "registry", "resolve": "registry",
 }

@@ -48,6 +48,7 @@ ESTIMATORS: Mapping[str, type[Estimator]] = _BuiltIns({
     "kinetic-smoother": "smoother:KineticSmoother",
     "kinetic-adaptive": "adaptive:KineticAdaptive",
     "kinetic-full": "kinetic_full:KineticFull",
+    "kinetic-full-adaptive": "full_adaptive:KineticFullAdaptive",
 })
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"

@@ -495,20 +495,29 @@ def generating_bound_with_parameters(
     names: tuple[str, ...], prior_sigma: float,
 ) -> GeneratingBound:
     """The whole-log bound of the model that generated the runs' logs with the parameters `names`
-    unknown (prior N(0, prior_sigma²) on their log scale factors): `generating_bound`'s wheel-state
-    bound through `wheel_state_parameter_bound`, its smoothed body block. Wheel-state logs only (the
-    accelerometer model's PCRLB has no parameter sensitivity)."""
+    unknown (prior N(0, prior_sigma²) on their log scale factors), its smoothed body block: for
+    wheel-state logs `generating_bound`'s best linear estimator through `wheel_state_parameter_bound`,
+    for accelerometer logs the PCRLB of `AccelerometerModel` with p in the state
+    (`accelerometer_parameter_bound`, the camera linearised at each run's truth)."""
     sc = scenarios[0]
+    steps = np.round(np.asarray(frame_times) / sc.dt).astype(int)
+    unknown = f"{', '.join(names)} unknown (log scale factors, prior N(0, {prior_sigma:g}²)), whole log"
+    if wheel_source == "accelerometer":
+        from ridelog.studies.accelerometer_parameter_bound import accelerometer_parameter_bound  # it builds on this module
+
+        bound = accelerometer_parameter_bound(scenarios, steps, v_sigma, names, prior_sigma)
+        sd = np.sqrt(np.clip(np.diagonal(bound.smoothed_x, axis1=1, axis2=2), 0.0, None))
+        road = "known road" if markov_road(sc) is None else f"{type(sc.road).__name__} with its delay register"
+        what = f"accelerometers only: half-car, {road}, biases, camera linearised at the truth, {unknown}"
+        return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=PCRLB, what=what)
     if wheel_source != "wheel-state":
-        raise ValueError(f"the bound with unknown parameters is for wheel-state logs (the estimators use {wheel_source})")
+        raise ValueError(f"no bound with unknown parameters for wheel motion from {wheel_source}")
     if not sc.wheel_state.enabled:
         raise ValueError(f"{sc.name}: the estimators use /wheel/state, which the scenario does not write")
-    steps = np.round(np.asarray(frame_times) / sc.dt).astype(int)
     x_w = np.stack([truth_of(s)[:, :4] for s in scenarios])
     bound = wheel_state_parameter_bound(sc, x_w, body_truth, steps, body_prior(sc, v_sigma), names, prior_sigma)
     sd = np.sqrt(np.clip(np.diagonal(bound.smoothed_x, axis1=1, axis2=2), 0.0, None))
-    what = (f"best linear estimator given the wheel states (uniform errors, Var = c·|x_w|), {', '.join(names)} unknown "
-            f"(log scale factors, prior N(0, {prior_sigma:g}²)), whole log")
+    what = f"best linear estimator given the wheel states (uniform errors, Var = c·|x_w|), {unknown}"
     return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=BEST_LINEAR, what=what)
 
 

@@ -5,7 +5,8 @@ Every run records one log (nominal vehicle) and replays it once through the nomi
 and every mismatched variant in the same pass, so all variants see the same random numbers: the
 differences between rows are the mismatch, not Monte Carlo noise.
 
-For an estimator that calibrates parameters from the log (`kinetic-adaptive`) the table also holds
+For an estimator that calibrates parameters from the log (`kinetic-adaptive`, and `kinetic-full-adaptive`
+on accelerometer logs) the table also holds
 RMSE / √bound per state, the bound that of the model that generated the logs with the calibrated
 parameters unknown (their prior the estimator's), from the whole log
 (`generating_bound.generating_bound_with_parameters`): what no estimator that calibrates them from
@@ -110,12 +111,14 @@ def run_mismatch(
 
 
 def calibrating(name: str) -> bool:
-    """Whether the estimator calibrates vehicle parameters from the log (`KineticAdaptive` or a subclass)."""
+    """Whether the estimator calibrates vehicle parameters from the log (`KineticAdaptive`,
+    `KineticFullAdaptive` or a subclass)."""
     from ridelog.estimator.adaptive import KineticAdaptive
+    from ridelog.estimator.full_adaptive import KineticFullAdaptive
     from ridelog.estimator.registry import resolve
 
     cls = resolve(name)
-    return isinstance(cls, type) and issubclass(cls, KineticAdaptive)
+    return isinstance(cls, type) and issubclass(cls, (KineticAdaptive, KineticFullAdaptive))
 
 
 def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame, spec: RunSpec, t_steady: float) -> None:
@@ -133,16 +136,17 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     if not names:
         return
     settings = settings_for(spec)
-    if settings.wheel_motion.source != "wheel-state":
-        table.attrs["bound"] = {"what": f"no bound with the parameters unknown for {settings.wheel_motion.source} wheel motion "
-                                        "(wheel-state logs only)"}
-        return
+    from ridelog.estimator.full_adaptive import KineticFullAdaptive
+    from ridelog.estimator.registry import resolve
+
+    full = issubclass(resolve(names[0]), KineticFullAdaptive)  # fed by the accelerometers, whatever wheel_motion says
+    source = "accelerometer" if full else settings.wheel_motion.source
+    v_sigma = (settings.kinetic_full if full else settings.kinetic).initial_sigma[4]
     cal = settings.calibration
     times = np.sort(df[df["estimator"] == names[0]]["t"].unique())
     seeds, truth = _body_truth(df, names[0], times)
     scenarios = [load_scenario(spec.scenario, list(spec.overrides), seed=seed) for seed in seeds]
-    bound = generating_bound_with_parameters(scenarios, settings.wheel_motion.source, times, truth,
-                                             settings.kinetic.initial_sigma[4], tuple(cal.parameters), cal.prior_sigma)
+    bound = generating_bound_with_parameters(scenarios, source, times, truth, v_sigma, tuple(cal.parameters), cal.prior_sigma)
     steady = times >= t_steady
     table.attrs["bound"] = {"what": bound.what, "kind": bound.kind,
                             "sd": dict(zip(BODY_STATE, bound.sd[steady].mean(axis=0).tolist()))}

@@ -142,8 +142,10 @@ def settings_for(spec: RunSpec) -> EstimatorSettings:
 def make_estimators(spec: RunSpec, settings: EstimatorSettings) -> list:
     estimators = [make_estimator(name, settings) for name in spec.estimators]
     for variant in spec.variants:
-        vehicle = settings.kinetic.vehicle.scaled(**dict(variant.scales))
-        scaled = dataclasses.replace(settings, kinetic=dataclasses.replace(settings.kinetic, vehicle=vehicle))
+        scales = dict(variant.scales)  # the vehicle of the kinetic filters' tables alike
+        scaled = dataclasses.replace(
+            settings, kinetic=dataclasses.replace(settings.kinetic, vehicle=settings.kinetic.vehicle.scaled(**scales)),
+            kinetic_full=dataclasses.replace(settings.kinetic_full, vehicle=settings.kinetic_full.vehicle.scaled(**scales)))
         estimator = make_estimator(variant.estimator, scaled)
         estimator.name = f"{variant.estimator} {variant.label}"
         estimators.append(estimator)

@@ -1,0 +1,292 @@
+"""The generating model's bound for an accelerometer-only log when vehicle parameters are unknown.
+
+`generating_bound.AccelerometerModel` is the recorder's model of such a log as a linear-Gaussian state
+space y = (body 5 | wheels 4 | biases 2 | road register) at the internal rate, the accelerometers every
+sample of their rate and the camera at each frame (eq 28 linearised at the truth). Here the log scale
+factors p of some vehicle parameters (λ = λ_true e^p, W_B = L − W_A; prior N(0, σ_p²)) join the state,
+constant, as in `pcrlb.pcrlb_with_parameters` for the wheel-state logs:
+
+    y[k+1] = F y[k] + S_k p + g e[k],      acc[k] = H y[k] + H_p,k p + ε[k]
+
+with S_k = ∂s[k+1]/∂p of the half-car's FOH step (eq 17 stepped as the recorder steps it) at the
+run's true state s[k] and road x0[k], x0[k+1], and H_p,k = ∂(ẍ1, ẍ2)/∂p of eq (17) at the true s[k],
+x0[k]. Both come from the sensitivity system of the eight-state model (ṡ_i = A8 s_i + (∂A8/∂p_i) s +
+(∂B8/∂p_i) x0, the derivatives by complex step on the model's own construction, as
+`vehicle.derivatives`), discretised with the same first-order hold, so they are the exact derivatives of
+the recorder's step. The model is linear in y for given (S_k, H_p,k): its Kalman covariance is the
+posterior Cramér-Rao bound of the linearised model, per run, and the runs' covariances are averaged
+(as the RMSE averages squared errors).
+
+Two bounds after each frame: causal (the data up to the frame) and whole-log (every sample of the log;
+the two-filter form P_s = (P_f⁻¹ + Ỹ)⁻¹, Ỹ the information about y[k] from the measurements after k,
+by a backward information recursion that needs neither F⁻¹ nor a stored covariance per sample). The
+register's structure keeps each step O(n²) (n ≈ W + 13, W the delay in samples).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+
+from ridelog.recorder.recorder import RandomStreams
+from ridelog.recorder.scenario import Scenario
+from ridelog.recorder.simulation import simulate
+from ridelog.studies.generating_bound import (
+    S_IN_Y,
+    AccelerometerModel,
+    camera_variance,
+    information_update,
+    scenario_camera,
+    scenario_landmarks,
+)
+from ridelog.studies.pcrlb import ParameterBound, camera_information
+from ridelog.vehicle.discretize import foh_discretize
+from ridelog.vehicle.halfcar import HalfCarModel
+from ridelog.vehicle.parameters import VehicleParameters
+
+_STEP = 1e-30
+#: The accelerometer rows ẍ1, ẍ2 of the eight-state model (FULL_STATE order: x1, ẋ1, x2, ẋ2, …).
+_ACCEL_ROWS = (1, 3)
+
+
+def full_matrix_derivatives(params: VehicleParameters, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(∂A8/∂p (m, 8, 8), ∂B8/∂p (m, 8, 2)) of the eight-state model ṡ = A8 s + B8 x0 (eq 17) with
+    respect to the log scale factors p of `names` (λ ∂/∂λ; W_B moves with W_A), by complex step."""
+    base = dataclasses.asdict(params)
+    dA, dB = [], []
+    for name in names:
+        values = {k: complex(v) for k, v in base.items()}
+        step = _STEP * abs(base[name])
+        values[name] += 1j * step
+        if name == "W_A":
+            values["W_B"] -= 1j * step
+        A, B = HalfCarModel(SimpleNamespace(**values)).full_state_space
+        dA.append(A.imag / step * base[name])
+        dB.append(B.imag / step * base[name])
+    return np.array(dA), np.array(dB)
+
+
+@dataclasses.dataclass(frozen=True)
+class FullSensitivity:
+    """The discrete sensitivity of the half-car's FOH step to p: ∂s[k+1]/∂p = Σ_0 s[k] + Γ0 x0[k] + Γ1 x0[k+1]
+    (each (m, 8, ·)), and the accelerometer rows' ∂(ẍ1, ẍ2)/∂p = dA s + dB x0 (rows of eq 17)."""
+
+    sigma0: np.ndarray  # (m, 8, 8)
+    gamma0: np.ndarray  # (m, 8, 2)
+    gamma1: np.ndarray  # (m, 8, 2)
+    dA: np.ndarray  # (m, 8, 8)
+    dB: np.ndarray  # (m, 8, 2)
+
+    @classmethod
+    def of(cls, params: VehicleParameters, names: tuple[str, ...], dt: float) -> FullSensitivity:
+        A8, B8 = HalfCarModel(params).full_state_space
+        dA, dB = full_matrix_derivatives(params, names)
+        m = len(names)
+        n = 8 * (m + 1)
+        A_aug, B_aug = np.zeros((n, n)), np.zeros((n, 2))
+        A_aug[:8, :8], B_aug[:8] = A8, B8
+        for i in range(m):
+            rows = slice(8 * (i + 1), 8 * (i + 2))
+            A_aug[rows, :8], A_aug[rows, rows], B_aug[rows] = dA[i], A8, dB[i]
+        Phi, G0, G1 = foh_discretize(A_aug, B_aug, dt)
+        part = lambda M, cols: np.stack([M[8 * (i + 1) : 8 * (i + 2), cols] for i in range(m)])  # noqa: E731
+        return cls(part(Phi, slice(0, 8)), part(G0, slice(None)), part(G1, slice(None)), dA, dB)
+
+    def transition_columns(self, s: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """∂s[k+1]/∂p (steps − 1, 8, m) along a true trajectory s (steps, 8) on the road x0 (steps, 2)."""
+        out = (np.einsum("iab,kb->kai", self.sigma0, s[:-1]) + np.einsum("iab,kb->kai", self.gamma0, x0[:-1])
+               + np.einsum("iab,kb->kai", self.gamma1, x0[1:]))
+        return out
+
+    def accelerometer_columns(self, s: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """∂(ẍ1, ẍ2)/∂p (steps, 2, m) at the true s (steps, 8), x0 (steps, 2)."""
+        rows = list(_ACCEL_ROWS)
+        return np.einsum("iab,kb->kai", self.dA[:, rows], s) + np.einsum("iab,kb->kai", self.dB[:, rows], x0)
+
+
+def truth_and_road(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The recorder's true eight-state trajectory (steps, 8) and road input x0 = (x01, x02) (steps, 2) over
+    the log, from the scenario's seed (the road as in the recorded log)."""
+    road = RandomStreams.from_seed(scenario.seed).road
+    blocks = [b for b in simulate(scenario, road, 1000) if b.k[-1] >= 0]
+    s, x0 = np.vstack([b.state for b in blocks]), np.vstack([b.road for b in blocks])
+    return s[-scenario.steps :], x0[-scenario.steps :]
+
+
+class ParameterAccelerometerModel:
+    """`AccelerometerModel` with the log scale factors p of `names` in the state (after y, last)."""
+
+    def __init__(self, scenario: Scenario, v_sigma: float, names: tuple[str, ...], prior_sigma: float) -> None:
+        self.base = AccelerometerModel(scenario, v_sigma)
+        self.names, self.m = tuple(names), len(names)
+        self.n = self.base.n
+        self.N = self.n + self.m
+        self.prior_sigma = float(prior_sigma)
+        self.sensitivity = FullSensitivity.of(scenario.vehicle, self.names, scenario.dt)
+        b = self.base
+        self.cols = np.concatenate((b.H_cols, self.n + np.arange(self.m)))  # the columns an accelerometer row reads
+        self.g = np.zeros(self.N)  # the road innovation's column (zero for a known road)
+        if b.road is not None:
+            F, g = b.dense()
+            self.g[: self.n] = g
+
+    # -- the structured transition y ↦ F y (the register a shift) -------------------------------
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        """F X for X (n, c): the dense rows through G, the register shifted."""
+        b = self.base
+        if b.road is None:
+            return b.Fa @ X
+        d = b.Fa.shape[0]
+        out = np.empty_like(X)
+        out[:d] = b.G @ X[b.dense_rows]
+        out[d] = b.road.rho * X[d]
+        out[d + 1 :] = X[d:-1]
+        return out
+
+    def apply_transpose(self, X: np.ndarray) -> np.ndarray:
+        """Fᵀ X for X (n, c)."""
+        b = self.base
+        if b.road is None:
+            return b.Fa.T @ X
+        d = b.Fa.shape[0]
+        out = np.zeros_like(X)
+        out[:d] = b.Fa.T @ X[:d]
+        out[d:-1] = X[d + 1 :]
+        out[d] += b.road.rho * X[d]
+        out[d + b.J] += b.G[:, d:].T @ X[:d]
+        return out
+
+    # -- the covariance recursion ------------------------------------------------------------------
+    def start(self) -> np.ndarray:
+        """The covariance at the log's first step: `AccelerometerModel.log_start` and p's prior."""
+        P = np.zeros((self.N, self.N))
+        P[: self.n, : self.n] = self.base.log_start()
+        P[self.n :, self.n :] = np.eye(self.m) * self.prior_sigma**2
+        return P
+
+    def predict(self, P: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """F_aug P F_augᵀ + Q, F_aug = [[F, S̃], [0, I]], S̃ the half-car rows ∂s[k+1]/∂p = S (8, m)."""
+        n = self.n
+        out = np.empty_like(P)
+        A = self.apply(P[:n, n:])  # F P_yp
+        Ppp = P[n:, n:]
+        out[:n, :n] = self.base.predict(P[:n, :n])
+        SA = S @ A.T  # (8, n)
+        out[S_IN_Y, :n] += SA
+        out[:n, S_IN_Y] += SA.T
+        out[np.ix_(S_IN_Y, S_IN_Y)] += S @ Ppp @ S.T
+        A[S_IN_Y] += S @ Ppp
+        out[:n, n:], out[n:, :n], out[n:, n:] = A, A.T, Ppp
+        return out
+
+    def measurement_rows(self, Hp: np.ndarray) -> np.ndarray:
+        """The accelerometer rows (2, len(cols)) on `cols`: eq (17)'s rows and biases, then ∂/∂p (Hp (2, m))."""
+        b = self.base
+        return np.hstack((b.H[:, b.H_cols], Hp))
+
+    def accelerometer_update(self, P: np.ndarray, Hp: np.ndarray) -> np.ndarray:
+        """The Kalman update with both accelerometer samples at a step (rows `measurement_rows`)."""
+        H, c = self.measurement_rows(Hp), self.cols
+        PHt = P[:, c] @ H.T
+        S = H @ PHt[c] + self.base.R
+        P = P - PHt @ np.linalg.solve(S, PHt.T)
+        return 0.5 * (P + P.T)
+
+    def backward_predict(self, Y: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """The information about y[k] from that about y[k+1] (Y): F_augᵀ (Y⁻¹ + Q)⁻¹ F_aug, Q = q g gᵀ
+        the road's innovation (Sherman-Morrison: no inverse of Y, which may be singular)."""
+        n = self.n
+        if self.base.road is not None:
+            Yg = Y @ self.g
+            Y = Y - np.outer(Yg, Yg) / (1.0 / self.base.road.q + self.g @ Yg)
+        # M F_aug, columns: the y columns Fᵀ-applied from the right, the p columns M_y· S̃ + M_·p
+        MF = np.empty_like(Y)
+        MF[:, :n] = self.apply_transpose(Y[:, :n].T).T
+        MF[:, n:] = Y[:, S_IN_Y] @ S + Y[:, n:]
+        out = np.empty_like(Y)
+        out[:n, :] = self.apply_transpose(MF[:n, :])
+        out[n:, :] = S.T @ MF[S_IN_Y, :] + MF[n:, :]
+        return 0.5 * (out + out.T)
+
+    def run(self, s: np.ndarray, x0: np.ndarray, frame_info, smoothed: bool = True) -> ParameterBound:
+        """The bound of one run: its true trajectory s (steps, 8) and road x0 (steps, 2); frame_info(k) the
+        camera information (5, 5) at step k (a frame every `frame_every` steps). Blocks after each frame."""
+        b = self.base
+        steps = s.shape[0]
+        S_all = self.sensitivity.transition_columns(s, x0)
+        Hp_all = self.sensitivity.accelerometer_columns(s, x0)
+        frames = list(range(0, steps, b.frame_every))
+        P = self.start()
+        filtered = []
+        for k in range(steps):
+            if k:
+                P = self.predict(P, S_all[k - 1])
+            if k % b.accel_every == 0:
+                P = self.accelerometer_update(P, Hp_all[k])
+            if k % b.frame_every == 0:
+                P = information_update(P, frame_info(k))
+                filtered.append(P.copy())
+        Pf = np.array(filtered)
+        n = self.n
+        out = dict(x=Pf[:, :5, :5], p=Pf[:, n:, n:], xp=Pf[:, :5, n:])
+        if smoothed:
+            Ps = np.empty_like(Pf)
+            Y = np.zeros((self.N, self.N))
+            i = len(frames) - 1
+            for k in range(steps - 1, -1, -1):
+                if k < steps - 1:  # Y: the information from the measurements after k, about y[k + 1] …
+                    Y = self._measurement_information(Y, k + 1, Hp_all[k + 1], frame_info)
+                    Y = self.backward_predict(Y, S_all[k])  # … then about y[k]
+                if i >= 0 and frames[i] == k:
+                    Pk = Pf[i]
+                    Ps[i] = np.linalg.solve(np.eye(self.N) + Pk @ Y, Pk)
+                    Ps[i] = 0.5 * (Ps[i] + Ps[i].T)
+                    i -= 1
+            out.update(smoothed_x=Ps[:, :5, :5], smoothed_p=Ps[:, n:, n:])
+        return ParameterBound(**out)
+
+    def _measurement_information(self, Y: np.ndarray, k: int, Hp: np.ndarray, frame_info) -> np.ndarray:
+        """Y plus the information of the measurements at step k (accelerometers, camera)."""
+        b = self.base
+        Y = Y.copy()
+        if k % b.accel_every == 0:
+            H, c = self.measurement_rows(Hp), self.cols
+            Y[np.ix_(c, c)] += H.T @ np.linalg.solve(b.R, H)
+        if k % b.frame_every == 0:
+            Y[:5, :5] += frame_info(k)
+        return Y
+
+
+def accelerometer_parameter_bound(
+    scenarios: list[Scenario], frame_steps: np.ndarray, v_sigma: float, names: tuple[str, ...], prior_sigma: float,
+    smoothed: bool = True,
+) -> ParameterBound:
+    """The bound (causal and whole-log) of each run's log with `names` unknown, averaged over runs: body
+    blocks (frames, 5, 5) at the frames `frame_steps` (internal steps, a subset of the camera's frames),
+    p's (frames, m, m). One scenario per run (its seed gives its road and truth, the camera linearised
+    at the true body state)."""
+    sc = scenarios[0]
+    model = ParameterAccelerometerModel(sc, v_sigma, names, prior_sigma)
+    landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
+    frame_steps = np.asarray(frame_steps, dtype=int)
+    every = model.base.frame_every
+    parts = []
+    for scenario in scenarios:
+        s, x0 = truth_and_road(scenario)
+        body = np.column_stack((s[:, 4:8], np.full(len(s), scenario.speed)))  # the truth at every step
+
+        def info(k: int, body=body) -> np.ndarray:
+            return camera_information(body[k][None, :], k * sc.dt, landmarks, camera, r_xy)
+
+        bound = model.run(s, x0, info, smoothed)
+        idx = frame_steps // every
+        parts.append({f: getattr(bound, f)[idx] for f in ("x", "p", "xp", "smoothed_x", "smoothed_p")
+                      if getattr(bound, f) is not None})
+    mean = {f: np.mean([p[f] for p in parts], axis=0) for f in parts[0]}
+    return ParameterBound(**mean)
+
+
+__all__ = ["FullSensitivity", "ParameterAccelerometerModel", "accelerometer_parameter_bound",
+           "full_matrix_derivatives", "truth_and_road"]
