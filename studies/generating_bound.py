@@ -442,6 +442,7 @@ class GeneratingBound:
     sd: np.ndarray
     kind: str
     what: str
+    causal_sd: np.ndarray | None = None  # a whole-log bound's causal counterpart (the data up to each frame), if computed
 
 
 def truth_of(scenario: Scenario) -> np.ndarray:
@@ -506,19 +507,19 @@ def generating_bound_with_parameters(
         from ridelog.studies.accelerometer_parameter_bound import accelerometer_parameter_bound  # it builds on this module
 
         bound = accelerometer_parameter_bound(scenarios, steps, v_sigma, names, prior_sigma)
-        sd = np.sqrt(np.clip(np.diagonal(bound.smoothed_x, axis1=1, axis2=2), 0.0, None))
+        sd, causal = (np.sqrt(np.clip(np.diagonal(b, axis1=1, axis2=2), 0.0, None)) for b in (bound.smoothed_x, bound.x))
         road = "known road" if markov_road(sc) is None else f"{type(sc.road).__name__} with its delay register"
         what = f"accelerometers only: half-car, {road}, biases, camera linearised at the truth, {unknown}"
-        return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=PCRLB, what=what)
+        return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=PCRLB, what=what, causal_sd=causal)
     if wheel_source != "wheel-state":
         raise ValueError(f"no bound with unknown parameters for wheel motion from {wheel_source}")
     if not sc.wheel_state.enabled:
         raise ValueError(f"{sc.name}: the estimators use /wheel/state, which the scenario does not write")
     x_w = np.stack([truth_of(s)[:, :4] for s in scenarios])
     bound = wheel_state_parameter_bound(sc, x_w, body_truth, steps, body_prior(sc, v_sigma), names, prior_sigma)
-    sd = np.sqrt(np.clip(np.diagonal(bound.smoothed_x, axis1=1, axis2=2), 0.0, None))
+    sd, causal = (np.sqrt(np.clip(np.diagonal(b, axis1=1, axis2=2), 0.0, None)) for b in (bound.smoothed_x, bound.x))
     what = f"best linear estimator given the wheel states (uniform errors, Var = c·|x_w|), {unknown}"
-    return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=BEST_LINEAR, what=what)
+    return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=BEST_LINEAR, what=what, causal_sd=causal)
 
 
 def bound_of_log(path, wheel_source: str | None = None, v_sigma: float = 5.0) -> GeneratingBound:

@@ -150,6 +150,8 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     steady = times >= t_steady
     table.attrs["bound"] = {"what": bound.what, "kind": bound.kind,
                             "sd": dict(zip(BODY_STATE, bound.sd[steady].mean(axis=0).tolist()))}
+    if bound.causal_sd is not None:
+        table.attrs["bound"]["causal_sd"] = dict(zip(BODY_STATE, bound.causal_sd[steady].mean(axis=0).tolist()))
     for i, row in table.iterrows():
         if row["estimator"] not in names:
             continue
@@ -193,8 +195,11 @@ def bound_lines(table: pd.DataFrame) -> list[str]:
     ratios["change"] = [("" if p == "nominal" else f"({c:+g}%)") for p, c in zip(ratios["parameter"], ratios["change_pct"])]
     ratios = ratios.drop(columns=["change_pct"]).set_index(["estimator", "parameter", "change"])
     flags = bound_flags(table)
+    causal = info.get("causal_sd")
     return ["", f"Bound: {info['kind']} of the generating model ({info['what']}); √bound, steady-window mean: "
-            + ", ".join(f"{s} {v:.4g}" for s, v in info["sd"].items()),
+            + ", ".join(f"{s} {v:.4g}" for s, v in info["sd"].items())
+            + ("" if causal is None else "; its causal counterpart (the data up to each frame): "
+               + ", ".join(f"{s} {v:.4g}" for s, v in causal.items())),
             f"{BOUND_LABEL}, steady-window mean; goal ≤ {SELF_CALIBRATION_GOAL:g} on every state:",
             ratios.to_string(float_format=lambda v: f"{v:.3g}")] + (
         flags if flags else [f"Every ratio is at least {BELOW_BOUND:g}."])
