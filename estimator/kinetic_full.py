@@ -294,7 +294,7 @@ class KineticFull(Estimator):
         report = FullFrameReport(t=t, x=self.x[body], P=self.P[self._body_block], rejected=rejected,
                                  diverged=self.diverged)
         rows = self._reported_rows()
-        values, variances = rows @ self.x, np.einsum("ij,jk,ik->i", rows, self.P, rows)
+        values, variances = rows @ self.x, self._reported_variances(rows)
         for name, value, var in zip(REPORTED, values.tolist(), variances.tolist()):
             report.states[name] = (value, float(np.sqrt(max(var, 0.0))))
         return report
@@ -302,17 +302,25 @@ class KineticFull(Estimator):
     def _reported_rows(self) -> np.ndarray:
         """The rows giving the REPORTED states from the state (the rear road through the delay model)."""
         if self.register:
-            eye = np.eye(self.layout.size)
             phases, p = self._register_phases(), self._phase
-            rear = np.zeros(self.layout.size)
-            rear[:CORE] = phases.rear_c[p]
-            np.add.at(rear, self._slots(phases.H_knots[p]), phases.rear_k[p])
-            return np.array([eye[i] for i in (0, 1, 2, 3, 9, 10, 11)] + [rear])
+            rows = np.zeros((len(REPORTED), self.layout.size))
+            rows[np.arange(7), (0, 1, 2, 3, 9, 10, 11)] = 1.0
+            rows[7, :CORE] = phases.rear_c[p]
+            np.add.at(rows[7], self._slots(phases.H_knots[p]), phases.rear_k[p])
+            return rows
         if not hasattr(self, "_rows_reported"):
             names, eye = self.layout.names, np.eye(self.layout.size)
             self._rows_reported = np.array([eye[names.index(n)] for n in REPORTED[:7]] + [self.model.road_rows[1]])
         return self._rows_reported
 
+
+    def _reported_variances(self, rows: np.ndarray) -> np.ndarray:
+        """diag(rows P rowsᵀ); the register's rows read a few columns (the core's and two knots): on those alone."""
+        if not self.register:
+            return np.einsum("ij,jk,ik->i", rows, self.P, rows)
+        cols = np.flatnonzero(np.any(rows != 0.0, axis=0))
+        R = rows[:, cols]
+        return np.einsum("ij,jk,ik->i", R, self.P[np.ix_(cols, cols)], R)
 
     # -- the knot register (delay = "register") ---------------------------------------------------------
     def _slots(self, knots: np.ndarray) -> np.ndarray:
