@@ -4,19 +4,20 @@ accelerometer-only log.
 The parameters are log scale factors p (λ = λ_nominal e^p, W_B = L − W_A, Section 5) with the prior
 N(0, σ_p²) of the `[calibration]` table, calibrated offline by the filter-error method, as
 `kinetic-adaptive` calibrates them on the paper's wheel-state logs: for given p, `kinetic-full` (the
-whole half-car of eq 17 with its road, eq 28 at the frames) runs over the buffered log at λ(p) and gives
-its innovations, each whitened by its predicted covariance: at every accelerometer sample
-ν/√s (`register_pass`'s scalar updates), at every frame L⁻¹ν with ν = z − h(x̄), S = H P̄ Hᵀ + R = L Lᵀ
-at the prior (the iterated update's first linearisation). Then
+whole half-car of eq 17 with its road, fed by the 1 kHz accelerometers, eq 28 at the frames) runs over
+the buffered log at λ(p), and each frame's camera innovation is whitened by its predicted covariance,
+L⁻¹ν with ν = z − h(x̄), S = H P̄ Hᵀ + R = L Lᵀ at the prior (the iterated update's first
+linearisation). Then
 
-    p̂ = argmin_p  ½ Σ ‖whitened innovations(p)‖² + ½ ‖p / σ_p‖²,
+    p̂ = argmin_p  ½ Σ_k ‖L_k⁻¹ ν_k(p)‖² + ½ ‖p / σ_p‖²,
 
-trust-region Gauss-Newton from the best point of the grid p_i ∈ {−σ_p, 0, σ_p}, and Σ_p = (JᵀJ)⁻¹ at
-p̂. The states are those of `kinetic-full` at λ(p̂) over the whole log, each frame reporting p̂ and its σ.
+trust-region Gauss-Newton from the best points of the grid p_i ∈ {−σ_p, 0, σ_p} (`starts` of them),
+and Σ_p = (JᵀJ)⁻¹ at p̂. The states are those of `kinetic-full` at λ(p̂) over the whole log (a forward
+pass), each frame reporting p̂ and its σ.
 
-Why a model this big for a calibration: the accelerometers see the suspension forces directly (eq 17),
-so with the road in the state the wheel rows carry W_A, and the body's response to them M_B and I_yy;
-the wheel-state path (`kinetic-adaptive`) gets those only through the camera.
+The accelerometer samples enter the cost through the state they leave at each frame; their own
+innovations (the wheel rows of eq 17 carry W_A directly) are not in it: the compiled register filter
+does not return them. docs/kinetic-full.md, "Self-calibration", has the figures and what is left.
 """
 
 from __future__ import annotations
@@ -166,8 +167,7 @@ class KineticFullAdaptive(KineticFull):
 
 
 class _WhitenedRun(KineticFull):
-    """`kinetic-full` keeping its whitened innovations: the accelerometers' (from the register pass) and
-    each frame's L⁻¹ν at the prior."""
+    """`kinetic-full` keeping each frame's whitened innovation L⁻¹ν at the prior."""
 
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
         super().start(landmarks, camera, t0)
@@ -189,9 +189,8 @@ class _WhitenedRun(KineticFull):
         return super().update(frame)
 
     def residuals(self) -> np.ndarray:
-        """Every whitened innovation of the run, stacked: the accelerometers', then the frames'."""
-        parts = [np.asarray(self.accelerometer_residuals, dtype=float).reshape(-1)] if hasattr(self, "accelerometer_residuals") else []
-        return np.concatenate(parts + self._camera_residuals) if parts or self._camera_residuals else np.empty(0)
+        """The frames' whitened innovations, stacked."""
+        return np.concatenate(self._camera_residuals) if self._camera_residuals else np.empty(0)
 
 
 __all__ = ["KineticFullAdaptive"]

@@ -179,7 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("log", help="an .mcap log written by `ridelog record`")
     rep.add_argument("--estimator", action="append", metavar="NAME",
                      help="an estimator: kinetic, kinematic, direct, kinetic-smoother, kinetic-ukf, kinetic-adaptive, "
-                          "kinetic-full, a plug-in's name or module:Class (repeatable; default: kinetic, kinematic, direct)")
+                          "kinetic-full, kinetic-full-adaptive, a plug-in's name or module:Class "
+                          "(repeatable; default: kinetic, kinematic, direct)")
     rep.add_argument("--config", help="estimator settings TOML (default: data/estimators/<scenario>.toml)")
     rep.add_argument("--wheel-input", choices=["accelerometer", "wheel-state"],
                      help="where the wheel motion x_w comes from (default: the settings file's)")

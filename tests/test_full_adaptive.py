@@ -1,0 +1,74 @@
+"""kinetic-full-adaptive: the filter-error calibration of W_A, M_B, I_yy on kinetic-full, from an
+accelerometer-only log (estimator/full_adaptive.py, docs/kinetic-full.md "Self-calibration")."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ridelog.estimator.config import load_settings
+from ridelog.estimator.full_adaptive import KineticFullAdaptive
+from ridelog.estimator.kinetic_full import KineticFull
+from ridelog.recorder.recorder import record
+from ridelog.recorder.scenario import load_scenario
+from ridelog.replay.engine import replay_log
+from ridelog.replay.results import results_frame
+from ridelog.vehicle import VehicleParameters
+
+ROOT = Path(__file__).resolve().parents[1]
+TRUTH = VehicleParameters()
+NAMES = ("W_A", "M_B", "I_yy")
+
+
+@pytest.fixture(scope="module")
+def mismatch_run(tmp_path_factory):
+    """A 1.5 s accelerometer-only rough-road log; kinetic-full at the truth, and kinetic-full-adaptive
+    with W_A at −50 % (the truth nominal)."""
+    log = tmp_path_factory.mktemp("full-adaptive") / "rough.mcap"
+    record(load_scenario("rough-road", ["wheel_state.enabled=false", "duration=1.5"], seed=4242), log, progress=False)
+    settings = load_settings(ROOT / "data/estimators/accelerometer.toml")
+    wrong = dataclasses.replace(settings.kinetic_full, vehicle=settings.kinetic_full.vehicle.scaled(W_A=0.5))
+    adaptive = KineticFullAdaptive(wrong, settings.calibration)
+    plain = KineticFull(wrong)
+    plain.name = "kinetic-full W_A"
+    correct = KineticFull(settings.kinetic_full)
+    df = results_frame(replay_log(log, [correct, plain, adaptive], settings, progress=False).rows)
+    return df, adaptive
+
+
+def test_recovers_the_mismatched_parameter(mismatch_run):
+    """W_A from −50 % back to the truth within 3σ and 10 %, its σ a fifth of the prior's; the others stay
+    within 3σ of theirs, their σ below the prior's (30 frames of the camera's innovations)."""
+    df, adaptive = mismatch_run
+    last = df[df["estimator"] == adaptive.name].iloc[-1]
+    for name in NAMES:
+        value, sd, truth = last[f"param_{name}"], last[f"sd_param_{name}"], getattr(TRUTH, name)
+        assert abs(value - truth) <= 3 * sd, (name, value, sd, truth)
+        assert sd / value < adaptive.calibration.prior_sigma, (name, value, sd)
+    assert last["sd_param_W_A"] / last["param_W_A"] < 0.2 * adaptive.calibration.prior_sigma
+    assert abs(last["param_W_A"] / TRUTH.W_A - 1) < 0.1
+
+
+def test_calibrated_filter_is_the_filter_at_the_calibrated_parameters(mismatch_run):
+    """The reported states are kinetic-full's at λ(p̂), replayed on the same calls; with W_A at −50 % the
+    plain filter is worse than the calibrated one on the body state."""
+    df, adaptive = mismatch_run
+    again = adaptive.filter_at(adaptive.log_scale)
+    rows = df[df["estimator"] == adaptive.name]
+    np.testing.assert_array_equal(rows["x_c"].to_numpy(), [r.x[0] for r in again.reports])
+    steady = df[df["t"] >= 0.75]
+    rmse = steady.groupby("estimator")[["err_x_c", "err_theta", "err_theta_dot"]].apply(lambda g: np.sqrt((g**2).mean()))
+    assert (rmse.loc["kinetic-full W_A"] > rmse.loc[adaptive.name]).all(), rmse
+
+
+def test_whitened_innovations_at_the_truth_are_unit_variance(mismatch_run):
+    """At the true parameters (p = log of the truth over the filter's nominal) the run's whitened camera
+    innovations have a mean square near one (the filter consistent: its S the innovations' covariance)."""
+    _, adaptive = mismatch_run
+    run = adaptive.filter_at(np.array([np.log(2.0), 0.0, 0.0]))
+    r = run.residuals()
+    assert r.size > 100
+    assert 0.6 < float(np.mean(r**2)) < 1.6, float(np.mean(r**2))
