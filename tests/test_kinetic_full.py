@@ -17,7 +17,7 @@ from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
 from ridelog.estimator.config import load_settings
 from ridelog.estimator.full_config import KineticFullConfig
 from ridelog.estimator.kernels import camera_measurement
-from ridelog.estimator.kinetic_full import KineticFull
+from ridelog.estimator.kinetic_full import REPORTED, KineticFull
 from ridelog.estimator.rational_delay import PadeDelay, pade_coefficients
 from ridelog.estimator.road_prior import RoadPrior
 from ridelog.paths import ESTIMATOR_DIR
@@ -601,6 +601,23 @@ def test_register_compiled_path_equals_a_dense_kalman_filter():
     assert est._phase == phase and est._head != 0
     np.testing.assert_allclose(est.x[order], x, rtol=1e-7, atol=1e-10)
     np.testing.assert_allclose(est.P[np.ix_(order, order)], P, rtol=1e-6, atol=1e-13)
+
+
+def test_register_report_is_the_quadratic_form_on_the_whole_state():
+    """The reported σ of the register path (the rows' variances on the columns they read) are diag(R P Rᵀ)
+    of the whole state, the rear road's row reading the core and two knots of the ring."""
+    from ridelog.estimator.road_register import CORE
+
+    est = KineticFull(_register(2, min_speed=12.0))
+    est.start(_landmarks(), _camera(), 0.0)
+    rng = np.random.default_rng(4)
+    est.propagate(DT * np.arange(1, 38), rng.normal(scale=2.0, size=(37, 2)))
+    rows = est._reported_rows()
+    assert est._head != 0 and np.count_nonzero(rows[-1][CORE:]) == 2
+    report = est._report(est.t, 0)
+    sigma = np.sqrt(np.diag(rows @ est.P @ rows.T))
+    np.testing.assert_allclose([report.states[name][1] for name in REPORTED], sigma, rtol=1e-12)
+    np.testing.assert_allclose([report.states[name][0] for name in REPORTED], rows @ est.x, rtol=1e-12)
 
 
 def test_register_settings():
