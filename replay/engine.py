@@ -13,8 +13,8 @@ updates with the frame, and one results row per estimator is kept (`replay.rows`
 at the frame time where the log has it (for the states beyond the body an estimator reports,
 `Estimator.reported_states`: the wheel states, the road under each tyre and the accelerometer
 biases). A frame only ever takes samples at or before its own time, and the blocks come in log-time
-order, so buffering the rest of a block, or (without sinks) of the next blocks until `RUN_FRAMES`
-frames are ready, first changes nothing.
+order, so buffering the rest of a block, or of the next blocks until `RUN_FRAMES` frames are ready,
+first changes nothing; the sinks are given each run as it is processed (`FrameRun`, or frame by frame).
 
 A sample whose log time repeats or goes back from the last one kept on its channel, and a camera
 frame whose time does not come after the previous frame's, is dropped before the estimators see it
@@ -62,8 +62,8 @@ _TRUTH = BlockDecoder(pb.TruthState)
 _ROAD = BlockDecoder(pb.RoadInput)
 _WHEEL = BlockDecoder(pb.WheelState)
 _ONE_BY_ONE = (T.CAMERA_LANDMARKS.topic, T.CAMERA_INFO.topic, T.MAP_LANDMARKS.topic)
-#: Without sinks, ready frames wait for this many before they are processed in one run (the blocks
-#: come in log-time order, so the samples of later blocks are all after a ready frame's time).
+#: Ready frames wait for this many before they are processed in one run (the blocks come in log-time
+#: order, so the samples of later blocks are all after a ready frame's time), with sinks or without.
 RUN_FRAMES = 400
 
 
@@ -83,6 +83,8 @@ class _Engine:
         self.estimators = estimators
         self.settings = settings
         self.sinks = sinks
+        # the sinks given samples + frame per frame (those without `frame_run`)
+        self.frame_by_frame = [sink for sink in sinks if not callable(getattr(sink, "frame_run", None))]
         self.wheel_source = settings.wheel_motion.source
         # which estimators propagate through the accelerometer samples instead of x_w
         self.on_accelerations = [getattr(e, "wheel_input", None) == ACCELERATIONS for e in estimators]
@@ -146,7 +148,7 @@ class _Engine:
         # camera frames alone: the visits only move frames to `ready`
         if not (len(events) == frames_at.size and self._frames_alone(block, frames_at, parsed, visits[-1] if visits else None)):
             self._visit(block, events, parsed, visits)
-        if self.sinks or len(self.ready) >= RUN_FRAMES:  # sinks see each block's frames as it is read
+        if len(self.ready) >= RUN_FRAMES:
             self.process_ready()
 
     def _frames_alone(self, block: MessageBlock, frames_at: np.ndarray, parsed: dict, last: int | None) -> bool:
@@ -236,9 +238,9 @@ class _Engine:
                 kept = rows[self._decimated(rows.size, before)]
                 self.road_samples.extend(block.log_time[kept], decode_rows(_ROAD, block, kept, topic, self.path).values)
 
-    def _decimated(self, n: int, before: int) -> np.ndarray:
+    def _decimated(self, n: int, before: int) -> slice:
         """Which of n new samples the sinks get: every truth_every-th message of the channel."""
-        return np.flatnonzero((np.arange(before, before + n) % self.truth_every) == 0)
+        return slice((-before) % self.truth_every, n, self.truth_every)
 
     def _frame(self, frame: tuple[np.ndarray, np.ndarray], log_time: int, publish_time: int) -> None:
         """A camera frame parsed in bulk (`parse_frames`): as `handle_message` takes it."""
@@ -309,7 +311,8 @@ class _Engine:
         if not self.started:
             self._start(0.0)
         frame_ns = [round(f.t * 1e9) for f in frames]
-        wheel = self.wheel.take_frames(frame_ns)
+        # each frame's own accelerometer samples only where something takes them frame by frame
+        wheel = self.wheel.take_frames(frame_ns, accel_spans=any(self.on_accelerations) or bool(self.frame_by_frame))
         truth = self._truths_at(frame_ns)
         truths = truth.as_list()
         steps = [FrameStep(span.times, span.x_w, frame) for span, frame in zip(wheel.spans, frames)]
@@ -491,10 +494,8 @@ def _frame_run(frames: list[Observation], truths: list[np.ndarray | None], wheel
                online: list[EstimatorRun]) -> FrameRun:
     """The run for a sink's `frame_run`: the samples concatenated (times in s)."""
     accel_t, accel = wheel.accelerations
-    wheel_t = np.concatenate([np.asarray(span.times, dtype=float) for span in wheel.spans])
-    x_w = np.concatenate([np.asarray(span.x_w, dtype=float).reshape(-1, 4) for span in wheel.spans])
     truth, road = samples
-    return FrameRun(frames=frames, truths=truths, accel_t=accel_t / 1e9, accel=accel, wheel_t=wheel_t, x_w=x_w,
+    return FrameRun(frames=frames, truths=truths, accel_t=accel_t / 1e9, accel=accel, wheel_t=wheel.times, x_w=wheel.x_w,
                     truth_t=truth.times / 1e9, truth=truth.values, road_t=road.times / 1e9, road=road.values,
                     estimators=online)
 

@@ -20,6 +20,7 @@ from ridelog.replay.logfile import LogSummary
 from ridelog.replay.wheel_motion import AccelerometerWheelMotion, WheelStateMotion
 
 _NO_ACCELERATIONS = Samples.empty((2,))
+_NO_TIMES, _NO_MOTION = np.empty(0), np.empty((0, 4))  # [s]; (0, 4) x_w
 
 
 class WheelSpan(NamedTuple):
@@ -35,10 +36,13 @@ class WheelSpan(NamedTuple):
 
 
 class WheelRun(NamedTuple):
-    """A run of frames' wheel samples: the accelerometer samples of the whole run (times in ns), and a span per frame."""
+    """A run of frames' wheel samples: the accelerometer samples of the whole run (times in ns), a span
+    per frame, and the run's wheel motion at once (what the spans' `times` and `x_w` concatenate to)."""
 
     accelerations: Samples
     spans: list[WheelSpan]
+    times: np.ndarray  # (n,) times of the wheel motion [s]
+    x_w: np.ndarray  # (n, 4) wheel motion
 
 
 def joined_samples(accelerations: Samples, states: Samples) -> Samples:
@@ -111,12 +115,14 @@ class WheelFeed:
         """The wheel samples up to t_ns."""
         return self.take_frames([t_ns]).spans[0]
 
-    def take_frames(self, frame_ns: list[int]) -> WheelRun:
-        """The wheel samples of a run of frames (their times in ns), as a take per frame would give them."""
+    def take_frames(self, frame_ns: list[int], accel_spans: bool = True) -> WheelRun:
+        """The wheel samples of a run of frames (their times in ns, increasing), as a take per frame would
+        give them; with `accel_spans` False the spans leave out the accelerometer samples (the run has them)."""
         last = max(frame_ns)
         accelerations = self.accelerations_until(last)
         accel_t, accel = accelerations
-        accel_cuts = accelerations.cuts(frame_ns) if self.accelerations else [slice(0, 0)] * len(frame_ns)
+        cut_accel = self.accelerations and (accel_spans or self.source == "accelerometer")
+        accel_cuts = accelerations.cuts(frame_ns) if cut_accel else [slice(0, 0)] * len(frame_ns)
         states = self.states.take_until(last) if self.keeps_states else None
         if self.source == "accelerometer":
             wheel_t, wheel, wheel_cuts = accel_t, accel, accel_cuts
@@ -134,12 +140,16 @@ class WheelFeed:
             x_all = motion.process(wheel)
             bad = (~np.isfinite(np.asarray(wheel, dtype=float).reshape(-1, 4)).all(axis=1)).astype(np.int64)
         rejected = (rejected_before + np.concatenate(([0], np.cumsum(bad)))).tolist()
-        wheel_s, accel_s = wheel_t / 1e9, accel_t / 1e9
-        spans = [WheelSpan(wheel_s[w], x_all[w] if w.stop > w.start else np.empty((0, 4)), accel_s[a], accel[a],
-                           rejected[w.stop])
-                 for w, a in zip(wheel_cuts, accel_cuts)]
+        wheel_s = wheel_t / 1e9
+        if accel_spans:
+            accel_s = accel_t / 1e9
+            spans = [WheelSpan(wheel_s[w], x_all[w] if w.stop > w.start else _NO_MOTION, accel_s[a], accel[a], rejected[w.stop])
+                     for w, a in zip(wheel_cuts, accel_cuts)]
+        else:
+            spans = [WheelSpan(wheel_s[w], x_all[w] if w.stop > w.start else _NO_MOTION, _NO_TIMES, _NO_ACCELERATIONS.values,
+                               rejected[w.stop]) for w in wheel_cuts]
         if self.wheel_states:
             joined = joined_samples(accelerations, states)
             joined_s = joined.times / 1e9
             spans = [span._replace(joined_t=joined_s[c], joined=joined.values[c]) for span, c in zip(spans, joined.cuts(frame_ns))]
-        return WheelRun(accelerations, spans)
+        return WheelRun(accelerations, spans, wheel_s, np.asarray(x_all, dtype=float).reshape(-1, 4))
