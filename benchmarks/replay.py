@@ -357,7 +357,8 @@ class RerunRow:
 
 class NullSink:
     """A ReplaySink that asks for what RerunRecording asks for (accelerometer, decimated truth and
-    road samples) and does nothing with it: the engine's own cost of having a sink."""
+    road samples, each run of frames at once: `frame_run`) and does nothing with it: the engine's own
+    cost of having a sink."""
 
     truth_decimation = 10  # as RerunRecording
 
@@ -368,6 +369,9 @@ class NullSink:
         pass
 
     def frame(self, frame, truth, reports) -> None:
+        pass
+
+    def frame_run(self, run) -> None:
         pass
 
 

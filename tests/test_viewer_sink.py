@@ -12,6 +12,7 @@ import pytest
 import rerun.chunk as rc
 
 from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
+from ridelog.logformat import topics as T
 from ridelog.replay.logfile import LogSummary
 from ridelog.replay.reports import EstimatorRun
 from ridelog.replay.sinks import FrameRun
@@ -324,6 +325,69 @@ def test_engine_runs_of_frames_give_the_same_recording(rough_log, tmp_path):
     assert temporal["run"] == temporal["frame"]
     assert static["run"].keys() == static["frame"].keys()
     assert len(temporal["run"][next(k for k in temporal["run"] if k[0] == "/estimate/kinetic/x_c")]) == 50
+
+
+class _Capture:
+    """A sink keeping what it is given: `samples` calls, and frames with each estimator's x."""
+
+    truth_decimation = 10
+
+    def __init__(self) -> None:
+        self.samples_given: list[tuple[np.ndarray, ...]] = []
+        self.frames: list[tuple[float, dict[str, np.ndarray]]] = []
+
+    def begin(self, summary, landmarks, camera, estimators) -> None:
+        pass
+
+    def samples(self, *columns) -> None:
+        self.samples_given.append(tuple(np.array(c, dtype=float) for c in columns))
+
+    def frame(self, frame, truth, reports) -> None:
+        self.frames.append((frame.t, {name: np.asarray(r.x, dtype=float)[:5] for name, r in reports}))
+
+    def joined(self) -> list[np.ndarray]:
+        """The samples of every call, each of the eight columns concatenated."""
+        return [np.concatenate([given[i] for given in self.samples_given]) for i in range(8)]
+
+
+class _RunCapture(_Capture):
+    """The same through `frame_run`: each run's columns kept as samples, its frames with the stacked x."""
+
+    def frame_run(self, run: FrameRun) -> None:
+        self.samples_given.append(tuple(np.array(c, dtype=float) for c in (
+            run.accel_t, run.accel, run.wheel_t, run.x_w, run.truth_t, run.truth, run.road_t, run.road)))
+        for k, frame in enumerate(run.frames):
+            self.frames.append((frame.t, {er.name: er.x[k] for er in run.estimators}))
+
+
+def test_engine_gives_a_run_what_it_gives_frame_by_frame(rough_log, monkeypatch):
+    """Runs of 7 frames (cut across the log's blocks): a `frame_run` sink gets the samples and the
+    estimates a frame-by-frame sink gets, every accelerometer sample of the log once, and the results
+    rows are those of the replay without sinks, bit for bit."""
+    from ridelog.estimator.config import load_settings, settings_path_for
+    from ridelog.estimator.registry import make_estimator
+    from ridelog.replay import engine
+    from ridelog.replay.results import digest, results_frame
+
+    monkeypatch.setattr(engine, "RUN_FRAMES", 7)
+    settings = load_settings(settings_path_for("rough-road"))
+    names = ("kinetic", "kinematic", "direct")
+    plain = engine.replay_log(rough_log, [make_estimator(n, settings) for n in names], settings, progress=False)
+    run, frame = _RunCapture(), _Capture()
+    watched = engine.replay_log(rough_log, [make_estimator(n, settings) for n in names], settings, progress=False,
+                                sinks=(run, frame))
+    assert digest(results_frame(watched.rows)) == digest(results_frame(plain.rows))
+    assert len(run.frames) == len(frame.frames) == 50
+    assert len(run.samples_given) < len(frame.samples_given)  # a call per run (and the samples after the last frame)
+    for (t_run, x_run), (t_frame, x_frame) in zip(run.frames, frame.frames):
+        assert t_run == t_frame and x_run.keys() == x_frame.keys()
+        for name in names:
+            np.testing.assert_array_equal(x_run[name], x_frame[name])
+    for a, b in zip(run.joined(), frame.joined()):
+        np.testing.assert_array_equal(a, b)
+    accel_t, accel = frame.joined()[:2]
+    assert accel.shape == (watched.counts[T.WHEEL_FRONT_ACCEL.topic], 2) and np.all(np.diff(accel_t) > 0)
+    assert len(frame.joined()[4]) == -(-watched.counts[T.TRUTH_STATE.topic] // 10)  # every 10th truth sample
 
 
 def test_bands_are_styled_as_their_estimator(tmp_path):
