@@ -254,7 +254,7 @@ class RerunRecording:
             block[:, _ITER] = er.iterations
             block[:, _NIS] = er.nis
             block[:, _DOF] = er.dof
-            stacked = isinstance(er.reports, FrameReports) and not er.reports.made
+            stacked = isinstance(er.reports, FrameReports)
             if est.camera:
                 lengths, predicted = _stacked_predictions(er.reports) if stacked else _predictions(er.reports)
                 block[:, _NPRED] = lengths
@@ -263,8 +263,11 @@ class RerunRecording:
             else:
                 block[:, _NPRED] = 0.0
             if stacked and est.state_rows is None:
-                continue  # the batched camera filters report no parameters and no further states
-            for t, r in zip(times, er.reports):
+                # the batched frames report no parameters and no further states: only those reported one by one may
+                reported = [(times[k], r) for k, r in sorted(er.reports.made.items())]
+            else:
+                reported = zip(times, er.reports)
+            for t, r in reported:
                 for param, (value, sigma) in r.parameters.items():  # self-calibrating estimators
                     buffer = est.parameters.get(param)
                     if buffer is None:
@@ -592,19 +595,25 @@ def _predictions(reports) -> tuple[list[int], np.ndarray]:
 
 
 def _stacked_predictions(reports: FrameReports) -> tuple[np.ndarray, np.ndarray]:
-    """`_predictions` of stacked reports, read from their parts without a `FrameReport` per frame."""
+    """`_predictions` of stacked reports, read from their parts without a `FrameReport` per frame (the
+    frames reported one by one, `FrameReports.made`, from their reports), in frame order."""
     lengths = np.zeros(len(reports), dtype=int)
-    points = []
+    points: list[tuple[int, np.ndarray]] = []  # (first frame, its points and those of the frames after it)
     for first, bounds, _, h in reports.parts:
         frames = np.arange(first, first + len(bounds) - 1)
         seen = reports.dof[frames] != 0
         m = np.diff(bounds)
         lengths[frames[seen]] = m[seen] // 2
         if np.all(seen | (m == 0)):  # the part's points in frame order, as they are stacked
-            points.append(np.asarray(h[int(bounds[0]):int(bounds[-1])], dtype=float).reshape(-1, 2))
+            points.append((first, np.asarray(h[int(bounds[0]):int(bounds[-1])], dtype=float).reshape(-1, 2)))
             continue
         for k in np.flatnonzero(seen & (m > 0)).tolist():
-            points.append(np.asarray(h[int(bounds[k]):int(bounds[k + 1])], dtype=float).reshape(-1, 2))
-    return lengths, (np.concatenate(points) if points else np.empty((0, 2)))
+            points.append((first + k, np.asarray(h[int(bounds[k]):int(bounds[k + 1])], dtype=float).reshape(-1, 2)))
+    for k, report in reports.made.items():  # outside the parts
+        predicted = np.asarray(report.predicted_xy, dtype=float).reshape(-1, 2)
+        lengths[k] = len(predicted)
+        points.append((k, predicted))
+    points.sort(key=lambda part: part[0])
+    return lengths, (np.concatenate([p for _, p in points]) if points else np.empty((0, 2)))
 
 __all__ = ["RerunRecording", "comparison_markdown", "open_stream", "send_blueprint"]
