@@ -5,19 +5,19 @@ The parameters are log scale factors p (λ = λ_nominal e^p, W_B = L − W_A, Se
 N(0, σ_p²) of the `[calibration]` table, calibrated offline by the filter-error method, as
 `kinetic-adaptive` calibrates them on the paper's wheel-state logs: for given p, `kinetic-full` (the
 whole half-car of eq 17 with its road, fed by the 1 kHz accelerometers, eq 28 at the frames) runs over
-the buffered log at λ(p), and each frame's camera innovation is whitened by its predicted covariance,
-L⁻¹ν with ν = z − h(x̄), S = H P̄ Hᵀ + R = L Lᵀ at the prior (the iterated update's first
-linearisation). Then
+the buffered log at λ(p) and gives its innovations, each whitened by its predicted variance: every
+accelerometer sample's ν/√s (the register filter's scalar updates, eq 17's wheel rows, which carry W_A
+directly and M_B, I_yy through the body's response) and every frame's L⁻¹ν with ν = z − h(x̄),
+S = H P̄ Hᵀ + R = L Lᵀ at the prior (the iterated update's first linearisation). Then
 
-    p̂ = argmin_p  ½ Σ_k ‖L_k⁻¹ ν_k(p)‖² + ½ ‖p / σ_p‖²,
+    p̂ = argmin_p  ½ Σ ‖whitened innovations(p)‖² + ½ ‖p / σ_p‖²,
 
 trust-region Gauss-Newton from the best points of the grid p_i ∈ {−σ_p, 0, σ_p} (`starts` of them),
 and Σ_p = (JᵀJ)⁻¹ at p̂. The states are those of `kinetic-full` at λ(p̂) over the whole log (a forward
 pass), each frame reporting p̂ and its σ.
 
-The accelerometer samples enter the cost through the state they leave at each frame; their own
-innovations (the wheel rows of eq 17 carry W_A directly) are not in it: the compiled register filter
-does not return them. docs/kinetic-full.md, "Self-calibration", has the figures and what is left.
+`delay = "register"` only (the accelerometer innovations come from the register filter).
+docs/kinetic-full.md, "Self-calibration on accelerometer logs", has the figures and what is left.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import OptimizeResult, least_squares
 
+from ridelog.errors import ConfigError
 from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
 from ridelog.estimator.config import CalibrationSettings, EstimatorSettings
 from ridelog.estimator.full_config import KineticFullConfig
@@ -54,11 +55,16 @@ class KineticFullAdaptive(KineticFull):
 
     name = "kinetic-full-adaptive"
     offline = True
+    #: The states from the whole log (the final pass a smoother by state augmentation); False: the forward pass.
+    smoothed_states: bool = True
     #: The default calibration settings (the settings file's `[calibration]` table replaces them).
     calibration: CalibrationSettings = CalibrationSettings()
 
     def __init__(self, config: KineticFullConfig | None = None, calibration: CalibrationSettings | None = None) -> None:
         super().__init__(config)
+        if not self.register:
+            raise ConfigError(f'kinetic-full-adaptive: [kinetic_full] delay = "{self.config.delay}"; the calibration '
+                              'needs delay = "register" (its filter gives the accelerometer innovations)')
         self.nominal: VehicleParameters = self.config.vehicle
         if calibration is not None:
             self.calibration = calibration
@@ -77,6 +83,8 @@ class KineticFullAdaptive(KineticFull):
         self.log_scale = np.zeros(len(self.parameters))
         self.log_scale_cov = np.eye(len(self.parameters)) * self.calibration.prior_sigma**2
         self.evaluations = 0
+        self._schedule: list[tuple[float, float]] | None = None
+        self._count = None
 
     def propagate(self, times: np.ndarray, accel: np.ndarray) -> None:
         self._calls.append(BufferedCall(times=np.array(times, dtype=float), accel=np.array(accel, dtype=float)))
@@ -92,9 +100,12 @@ class KineticFullAdaptive(KineticFull):
         p = self.log_scale if log_scale is None else log_scale
         return self.nominal.scaled(**dict(zip(self.parameters, np.exp(p).tolist())))
 
-    def filter_at(self, log_scale: np.ndarray) -> _WhitenedRun:
-        """`kinetic-full` at λ(p) through the buffered calls, its whitened innovations kept."""
-        run = _WhitenedRun(replace(self.config, vehicle=self.vehicle(log_scale)))
+    def filter_at(self, log_scale: np.ndarray, smoothing: bool = False,
+                  schedule: list[tuple[float, float]] | None = None) -> _WhitenedRun:
+        """`kinetic-full` at λ(p) through the buffered calls, its whitened innovations kept; with `smoothing`
+        its body states at the frames carried to the end of the log; with `schedule` its register model at
+        those (speed, σ_v) keys (`_WhitenedRun`)."""
+        run = _WhitenedRun(replace(self.config, vehicle=self.vehicle(log_scale)), smoothing, schedule)
         run.start(self.landmarks, self.camera, self._t0)
         for call in self._calls:
             if call.frame is None:
@@ -107,18 +118,18 @@ class KineticFullAdaptive(KineticFull):
         """The whitened innovations of the run at λ(p), and the prior's p / σ_p (the MAP cost's residuals)."""
         self.evaluations += 1
         try:
-            run = self.filter_at(p)
+            run = self.filter_at(p, schedule=self._schedule)
             r = run.residuals()
         except np.linalg.LinAlgError:
             r = None
-        if r is None or not np.isfinite(r).all() or run.diverged:
+        if r is None or not np.isfinite(r).all():  # (a run the NIS watch flags keeps its innovations: large, not failed)
             r = np.full(self._residual_count(), _FAILED)
         return np.concatenate((r, p / self.calibration.prior_sigma))
 
     def _residual_count(self) -> int:
         count = getattr(self, "_count", None)
         if count is None:
-            count = self._count = self.filter_at(np.zeros(len(self.parameters))).residuals().size
+            count = self._count = self.filter_at(np.zeros(len(self.parameters)), schedule=self._schedule).residuals().size
         return count
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -130,23 +141,33 @@ class KineticFullAdaptive(KineticFull):
         return lower, upper
 
     def calibrate(self) -> OptimizeResult:
-        """p̂ and Σ_p from the whole log: the grid's best point, then trust-region Gauss-Newton (Jacobian by
-        differences); Σ_p = (JᵀJ)⁻¹ at p̂. Sets `log_scale`, `log_scale_cov`."""
+        """p̂ and Σ_p from the whole log: the grid's best points, then trust-region Gauss-Newton (Jacobian by
+        differences); Σ_p = (JᵀJ)⁻¹ at p̂. Sets `log_scale`, `log_scale_cov`.
+
+        The register's model is evaluated at the speed and σ_v the filter has estimated, rounded
+        (`speed_step`, quarter octaves), so a run's innovations jump where a rounding flips. The calibration
+        runs therefore follow one run's schedule of those keys (the nominal run's for the grid and the first
+        optimisation, then p̂'s for a last one from p̂): smooth in p, as Gauss-Newton's differences need."""
         cal = self.calibration
         k = len(self.parameters)
         lower, upper = self._bounds()
+        self._schedule = self.filter_at(np.zeros(k)).schedule
         grid = np.clip(np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=k))) * cal.prior_sigma, lower, upper)
         costs = [float(np.sum(self._residuals(g) ** 2)) for g in grid]
-        best = None
-        for start in grid[np.argsort(costs)[: cal.starts]]:
-            result = least_squares(self._residuals, start, bounds=(lower, upper), method="trf", diff_step=cal.diff_step,
-                                   x_scale=cal.prior_sigma, max_nfev=cal.max_evaluations, xtol=cal.step_tolerance,
-                                   ftol=cal.cost_tolerance)
-            if best is None or result.cost < best.cost:
-                best = result
+        best = min((self._optimise(start) for start in grid[np.argsort(costs)[: cal.starts]]), key=lambda r: r.cost)
+        self._schedule = self.filter_at(best.x).schedule  # linearised at p̂
+        best = self._optimise(best.x)
         self.log_scale, self.log_scale_cov = best.x, np.linalg.pinv(best.jac.T @ best.jac)
         self.calibration_result = best
         return best
+
+    def _optimise(self, start: np.ndarray) -> OptimizeResult:
+        """Trust-region Gauss-Newton (scipy's `least_squares`, Jacobian by differences) from `start`."""
+        cal = self.calibration
+        lower, upper = self._bounds()
+        return least_squares(self._residuals, np.clip(start, lower, upper), bounds=(lower, upper), method="trf",
+                             diff_step=cal.diff_step, x_scale=cal.prior_sigma, max_nfev=cal.max_evaluations,
+                             xtol=cal.step_tolerance, ftol=cal.cost_tolerance)
 
     def parameter_estimates(self) -> dict[str, tuple[float, float]]:
         """{name: (λ̂, σ_λ = λ̂ σ_p)} at the calibration."""
@@ -158,21 +179,84 @@ class KineticFullAdaptive(KineticFull):
         if not any(call.frame is not None for call in self._calls):
             return []
         self.calibrate()
-        final = self.filter_at(self.log_scale)
+        final = self.filter_at(self.log_scale, smoothing=self.smoothed_states)
+        reports = final.smoothed_reports() if self.smoothed_states else final.reports
         estimates = self.parameter_estimates()
-        for report in final.reports:
+        for report in reports:
             report.parameters = estimates
-        self.x, self.P, self.diverged = final.x, final.P, final.diverged
-        return final.reports
+        self.diverged = final.diverged
+        self.x, self.P = reports[-1].x, reports[-1].P
+        return reports
 
 
 class _WhitenedRun(KineticFull):
-    """`kinetic-full` keeping each frame's whitened innovation L⁻¹ν at the prior."""
+    """`kinetic-full` keeping its whitened innovations: the accelerometers' and each frame's L⁻¹ν at the prior.
+
+    With `smoothing`, a smoother by state augmentation: after each frame's update a copy of the body state
+    joins the state as a static state (constant, unmeasured: `register_pass` carries it, its
+    cross-covariance with the rest updated by every later sample and frame), so at the end of the log
+    each copy's mean and covariance are the body state at its frame given the whole log (the fixed-interval
+    smoother of the model linearised along the forward pass)."""
+
+    def __init__(self, config: KineticFullConfig, smoothing: bool = False, schedule: list[tuple[float, float]] | None = None) -> None:
+        super().__init__(config)
+        self.smoothing = smoothing
+        #: the (model speed, σ_v) keys of the register's model, one per use, in order: followed if given
+        #: (so a run at another p is linearised as the reference run was, its innovations smooth in p), else
+        #: recorded from this run's own estimates
+        self.schedule: list[tuple[float, float]] = [] if schedule is None else schedule
+        self._follow = schedule is not None
+        self._uses = 0
+        self._at_start = False
+
+    def _register_stationary(self) -> np.ndarray:
+        self._at_start = True  # the start's law (cached per model: computed or not) is not in the schedule
+        try:
+            return super()._register_stationary()
+        finally:
+            self._at_start = False
+
+    def phase_key(self) -> tuple[float, float]:
+        if self._at_start:
+            return super().phase_key()
+        if self._follow and self._uses < len(self.schedule):
+            key = self.schedule[self._uses]
+        else:
+            key = super().phase_key()
+            if not self._follow:
+                self.schedule.append(key)
+        self._uses += 1
+        return key
 
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
+        self._accelerometer_residuals: list[np.ndarray] = []
         super().start(landmarks, camera, t0)
+        self._accelerometer_residuals = []  # not the start's run-in (no samples)
         self.reports: list[FrameReport] = []
         self._camera_residuals: list[np.ndarray] = []
+        self._copies: list[int] = []  # the first index of each frame's copy of the body state
+
+    def _copy_body(self) -> None:
+        """The body state joins the state as a static copy (its row and column of P copied)."""
+        body, n = self._body, self.x.size
+        x = np.concatenate((self.x, self.x[body]))
+        P = np.empty((n + body.size, n + body.size))
+        P[:n, :n] = self.P
+        P[:n, n:] = self.P[:, body]
+        P[n:, :n] = self.P[body, :]
+        P[n:, n:] = self.P[self._body_block]
+        self.x, self.P = x, P
+        self._copies.append(n)
+
+    def smoothed_reports(self) -> list[FrameReport]:
+        """The reports with each frame's body state and covariance from the whole log (its copy's)."""
+        for report, i in zip(self.reports, self._copies):
+            idx = np.arange(i, i + self._body.size)
+            report.x, report.P = self.x[idx].copy(), self.P[np.ix_(idx, idx)].copy()
+        return self.reports
+
+    def accelerometer_innovations(self, white: np.ndarray) -> None:
+        self._accelerometer_residuals.append(white[np.isfinite(white)])
 
     def update(self, frame: Observation) -> FrameReport:
         if frame.t > self.t + 1e-12:
@@ -186,11 +270,14 @@ class _WhitenedRun(KineticFull):
             camera_measurement(np.ascontiguousarray(x), float(frame.t), self._rows[used.landmarks], g.focal_length, g.d0, g.l, h, H)
             S = H @ P @ H.T + np.diag(np.tile(self._r_xy, used.z.size // 2))
             self._camera_residuals.append(np.linalg.solve(np.linalg.cholesky(S), used.z - h))
-        return super().update(frame)
+        report = super().update(frame)
+        if self.smoothing:
+            self._copy_body()
+        return report
 
     def residuals(self) -> np.ndarray:
-        """The frames' whitened innovations, stacked."""
-        return np.concatenate(self._camera_residuals) if self._camera_residuals else np.empty(0)
+        """Every whitened innovation of the run, stacked: the accelerometers', then the frames'."""
+        return np.concatenate([np.empty(0), *self._accelerometer_residuals, *self._camera_residuals])
 
 
 __all__ = ["KineticFullAdaptive"]

@@ -179,11 +179,13 @@ def _sparse_rows(A_c, A_k, src, coef, count):
 
 
 @njit(cache=True)
-def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, y, x, P, head, phase):
+def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, y, x, P, head, phase, knots, white):
     """The Kalman filter on the knot register's periodic model (`road_register.PhaseSet`) through the rows
     y (rows, 2): before row j, steps[j] ≥ 0 steps of the model, then each finite y_ji as the scalar
-    accelerometer measurement (variance r). x, P are the physical state: the core (CORE = 13) then a ring
-    of K knot slots, logical knot i in slot CORE + (head + i) mod K.
+    accelerometer measurement (variance r), its whitened innovation ν/√s written to white[j, i] (NaN where
+    y_ji is not finite). x, P are the physical state: the core (CORE = 13), a ring of K = `knots` knot
+    slots, logical knot i in slot CORE + (head + i) mod K, then any static states (constant, unmeasured:
+    copies of earlier states, as a smoother by augmentation keeps them).
 
     A step at phase p: the core's rows Z = F_p P (F_p reads the core and at most four knots; each row the
     sum of its nonzero terms only), the core block F_p P F_pᵀ + Q_p, the core-knot block Z's knot columns;
@@ -195,7 +197,7 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
     for bit (each entry's terms in the same order). Returns (x, P, head, phase), x and P updated in place."""
     n = P.shape[0]
     nc = F_cc.shape[1]
-    K = n - nc
+    K = knots
     m = shift.size
     nk, nh = F_knots.shape[1], H_knots.shape[1]
     front = 11
@@ -264,6 +266,7 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
         used = 0
         for i in range(2):
             yi = y[j, i]
+            white[j, i] = np.nan
             if not np.isfinite(yi):
                 continue
             if used == 0:
@@ -290,6 +293,7 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
             for t in range(nh):
                 s_i += H_k[p, i, t] * ph[used, hslots[t]]
             inv[used] = 1.0 / s_i
+            white[j, i] = nu * np.sqrt(inv[used])
             for a in range(n):
                 g[used, a] = ph[used, a] * inv[used]
                 x[a] += g[used, a] * nu

@@ -303,7 +303,7 @@ class KineticFull(Estimator):
         """The rows giving the REPORTED states from the state (the rear road through the delay model)."""
         if self.register:
             phases, p = self._register_phases(), self._phase
-            rows = np.zeros((len(REPORTED), self.layout.size))
+            rows = np.zeros((len(REPORTED), self.x.size))  # the state and any static states after it
             rows[np.arange(7), (0, 1, 2, 3, 9, 10, 11)] = 1.0
             rows[7, :CORE] = phases.rear_c[p]
             np.add.at(rows[7], self._slots(phases.H_knots[p]), phases.rear_k[p])
@@ -336,9 +336,14 @@ class KineticFull(Estimator):
         sv = self.config.initial_sigma[4] if self.P is None else float(np.sqrt(max(self.P[self.layout.v, self.layout.v], 1e-24)))
         return 2.0 ** (round(np.log2(max(sv, 1e-12)) * 4) / 4)
 
+    def phase_key(self) -> tuple[float, float]:
+        """(model speed, σ_v rounded) the register's periodic model is evaluated at now."""
+        return self.model_speed(), self._speed_sigma()
+
     def _register_phases(self) -> PhaseSet:
-        """The periodic model at the model speed and σ_v (cached, shared)."""
-        key = (self.model, self.model_speed(), round(self._sample_dt * 1e9), self._speed_sigma())
+        """The periodic model at `phase_key` (cached, shared)."""
+        v, speed_sigma = self.phase_key()
+        key = (self.model, v, round(self._sample_dt * 1e9), speed_sigma)
         hit = _PHASES.get(key)
         if hit is None:
             hit = _PHASES[key] = self.model.phases(key[1], self._sample_dt, key[3])
@@ -364,9 +369,17 @@ class KineticFull(Estimator):
         return hit
 
     def _run(self, phases: PhaseSet, steps, y, x, P, head, phase):
-        return register_pass(phases.F_cc, phases.F_k, phases.F_knots, phases.Q_cc, phases.H_c, phases.H_k, phases.H_knots,
-                             phases.shift, self.model.noise.accel_density**2 / self._sample_dt, np.asarray(steps, dtype=np.int64),
-                             np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(x), np.ascontiguousarray(P), head, phase)
+        y = np.ascontiguousarray(y, dtype=float)
+        white = np.empty_like(y)
+        out = register_pass(phases.F_cc, phases.F_k, phases.F_knots, phases.Q_cc, phases.H_c, phases.H_k, phases.H_knots,
+                            phases.shift, self.model.noise.accel_density**2 / self._sample_dt, np.asarray(steps, dtype=np.int64),
+                            y, np.ascontiguousarray(x), np.ascontiguousarray(P), head, phase, self.layout.knots, white)
+        self.accelerometer_innovations(white)
+        return out
+
+    def accelerometer_innovations(self, white: np.ndarray) -> None:
+        """The register filter's whitened accelerometer innovations ν/√s of its last pass (rows, 2; NaN where
+        a channel had no sample): nothing here; a subclass may keep them (kinetic-full-adaptive's cost)."""
 
     def _register_samples(self, times: np.ndarray, accel: np.ndarray) -> None:
         """The samples (and frames: NaN rows) on the sample grid: each at its nearest grid index, after as many

@@ -52,13 +52,19 @@ def test_recovers_the_mismatched_parameter(mismatch_run):
     assert abs(last["param_W_A"] / TRUTH.W_A - 1) < 0.1
 
 
-def test_calibrated_filter_is_the_filter_at_the_calibrated_parameters(mismatch_run):
-    """The reported states are kinetic-full's at λ(p̂), replayed on the same calls; with W_A at −50 % the
-    plain filter is worse than the calibrated one on the body state."""
+def test_states_are_the_whole_log_states_at_the_calibrated_parameters(mismatch_run):
+    """The reported states are kinetic-full's at λ(p̂), replayed on the same calls, smoothed over the whole
+    log: their σ at most the forward pass's at every frame (equal at the last frame but for the samples
+    after it), below it on average; with W_A at −50 % the plain filter is worse than the calibrated one."""
     df, adaptive = mismatch_run
-    again = adaptive.filter_at(adaptive.log_scale)
+    forward = adaptive.filter_at(adaptive.log_scale)
+    again = adaptive.filter_at(adaptive.log_scale, smoothing=True).smoothed_reports()
     rows = df[df["estimator"] == adaptive.name]
-    np.testing.assert_array_equal(rows["x_c"].to_numpy(), [r.x[0] for r in again.reports])
+    np.testing.assert_array_equal(rows["x_c"].to_numpy(), [r.x[0] for r in again])
+    sd = np.array([np.sqrt(np.diag(r.P)) for r in again])
+    sd_forward = np.array([np.sqrt(np.diag(r.P)) for r in forward.reports])
+    assert (sd <= sd_forward * (1 + 1e-9)).all()
+    assert (sd[:-1].mean(axis=0) < 0.9 * sd_forward[:-1].mean(axis=0)).all()
     steady = df[df["t"] >= 0.75]
     rmse = steady.groupby("estimator")[["err_x_c", "err_theta", "err_theta_dot"]].apply(lambda g: np.sqrt((g**2).mean()))
     assert (rmse.loc["kinetic-full W_A"] > rmse.loc[adaptive.name]).all(), rmse
