@@ -78,3 +78,55 @@ def test_whitened_innovations_at_the_truth_are_unit_variance(mismatch_run):
     r = run.residuals()
     assert r.size > 100
     assert 0.6 < float(np.mean(r**2)) < 1.6, float(np.mean(r**2))
+
+
+def test_smoothing_by_copies_is_the_rts_smoother_on_the_register_model():
+    """The final pass's smoother (a static copy of the body state at chosen times, carried by
+    `register_pass` to the end) against a dense Rauch-Tung-Striebel smoother on the same periodic model
+    (`PhaseSet.dense`): accelerometer samples only (a linear-Gaussian model), copies after samples 30 and 70
+    of 110, a missing channel between them."""
+    from ridelog.estimator.full_adaptive import _WhitenedRun
+    from tests.test_kinetic_full import DT, _camera, _landmarks, _register
+
+    run = _WhitenedRun(_register(3, min_speed=12.0, register_speed_scale=0.0), smoothing=True)
+    run.start(_landmarks(), _camera(), 0.0)
+    order = run.logical_order()
+    x, P, phase = run.x[order].copy(), run.P[np.ix_(order, order)].copy(), 0
+    phases, K = run._register_phases(), run.layout.knots
+    r = run.model.noise.accel_density**2 / DT
+    rng = np.random.default_rng(12)
+    times = DT * np.arange(1, 111)
+    y = rng.normal(scale=2.0, size=(times.size, 2))
+    y[50, 1] = np.nan
+    for chunk in (slice(0, 30), slice(30, 70), slice(70, 110)):
+        run.propagate(times[chunk], y[chunk])
+        if chunk.stop < 110:
+            run._copy_body()
+    filtered, predicted, transitions = [], [], []
+    for row in y:  # the dense forward pass, one step then the sample's update
+        Phi, Q, _ = phases.dense(phase, K)
+        x, P = Phi @ x, Phi @ P @ Phi.T + Q
+        transitions.append(Phi)
+        predicted.append((x, P))
+        phase = (phase + 1) % phases.spacing
+        _, _, H = phases.dense(phase, K)
+        ok = np.isfinite(row)
+        Hk = H[ok]
+        S = Hk @ P @ Hk.T + r * np.eye(ok.sum())
+        G = np.linalg.solve(S, Hk @ P).T
+        x, P = x + G @ (row[ok] - Hk @ x), P - G @ S @ G.T
+        filtered.append((x, 0.5 * (P + P.T)))
+    xs, Ps = filtered[-1]
+    smoothed = {len(y) - 1: (xs, Ps)}
+    for k in range(len(y) - 2, -1, -1):  # RTS; the predicted covariance is singular after a shift (g_0 = x01)
+        (xf, Pf), (xp, Pp) = filtered[k], predicted[k + 1]
+        C = Pf @ transitions[k + 1].T @ np.linalg.pinv(Pp, rcond=1e-13, hermitian=True)
+        xs, Ps = xf + C @ (xs - xp), Pf + C @ (Ps - Pp) @ C.T
+        smoothed[k] = (xs, Ps)
+    body = np.arange(4, 9)  # x_c, ẋ_c, θ, θ̇, v in the core
+    for copy, k in zip(run._copies, (29, 69)):
+        idx = np.arange(copy, copy + 5)
+        xs, Ps = smoothed[k]
+        np.testing.assert_allclose(run.x[idx], xs[body], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(run.P[np.ix_(idx, idx)], Ps[np.ix_(body, body)], rtol=1e-5, atol=1e-12)
+        assert (np.diag(Ps[np.ix_(body, body)]) < np.diag(filtered[k][1][np.ix_(body, body)])).any()
