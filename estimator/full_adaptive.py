@@ -181,12 +181,30 @@ class KineticFullAdaptive(KineticFull):
         self.calibrate()
         final = self.filter_at(self.log_scale, smoothing=self.smoothed_states)
         reports = final.smoothed_reports() if self.smoothed_states else final.reports
+        if self.calibration.consider:
+            self._add_parameter_share(reports, final.schedule)
         estimates = self.parameter_estimates()
         for report in reports:
             report.parameters = estimates
         self.diverged = final.diverged
         self.x, self.P = reports[-1].x, reports[-1].P
         return reports
+
+
+    def _add_parameter_share(self, reports: list[FrameReport], schedule: list[tuple[float, float]]) -> None:
+        """Each frame's covariance plus what p̂'s uncertainty adds: P_k += J_k Σ_p J_kᵀ, J_k = ∂x̂_k/∂p by
+        central differences of the final pass (on its schedule of the register's keys, so smooth in p)."""
+        h = self.calibration.diff_step
+        J = np.zeros((len(reports), 5, len(self.parameters)))
+        for i in range(len(self.parameters)):
+            step = h * np.eye(len(self.parameters))[i]
+            states = []
+            for sign in (1.0, -1.0):
+                run = self.filter_at(self.log_scale + sign * step, self.smoothed_states, schedule)
+                states.append(np.array([r.x for r in (run.smoothed_reports() if self.smoothed_states else run.reports)]))
+            J[:, :, i] = (states[0] - states[1]) / (2 * h)
+        for k, report in enumerate(reports):
+            report.P = report.P + J[k] @ self.log_scale_cov @ J[k].T
 
 
 class _WhitenedRun(KineticFull):

@@ -68,6 +68,9 @@ def test_states_are_the_whole_log_states_at_the_calibrated_parameters(mismatch_r
     steady = df[df["t"] >= 0.75]
     rmse = steady.groupby("estimator")[["err_x_c", "err_theta", "err_theta_dot"]].apply(lambda g: np.sqrt((g**2).mean()))
     assert (rmse.loc["kinetic-full W_A"] > rmse.loc[adaptive.name]).all(), rmse
+    # the reported σ add p̂'s share (`consider`): above the smoother's own, by a positive semidefinite term
+    reported = rows[["sd_x_c", "sd_x_c_dot", "sd_theta", "sd_theta_dot", "sd_v"]].to_numpy()
+    assert (reported >= sd * (1 - 1e-12)).all() and (reported > sd * 1.001).any()
 
 
 def test_whitened_innovations_at_the_truth_are_unit_variance(mismatch_run):
