@@ -104,6 +104,8 @@ class CalibrationSettings:
                               "(Var ε_i = c_i |x̃_w,i|, Section 4.1; wheel_motion.source = \"wheel-state\" only)")
     wheel_state_variance_ratio: tuple[float, float, float, float] = Field(
         (1e-5, 1e-4, 1e-5, 1e-4), description="c_i of the wheel-state errors for x1 [m], ẋ1 [m/s], x2 [m], ẋ2 [m/s]")
+    smoother_lag: int = Field(0, ge=0, description="kinetic-full-adaptive's final pass: each frame's body state smoothed over "
+                                                  "the next so many frames (0: the whole log)")
     smoother_constant_speed: bool = Field(False, strict=True, description="the whole-log pass holds v constant (no process "
                                                                           "noise on v; always so with the wheel-state noise)")
 

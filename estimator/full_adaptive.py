@@ -35,6 +35,7 @@ from ridelog.estimator.config import CalibrationSettings, EstimatorSettings
 from ridelog.estimator.full_config import KineticFullConfig
 from ridelog.estimator.kernels import camera_measurement
 from ridelog.estimator.kinetic_full import KineticFull
+from ridelog.estimator.road_register import CORE
 from ridelog.vehicle.parameters import VehicleParameters
 
 #: The whitened residual of a run that fails (a model so wrong that S is not positive definite).
@@ -105,7 +106,7 @@ class KineticFullAdaptive(KineticFull):
         """`kinetic-full` at λ(p) through the buffered calls, its whitened innovations kept; with `smoothing`
         its body states at the frames carried to the end of the log; with `schedule` its register model at
         those (speed, σ_v) keys (`_WhitenedRun`)."""
-        run = _WhitenedRun(replace(self.config, vehicle=self.vehicle(log_scale)), smoothing, schedule)
+        run = _WhitenedRun(replace(self.config, vehicle=self.vehicle(log_scale)), smoothing, schedule, self.calibration.smoother_lag)
         run.start(self.landmarks, self.camera, self._t0)
         for call in self._calls:
             if call.frame is None:
@@ -216,9 +217,12 @@ class _WhitenedRun(KineticFull):
     each copy's mean and covariance are the body state at its frame given the whole log (the fixed-interval
     smoother of the model linearised along the forward pass)."""
 
-    def __init__(self, config: KineticFullConfig, smoothing: bool = False, schedule: list[tuple[float, float]] | None = None) -> None:
+    def __init__(self, config: KineticFullConfig, smoothing: bool = False, schedule: list[tuple[float, float]] | None = None,
+                 lag: int = 0) -> None:
         super().__init__(config)
         self.smoothing = smoothing
+        #: frames a copy is carried (0: to the end): the oldest copy leaves the state when there are more
+        self.lag = lag
         #: the (model speed, σ_v) keys of the register's model, one per use, in order: followed if given
         #: (so a run at another p is linearised as the reference run was, its innovations smooth in p), else
         #: recorded from this run's own estimates
@@ -252,10 +256,12 @@ class _WhitenedRun(KineticFull):
         self._accelerometer_residuals = []  # not the start's run-in (no samples)
         self.reports: list[FrameReport] = []
         self._camera_residuals: list[np.ndarray] = []
-        self._copies: list[int] = []  # the first index of each frame's copy of the body state
+        self._copies: list[int] = []  # the frames whose copies are in the state, oldest first
+        self._left: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # the copies that left it (`lag`): frame → (x, P)
 
     def _copy_body(self) -> None:
-        """The body state joins the state as a static copy (its row and column of P copied)."""
+        """The body state joins the state as a static copy (its row and column of P copied), after the
+        static states already there; beyond `lag` copies the oldest leaves, its mean and covariance kept."""
         body, n = self._body, self.x.size
         x = np.concatenate((self.x, self.x[body]))
         P = np.empty((n + body.size, n + body.size))
@@ -263,14 +269,30 @@ class _WhitenedRun(KineticFull):
         P[:n, n:] = self.P[:, body]
         P[n:, :n] = self.P[body, :]
         P[n:, n:] = self.P[self._body_block]
+        self._copies.append(len(self.reports))  # the frame being updated (its report is appended after)
+        if self.lag and len(self._copies) > self.lag:
+            first = self._static_start()
+            idx = np.arange(first, first + body.size)
+            self._left[self._copies.pop(0)] = (x[idx].copy(), P[np.ix_(idx, idx)].copy())
+            keep = np.r_[0:first, first + body.size : x.size]
+            x, P = x[keep], P[np.ix_(keep, keep)]
         self.x, self.P = x, P
-        self._copies.append(n)
+
+    def _static_start(self) -> int:
+        """The index of the first static state (after the core and the knot ring)."""
+        return CORE + self.layout.knots
 
     def smoothed_reports(self) -> list[FrameReport]:
-        """The reports with each frame's body state and covariance from the whole log (its copy's)."""
-        for report, i in zip(self.reports, self._copies):
-            idx = np.arange(i, i + self._body.size)
-            report.x, report.P = self.x[idx].copy(), self.P[np.ix_(idx, idx)].copy()
+        """The reports with each frame's body state and covariance smoothed (its copy's: over the whole log,
+        or over the next `lag` frames)."""
+        first, size = self._static_start(), self._body.size
+        carried = {frame: first + j * size for j, frame in enumerate(self._copies)}
+        for k, report in enumerate(self.reports):
+            if k in self._left:
+                report.x, report.P = self._left[k]
+            elif k in carried:
+                idx = np.arange(carried[k], carried[k] + size)
+                report.x, report.P = self.x[idx].copy(), self.P[np.ix_(idx, idx)].copy()
         return self.reports
 
     def accelerometer_innovations(self, white: np.ndarray) -> None:

@@ -127,9 +127,33 @@ def test_smoothing_by_copies_is_the_rts_smoother_on_the_register_model():
         xs, Ps = xf + C @ (xs - xp), Pf + C @ (Ps - Pp) @ C.T
         smoothed[k] = (xs, Ps)
     body = np.arange(4, 9)  # x_c, ẋ_c, θ, θ̇, v in the core
-    for copy, k in zip(run._copies, (29, 69)):
-        idx = np.arange(copy, copy + 5)
+    for j, k in enumerate((29, 69)):
+        idx = run._static_start() + 5 * j + np.arange(5)
         xs, Ps = smoothed[k]
         np.testing.assert_allclose(run.x[idx], xs[body], rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(run.P[np.ix_(idx, idx)], Ps[np.ix_(body, body)], rtol=1e-5, atol=1e-12)
         assert (np.diag(Ps[np.ix_(body, body)]) < np.diag(filtered[k][1][np.ix_(body, body)])).any()
+
+
+def test_a_lag_keeps_each_copy_so_many_frames(mismatch_run):
+    """With `smoother_lag` = 3 a frame's state is the whole-log pass's over the log cut just after the frame
+    three later (its copy leaves the state there); the last frames keep theirs to the end of the log."""
+    _, adaptive = mismatch_run
+    cal, calls = adaptive.calibration, adaptive._calls
+    adaptive.calibration = dataclasses.replace(cal, smoother_lag=3)
+    try:
+        run = adaptive.filter_at(adaptive.log_scale, smoothing=True)
+        reports = run.smoothed_reports()
+        frames = [i for i, c in enumerate(calls) if c.frame is not None]
+        adaptive.calibration = cal
+        for k in (0, 7):
+            adaptive._calls = calls[: frames[k + 3] + 1]
+            cut = adaptive.filter_at(adaptive.log_scale, smoothing=True).smoothed_reports()
+            np.testing.assert_allclose(reports[k].x, cut[k].x, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(reports[k].P, cut[k].P, rtol=1e-7, atol=1e-15)
+        adaptive._calls = calls
+        whole = adaptive.filter_at(adaptive.log_scale, smoothing=True).smoothed_reports()
+        np.testing.assert_allclose(reports[-1].x, whole[-1].x, rtol=1e-9, atol=1e-12)
+        assert run.x.size == run._static_start() + 3 * 5
+    finally:
+        adaptive.calibration, adaptive._calls = cal, calls
