@@ -4,14 +4,14 @@
 #   - the paper's set-up (wheel motion from the noisy wheel states): the paper's three estimators and
 #     the offline smoother, the unscented variant and the self-calibrating filter;
 #   - the same logs fed by the wheel accelerometers: the three again, and kinetic-full, which takes
-#     the accelerometers as measurements.
+#     the accelerometers as measurements, and kinetic-full-adaptive, which calibrates W_A, M_B, I_yy on it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 RIDELOG=.venv/bin/ridelog
 PAPER=(--estimator kinetic --estimator kinematic --estimator direct
        --estimator kinetic-smoother --estimator kinetic-ukf --estimator kinetic-adaptive)
-ACCEL=(--estimator kinetic --estimator kinematic --estimator direct --estimator kinetic-full)
+ACCEL=(--estimator kinetic --estimator kinematic --estimator direct --estimator kinetic-full --estimator kinetic-full-adaptive)
 mkdir -p out
 for scenario in bump rough-road; do
   "$RIDELOG" record "$scenario" -o "out/$scenario.mcap"
