@@ -49,6 +49,28 @@ RUNS = (
 )
 
 
+def capture_digest() -> str:
+    """What the exported signatures depend on besides the kernels' sources: RUNS and the settings files they
+    replay with (sha256). A build records it in the manifest; a different one calls for a new build."""
+    import hashlib
+
+    from ridelog.paths import ESTIMATOR_DIR
+
+    digest = hashlib.sha256(repr(RUNS).encode())
+    for name in sorted({run[2] for run in RUNS}):
+        digest.update(name.encode() + b"\0" + (ESTIMATOR_DIR / name).read_bytes())
+    return digest.hexdigest()
+
+
+def captured_as_now(directory: Path) -> bool:
+    """Whether the module in `directory` was captured from the capture runs and settings as they are now."""
+    try:
+        manifest = json.loads((directory / compiled.MANIFEST).read_text())
+    except (OSError, ValueError):
+        return False
+    return manifest.get("captured") == capture_digest()
+
+
 @dataclass(frozen=True)
 class Export:
     """One kernel's export: its numba signature, the function compiled and the loader's manifest entry."""
@@ -307,6 +329,7 @@ def build(directory: Path | None = None) -> tuple[Path, list[str], list[str]]:
         raise RidelogFailure("the kernels were loaded compiled in this process; build them in a new one")
     directory = directory or compiled.install_dir()
     start, start_ns = time.perf_counter(), time.time_ns()
+    captured = capture_digest()  # before the capture: an edit of RUNS' settings during it shows at the next build
     with tempfile.TemporaryDirectory(prefix="ridelog-kernels-") as tmp:
         work = Path(tmp)
         calls = capture_calls(work)
@@ -341,7 +364,7 @@ def build(directory: Path | None = None) -> tuple[Path, list[str], list[str]]:
     files = sorted({path for e in kept for path in e.entry["sources"]})
     manifest = {"format": compiled.FORMAT, "module": module_name, "file": installed.name,
                 "environment": compiled.environment_digest(), "files": {path: compiled.file_digest(path) for path in files},
-                "kernels": {e.kernel: e.entry for e in kept}, "edited": sorted(edited)}
+                "kernels": {e.kernel: e.entry for e in kept}, "edited": sorted(edited), "captured": captured}
     partial = directory / f".{compiled.MANIFEST}.{os.getpid()}"
     partial.write_text(json.dumps(manifest, indent=1) + "\n")
     os.replace(partial, directory / compiled.MANIFEST)

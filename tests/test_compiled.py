@@ -166,6 +166,27 @@ def test_the_file_digest_covers_every_byte(tmp_path):
     assert compiled.file_digest(str(tmp_path / "gone.py")) is None
 
 
+def test_a_module_captured_from_other_runs_or_settings_is_rebuilt(tmp_path, monkeypatch):
+    """The manifest records the capture runs and their settings files (`capture_digest`): a module captured
+    otherwise, or with no record, is not `captured_as_now`, so `ridelog build-kernels` builds again."""
+    from ridelog import compiled_build, paths
+
+    (tmp_path / compiled.MANIFEST).write_text(json.dumps({"captured": compiled_build.capture_digest()}))
+    assert compiled_build.captured_as_now(tmp_path)
+    settings = tmp_path / "settings"
+    shutil.copytree(paths.ESTIMATOR_DIR, settings)
+    monkeypatch.setattr(paths, "ESTIMATOR_DIR", settings)
+    assert compiled_build.captured_as_now(tmp_path)  # the same bytes
+    name = compiled_build.RUNS[0][2]
+    (settings / name).write_text((settings / name).read_text() + "# edited\n")
+    assert not compiled_build.captured_as_now(tmp_path)
+    monkeypatch.setattr(compiled_build, "RUNS", compiled_build.RUNS[:-1])
+    (tmp_path / compiled.MANIFEST).write_text(json.dumps({"captured": compiled_build.capture_digest()}))
+    assert compiled_build.captured_as_now(tmp_path)
+    (tmp_path / compiled.MANIFEST).write_text(json.dumps({"format": 1}))
+    assert not compiled_build.captured_as_now(tmp_path)
+
+
 def test_the_argument_check_accepts_exactly_what_numba_types_as_the_exported_signature():
     """The check (numpy alone) against numba's typeof, a second implementation: a value is accepted iff
     numba types it as the exported type (or its readonly variant where readonly is allowed)."""

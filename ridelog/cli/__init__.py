@@ -129,13 +129,13 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 def _cmd_build_kernels(args: argparse.Namespace) -> int:
     from ridelog import compiled
-    from ridelog.compiled_build import build
+    from ridelog.compiled_build import build, captured_as_now
 
     directory = compiled.install_dir()
     current = None if args.force else compiled.load(directory)
-    if current is not None and not current.stale:
+    if current is not None and not current.stale and captured_as_now(directory):
         if not args.quiet:
-            print(f"{directory}: the compiled kernels match the sources (--force to rebuild)")
+            print(f"{directory}: the compiled kernels match the sources and the capture runs (--force to rebuild)")
         return 0
     path, done, left = build(directory)
     if not args.quiet:
