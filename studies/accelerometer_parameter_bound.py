@@ -31,10 +31,12 @@ from types import SimpleNamespace
 import numpy as np
 
 from ridelog.recorder.recorder import RandomStreams
+from ridelog.recorder.roads import DelayLine
 from ridelog.recorder.scenario import Scenario
 from ridelog.recorder.simulation import simulate
 from ridelog.studies.generating_bound import (
     S_IN_Y,
+    V_IN_Y,
     AccelerometerModel,
     camera_variance,
     information_update,
@@ -109,16 +111,46 @@ class FullSensitivity:
 def truth_and_road(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """The recorder's true eight-state trajectory (steps, 8) and road input x0 = (x01, x02) (steps, 2) over
     the log, from the scenario's seed (the road as in the recorded log)."""
+    s, x0, _ = _truth(scenario)
+    return s, x0
+
+
+def rear_road_speed_slope(scenario: Scenario) -> np.ndarray:
+    """∂x02/∂v (steps,) along the log: the rear input of eq (30), x02[k] = (1 − f) r[k − W] + f r[k − W − 1]
+    with W + f = D = L/(v Δt) (the recorder's `DelayLine`), moves with the speed by
+    ∂x02/∂v = −(D/v) (r[k − W − 1] − r[k − W]), r the true front samples (the run-in's included; before the
+    first, the first, as `DelayLine` holds it). At a whole D (f = 0: the rough road's 13.45 m/s, L = 2.69 m,
+    1 kHz: D = 200) the interpolation has a kink, and the slope is the mean of its two sides."""
+    _, _, front = _truth(scenario)
+    delay = DelayLine(scenario.vehicle.wheelbase / (scenario.speed * scenario.dt))
+    D, W = delay.whole + delay.frac, delay.whole
+    start = front.size - scenario.steps  # the log's first step in `front`
+    k = start + np.arange(scenario.steps)
+    at = lambda lag: front[np.maximum(k - lag, 0)]  # noqa: E731
+    per_sample = at(W + 1) - at(W)  # ∂x02/∂D between the two samples
+    if delay.frac == 0.0:  # D on a sample: the interpolation's kink, its two sides averaged
+        per_sample = 0.5 * (at(W + 1) - at(W - 1))
+    return -(D / scenario.speed) * per_sample
+
+
+def _truth(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, x0) over the log and the front road from the first simulated step (run-in included)."""
     road = RandomStreams.from_seed(scenario.seed).road
-    blocks = [b for b in simulate(scenario, road, 1000) if b.k[-1] >= 0]
+    blocks = list(simulate(scenario, road, 1000))
     s, x0 = np.vstack([b.state for b in blocks]), np.vstack([b.road for b in blocks])
-    return s[-scenario.steps :], x0[-scenario.steps :]
+    return s[-scenario.steps :], x0[-scenario.steps :], x0[:, 0]
 
 
 class ParameterAccelerometerModel:
-    """`AccelerometerModel` with the log scale factors p of `names` in the state (after y, last)."""
+    """`AccelerometerModel` with the log scale factors p of `names` in the state (after y, last) and, with
+    `speed_in_delay`, the rear road's dependence on the speed (eq 30's delay L/v) linearised at the truth.
 
-    def __init__(self, scenario: Scenario, v_sigma: float, names: tuple[str, ...], prior_sigma: float) -> None:
+    Both enter the same way: a static state (v, constant; p, constant) with a time-varying column on the
+    half-car's rows of the transition (∂s[k+1]/∂v through the rear input, ∂s[k+1]/∂p) and on the
+    accelerometer rows; `static` lists those states, the columns their order."""
+
+    def __init__(self, scenario: Scenario, v_sigma: float, names: tuple[str, ...], prior_sigma: float,
+                 speed_in_delay: bool = False) -> None:
         self.base = AccelerometerModel(scenario, v_sigma)
         self.names, self.m = tuple(names), len(names)
         self.n = self.base.n
@@ -126,11 +158,29 @@ class ParameterAccelerometerModel:
         self.prior_sigma = float(prior_sigma)
         self.sensitivity = FullSensitivity.of(scenario.vehicle, self.names, scenario.dt)
         b = self.base
-        self.cols = np.concatenate((b.H_cols, self.n + np.arange(self.m)))  # the columns an accelerometer row reads
+        self.speed_in_delay = bool(speed_in_delay and b.road is not None)
+        self.static = np.r_[[V_IN_Y] if self.speed_in_delay else [], self.n + np.arange(self.m)].astype(int)
+        if V_IN_Y in b.H_cols:  # pragma: no cover - eq (17)'s rows do not read v
+            raise AssertionError("the accelerometer rows read v")
+        self.cols = np.concatenate((b.H_cols, self.static))  # the columns an accelerometer row reads
         self.g = np.zeros(self.N)  # the road innovation's column (zero for a known road)
         if b.road is not None:
             F, g = b.dense()
             self.g[: self.n] = g
+        A8, B8 = HalfCarModel(scenario.vehicle).full_state_space
+        _, G0, G1 = foh_discretize(A8, B8, scenario.dt)
+        self._rear_in = (G0[:, 1], G1[:, 1], B8[list(_ACCEL_ROWS), 1])  # the rear input's columns of the step, rows
+
+    def static_columns(self, scenario: Scenario, s: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The columns of the static states along a run: on the step (steps − 1, 8, len(static)) and on the
+        accelerometer rows (steps, 2, len(static))."""
+        S, H = self.sensitivity.transition_columns(s, x0), self.sensitivity.accelerometer_columns(s, x0)
+        if self.speed_in_delay:
+            slope = rear_road_speed_slope(scenario)
+            g0, g1, h = self._rear_in
+            Sv = (g0[None, :] * slope[:-1, None] + g1[None, :] * slope[1:, None])[:, :, None]
+            S, H = np.concatenate((Sv, S), axis=2), np.concatenate(((h[None, :] * slope[:, None])[:, :, None], H), axis=2)
+        return S, H
 
     # -- the structured transition y ↦ F y (the register a shift) -------------------------------
     def apply(self, X: np.ndarray) -> np.ndarray:
@@ -167,22 +217,24 @@ class ParameterAccelerometerModel:
         return P
 
     def predict(self, P: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """F_aug P F_augᵀ + Q, F_aug = [[F, S̃], [0, I]], S̃ the half-car rows ∂s[k+1]/∂p = S (8, m)."""
-        n = self.n
+        """F' P F'ᵀ + Q, F' = F_aug + D: F_aug the model's step (p constant), D the static states' columns
+        S (8, len(static)) on the half-car's rows: F_aug P F_augᵀ + A S̃ᵀ + S̃ Aᵀ + S̃ P_ss S̃ᵀ, A = F_aug P_·s."""
+        n, idx = self.n, self.static
         out = np.empty_like(P)
-        A = self.apply(P[:n, n:])  # F P_yp
-        Ppp = P[n:, n:]
         out[:n, :n] = self.base.predict(P[:n, :n])
-        SA = S @ A.T  # (8, n)
-        out[S_IN_Y, :n] += SA
-        out[:n, S_IN_Y] += SA.T
-        out[np.ix_(S_IN_Y, S_IN_Y)] += S @ Ppp @ S.T
-        A[S_IN_Y] += S @ Ppp
-        out[:n, n:], out[n:, :n], out[n:, n:] = A, A.T, Ppp
+        out[:n, n:] = self.apply(P[:n, n:])
+        out[n:, :n] = out[:n, n:].T
+        out[n:, n:] = P[n:, n:]
+        A = np.vstack((self.apply(P[:n, idx]), P[n:, idx]))  # F_aug P[:, static]
+        SA = S @ A.T  # (8, N)
+        out[S_IN_Y, :] += SA
+        out[:, S_IN_Y] += SA.T
+        out[np.ix_(S_IN_Y, S_IN_Y)] += S @ P[np.ix_(idx, idx)] @ S.T
         return out
 
     def measurement_rows(self, Hp: np.ndarray) -> np.ndarray:
-        """The accelerometer rows (2, len(cols)) on `cols`: eq (17)'s rows and biases, then ∂/∂p (Hp (2, m))."""
+        """The accelerometer rows (2, len(cols)) on `cols`: eq (17)'s rows and biases, then the static states'
+        columns (Hp (2, len(static)))."""
         b = self.base
         return np.hstack((b.H[:, b.H_cols], Hp))
 
@@ -195,28 +247,29 @@ class ParameterAccelerometerModel:
         return 0.5 * (P + P.T)
 
     def backward_predict(self, Y: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """The information about y[k] from that about y[k+1] (Y): F_augᵀ (Y⁻¹ + Q)⁻¹ F_aug, Q = q g gᵀ
-        the road's innovation (Sherman-Morrison: no inverse of Y, which may be singular)."""
-        n = self.n
+        """The information about y[k] from that about y[k+1] (Y): F'ᵀ (Y⁻¹ + Q)⁻¹ F', Q = q g gᵀ the road's
+        innovation (Sherman-Morrison: no inverse of Y, which may be singular), F' as in `predict`."""
+        n, idx = self.n, self.static
         if self.base.road is not None:
             Yg = Y @ self.g
             Y = Y - np.outer(Yg, Yg) / (1.0 / self.base.road.q + self.g @ Yg)
-        # M F_aug, columns: the y columns Fᵀ-applied from the right, the p columns M_y· S̃ + M_·p
-        MF = np.empty_like(Y)
+        MF = np.empty_like(Y)  # M F': the y columns through F, the p columns as they are, plus M_·S S
         MF[:, :n] = self.apply_transpose(Y[:, :n].T).T
-        MF[:, n:] = Y[:, S_IN_Y] @ S + Y[:, n:]
+        MF[:, n:] = Y[:, n:]
+        MF[:, idx] += Y[:, S_IN_Y] @ S
         out = np.empty_like(Y)
         out[:n, :] = self.apply_transpose(MF[:n, :])
-        out[n:, :] = S.T @ MF[S_IN_Y, :] + MF[n:, :]
+        out[n:, :] = MF[n:, :]
+        out[idx, :] += S.T @ MF[S_IN_Y, :]
         return 0.5 * (out + out.T)
 
-    def run(self, s: np.ndarray, x0: np.ndarray, frame_info, smoothed: bool = True) -> ParameterBound:
-        """The bound of one run: its true trajectory s (steps, 8) and road x0 (steps, 2); frame_info(k) the
-        camera information (5, 5) at step k (a frame every `frame_every` steps). Blocks after each frame."""
+    def run(self, scenario: Scenario, s: np.ndarray, x0: np.ndarray, frame_info, smoothed: bool = True) -> ParameterBound:
+        """The bound of one run (`scenario`, its seed): its true trajectory s (steps, 8) and road x0 (steps, 2);
+        frame_info(k) the camera information (5, 5) at step k (a frame every `frame_every` steps). Blocks
+        after each frame."""
         b = self.base
         steps = s.shape[0]
-        S_all = self.sensitivity.transition_columns(s, x0)
-        Hp_all = self.sensitivity.accelerometer_columns(s, x0)
+        S_all, Hp_all = self.static_columns(scenario, s, x0)
         frames = list(range(0, steps, b.frame_every))
         P = self.start()
         filtered = []
@@ -261,14 +314,16 @@ class ParameterAccelerometerModel:
 
 def accelerometer_parameter_bound(
     scenarios: list[Scenario], frame_steps: np.ndarray, v_sigma: float, names: tuple[str, ...], prior_sigma: float,
-    smoothed: bool = True,
+    smoothed: bool = True, speed_in_delay: bool = False,
 ) -> ParameterBound:
     """The bound (causal and whole-log) of each run's log with `names` unknown, averaged over runs: body
     blocks (frames, 5, 5) at the frames `frame_steps` (internal steps, a subset of the camera's frames),
     p's (frames, m, m). One scenario per run (its seed gives its road and truth, the camera linearised
-    at the true body state)."""
+    at the true body state). The delay of eq (30) is held at the true speed, as the Monte Carlo study's
+    bound holds it; `speed_in_delay` adds its dependence on v (docs/kinetic-full.md, "Self-calibration": the
+    delay between the wheels' roads then measures v to micrometres a second)."""
     sc = scenarios[0]
-    model = ParameterAccelerometerModel(sc, v_sigma, names, prior_sigma)
+    model = ParameterAccelerometerModel(sc, v_sigma, names, prior_sigma, speed_in_delay)
     landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
     frame_steps = np.asarray(frame_steps, dtype=int)
     every = model.base.frame_every
@@ -280,7 +335,7 @@ def accelerometer_parameter_bound(
         def info(k: int, body=body) -> np.ndarray:
             return camera_information(body[k][None, :], k * sc.dt, landmarks, camera, r_xy)
 
-        bound = model.run(s, x0, info, smoothed)
+        bound = model.run(scenario, s, x0, info, smoothed)
         idx = frame_steps // every
         parts.append({f: getattr(bound, f)[idx] for f in ("x", "p", "xp", "smoothed_x", "smoothed_p")
                       if getattr(bound, f) is not None})

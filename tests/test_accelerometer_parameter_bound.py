@@ -68,27 +68,27 @@ def test_step_and_accelerometer_derivatives_along_the_recorders_truth():
         assert np.abs(fd).max() > 0 or name != "W_A"
 
 
-def _dense_kalman_and_smoother(model: ParameterAccelerometerModel, s, x0, info):
+def _dense_kalman_and_smoother(model: ParameterAccelerometerModel, sc, s, x0, info):
     """A plain Kalman filter and RTS smoother on the dense augmented model, covariances after each frame."""
     b, n, N = model.base, model.n, model.N
     F, g = b.dense()
     Q = np.zeros((N, N))
     Q[:n, :n] = b.road.q * np.outer(g, g)
-    S_all = model.sensitivity.transition_columns(s, x0)
-    Hp = model.sensitivity.accelerometer_columns(s, x0)
+    S_all, Hp = model.static_columns(sc, s, x0)
     P = model.start()
     filtered, predicted, transitions = [], [], []
     for k in range(len(s)):
         Fa = np.eye(N)
         Fa[:n, :n] = F
         if k:
-            Fa[S_IN_Y, n:] = S_all[k - 1]
+            Fa[np.ix_(S_IN_Y, model.static)] += S_all[k - 1]
             P = Fa @ P @ Fa.T + Q
         transitions.append(Fa)
         predicted.append(P.copy())
         if k % b.accel_every == 0:
             H = np.zeros((2, N))
-            H[:, :n], H[:, n:] = b.H, Hp[k]
+            H[:, :n] = b.H
+            H[:, model.static] += Hp[k]
             P = P - P @ H.T @ np.linalg.solve(H @ P @ H.T + b.R, H @ P)
         if k % b.frame_every == 0:
             w, V = np.linalg.eigh(info(k))
@@ -107,9 +107,31 @@ def _dense_kalman_and_smoother(model: ParameterAccelerometerModel, s, x0, info):
     return np.array([filtered[k] for k in frames]), np.array([smoothed[k] for k in frames])
 
 
+def test_the_rear_roads_speed_slope_is_the_delay_lines_difference():
+    """∂x02/∂v of `rear_road_speed_slope` against a central difference of the recorder's `DelayLine` in the
+    speed, on the same front samples (the run-in's included), and x02 itself as the recorder's."""
+    from ridelog.recorder.roads import DelayLine
+    from ridelog.studies.accelerometer_parameter_bound import _truth, rear_road_speed_slope
+
+    sc = load_scenario("rough-road", ["wheel_state.enabled=false", "duration=0.4"], seed=9)
+    _, x0, front = _truth(sc)
+
+    def rear(v):
+        line = DelayLine(sc.vehicle.wheelbase / (v * sc.dt))
+        line.prime(np.full(line.whole + 1, front[0]))
+        return line.process(front)[-sc.steps :]
+
+    np.testing.assert_allclose(rear(sc.speed), x0[:, 1], rtol=0, atol=1e-15)
+    h = 1e-4
+    fd = (rear(sc.speed + h) - rear(sc.speed - h)) / (2 * h)
+    slope = rear_road_speed_slope(sc)
+    np.testing.assert_allclose(slope, fd, rtol=1e-3, atol=1e-6 * np.abs(fd).max())
+    assert np.abs(slope).max() > 1e-4
+
+
 def test_structured_recursions_are_the_dense_kalman_filter_and_smoother():
     sc = load_scenario("rough-road", COARSE + ["duration=0.5"], seed=3)
-    model = ParameterAccelerometerModel(sc, 0.5, NAMES, 0.5)
+    model = ParameterAccelerometerModel(sc, 0.5, NAMES, 0.5, speed_in_delay=True)
     s, x0 = truth_and_road(sc)
     landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
     body = np.column_stack((s[:, 4:8], np.full(len(s), sc.speed)))
@@ -117,8 +139,9 @@ def test_structured_recursions_are_the_dense_kalman_filter_and_smoother():
     def info(k):
         return camera_information(body[k][None], k * sc.dt, landmarks, camera, r_xy)
 
-    bound = model.run(s, x0, info)
-    filtered, smoothed = _dense_kalman_and_smoother(model, s, x0, info)
+    assert list(model.static) == [4, model.n, model.n + 1, model.n + 2]  # v, then p
+    bound = model.run(sc, s, x0, info)
+    filtered, smoothed = _dense_kalman_and_smoother(model, sc, s, x0, info)
     n = model.n
     diag = lambda X: np.einsum("kii->ki", X)  # noqa: E731
     np.testing.assert_allclose(diag(bound.x), diag(filtered[:, :5, :5]), rtol=1e-8)
@@ -139,10 +162,13 @@ def runs():
 def test_a_vanishing_prior_gives_the_known_parameter_bound(runs):
     scenarios, steps = runs
     sc = scenarios[0]
-    tiny = accelerometer_parameter_bound(scenarios[:1], steps, 5.0, NAMES, 1e-9, smoothed=False)
+    tiny = accelerometer_parameter_bound(scenarios[:1], steps, 5.0, NAMES, 1e-9, smoothed=False, speed_in_delay=False)
     body = np.column_stack((truth_of(sc)[steps, 4:8], np.full(len(steps), sc.speed)))[None]
     known = generating_bound(scenarios[:1], "accelerometer", steps * sc.dt, body, 5.0)
     np.testing.assert_allclose(np.sqrt(np.einsum("kii->ki", tiny.x)), known.sd, rtol=1e-7)
+    coupled = accelerometer_parameter_bound(scenarios[:1], steps, 5.0, NAMES, 1e-9, smoothed=False, speed_in_delay=True)
+    ratio = np.sqrt(np.einsum("kii->ki", coupled.x))[-5:] / known.sd[-5:]
+    assert (ratio[:, 4] < 0.01).all()  # the delay between the wheels' roads measures v
 
 
 def test_unknown_parameters_raise_the_causal_bound_and_the_whole_log_lowers_it(runs):
