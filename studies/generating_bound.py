@@ -522,6 +522,17 @@ def generating_bound_with_parameters(
     return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=BEST_LINEAR, what=what, causal_sd=causal)
 
 
+def generating_bound_whole_log(
+    scenarios: list[Scenario], wheel_source: str, frame_times: np.ndarray, body_truth: np.ndarray, v_sigma: float,
+) -> GeneratingBound:
+    """`generating_bound`'s counterpart for an estimator that uses the whole log (a smoother): the
+    fixed-interval bound of the same model, through `generating_bound_with_parameters` with one parameter
+    known to 10⁻⁹ (its prior), which leaves the model as it is."""
+    bound = generating_bound_with_parameters(scenarios, wheel_source, frame_times, body_truth, v_sigma, ("M_B",), 1e-9)
+    what = bound.what.split(", M_B unknown")[0] + ", whole log"
+    return GeneratingBound(t=bound.t, sd=bound.sd, kind=bound.kind, what=what, causal_sd=bound.causal_sd)
+
+
 def bound_of_log(path, wheel_source: str | None = None, v_sigma: float = 5.0) -> GeneratingBound:
     """The generating model's bound for one recorded log, from the scenario it carries (its
     `scenario.toml` attachment) and its truth (the scenario's seed); the frames are the log's
@@ -544,5 +555,6 @@ def bound_of_log(path, wheel_source: str | None = None, v_sigma: float = 5.0) ->
 
 
 __all__ = ["BEST_LINEAR", "PCRLB", "AccelerometerModel", "GeneratingBound", "RoadRegister", "body_prior", "bound_of_log",
-           "camera_variance", "generating_bound", "generating_bound_with_parameters", "information_update", "scenario_camera",
+           "camera_variance", "generating_bound", "generating_bound_whole_log",
+           "generating_bound_with_parameters", "information_update", "scenario_camera",
            "scenario_landmarks", "truth_of", "wheel_state_bound", "wheel_state_parameter_bound"]

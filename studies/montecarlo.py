@@ -19,7 +19,7 @@ from ridelog.callable_module import make_callable
 from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator, resolve
 from ridelog.recorder.scenario import load_scenario
 from ridelog.studies.consistency import consistency, error_curves, nees_band, steady_rmse, steady_window
-from ridelog.studies.generating_bound import PCRLB, generating_bound
+from ridelog.studies.generating_bound import PCRLB, generating_bound, generating_bound_whole_log
 from ridelog.studies.matched import matched_run, scenario_geometry
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.pcrlb import camera_information, pcrlb
@@ -194,14 +194,24 @@ def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched:
         scenarios = [load_scenario(spec.scenario, list(spec.overrides), seed=seed) for seed in seeds]
         bound = generating_bound(scenarios, settings.wheel_motion.source, times, truth, settings.kinetic.initial_sigma[4])
         sd, kind, what = bound.sd, bound.kind, bound.what
+    whole = None  # the whole-log bound, for the offline estimators (smoothers: the causal bound bounds nothing for them)
+    offline = [name for name in names if not matched and getattr(resolve(name), "offline", False)]
+    if offline:
+        source = "accelerometer" if any(getattr(resolve(name), "wheel_input", None) == "accelerations" for name in offline) \
+            else settings.wheel_motion.source
+        whole = generating_bound_whole_log(scenarios, source, times, truth, settings.kinetic.initial_sigma[4]).sd
+        what += f"; {', '.join(offline)} against the whole-log bound (fixed interval)"
+        for i, s in enumerate(BODY_STATE):
+            out[f"bound_whole_log_{s}"] = whole[:, i]
     for i, s in enumerate(BODY_STATE):
         out[f"bound_{s}"] = sd[:, i]
     ratios = []
     for name in names:
         rmse = curves[curves["estimator"] == name].set_index("t").loc[times]
         part = pd.DataFrame({"estimator": name, "t": times})
+        own = whole if name in offline else sd
         for i, s in enumerate(BODY_STATE):
-            part[f"ratio_{s}"] = rmse[f"rmse_{s}"].to_numpy() / sd[:, i]
+            part[f"ratio_{s}"] = rmse[f"rmse_{s}"].to_numpy() / own[:, i]
             if filter_sd is not None and (matched or name == "kinetic"):
                 part[f"filter_ratio_{s}"] = rmse[f"rmse_{s}"].to_numpy() / filter_sd[:, i]
         ratios.append(part)

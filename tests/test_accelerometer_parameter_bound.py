@@ -181,3 +181,18 @@ def test_unknown_parameters_raise_the_causal_bound_and_the_whole_log_lowers_it(r
         assert np.linalg.eigvalsh(wide.x[k] - wide.smoothed_x[k]).min() > -1e-9 * scale
     np.testing.assert_allclose(wide.smoothed_p[0], wide.smoothed_p[-1], rtol=1e-6)  # p is constant
     assert (np.diag(wide.smoothed_p[0]) <= np.diag(wide.p[-1]) * (1 + 1e-9)).all()
+
+
+def test_the_whole_log_bound_of_the_generating_model(runs):
+    """`generating_bound_whole_log` (the Monte Carlo study's bound for smoothers): at every frame at most the
+    causal `generating_bound` (a known parameter's prior leaves the model as it is), below it mid-log."""
+    from ridelog.studies.generating_bound import generating_bound_whole_log
+
+    scenarios, steps = runs
+    sc = scenarios[0]
+    body = np.stack([np.column_stack((truth_of(s)[steps, 4:8], np.full(len(steps), sc.speed))) for s in scenarios])
+    causal = generating_bound(scenarios, "accelerometer", steps * sc.dt, body, 5.0)
+    whole = generating_bound_whole_log(scenarios, "accelerometer", steps * sc.dt, body, 5.0)
+    assert (whole.sd <= causal.sd * (1 + 1e-6)).all()
+    assert (whole.sd[len(steps) // 2] < 0.95 * causal.sd[len(steps) // 2]).any()
+    assert "whole log" in whole.what and "unknown" not in whole.what
