@@ -310,7 +310,10 @@ class AccelerometerModel:
 
 
 def body_prior(scenario: Scenario, v_sigma: float) -> np.ndarray:
-    """The generating model's covariance of (x_c, ẋ_c, θ, θ̇, v) at the log start (after the run-in)."""
+    """The generating model's covariance of (x_c, ẋ_c, θ, θ̇, v) at the log start (after the run-in), v
+    with the estimator's prior σ_v. From an equilibrium start on a known road (the bump) the body
+    state is known (zero): the bound has information an estimator told σ0 > 0 lacks, which on the
+    bump's x_c is the gap between the two (docs/estimators.md, "What the ratios mean")."""
     return AccelerometerModel(scenario, v_sigma).log_start()[:5, :5]
 
 
