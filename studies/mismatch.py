@@ -133,6 +133,7 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     names = [e for e in dict.fromkeys(table["estimator"]) if calibrating(e)]
     for s in BODY_STATE:
         table[f"ratio_{s}"] = np.nan
+        table[f"upper_{s}"] = np.nan
     if not names:
         return
     settings = settings_for(spec)
@@ -148,6 +149,7 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     scenarios = [load_scenario(spec.scenario, list(spec.overrides), seed=seed) for seed in seeds]
     bound = generating_bound_with_parameters(scenarios, source, times, truth, v_sigma, tuple(cal.parameters), cal.prior_sigma)
     steady = times >= t_steady
+    table.attrs["runs"] = len(seeds)
     table.attrs["bound"] = {"what": bound.what, "kind": bound.kind,
                             "sd": dict(zip(BODY_STATE, bound.sd[steady].mean(axis=0).tolist()))}
     if bound.causal_sd is not None:
@@ -159,8 +161,15 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
         if row["parameter"] != "nominal":
             name = f"{name} {variant(row['parameter'], row['change_pct']).label}"
         rmse = curves[curves["estimator"] == name].set_index("t").loc[times]
+        rows = df[(df["estimator"] == name) & (df["t"] >= t_steady)]
+        k = np.searchsorted(times, rows["t"].to_numpy())
         for j, s in enumerate(BODY_STATE):
-            table.loc[i, f"ratio_{s}"] = float(np.mean(rmse[f"rmse_{s}"].to_numpy()[steady] / bound.sd[steady, j]))
+            ratio = float(np.mean(rmse[f"rmse_{s}"].to_numpy()[steady] / bound.sd[steady, j]))
+            table.loc[i, f"ratio_{s}"] = ratio
+            # its 95 % upper limit from the spread of the runs (each run's steady mean of (error/√bound)² one sample)
+            per_run = pd.Series((rows[f"err_{s}"].to_numpy() / bound.sd[k, j]) ** 2).groupby(rows["seed"].to_numpy()).mean()
+            rel = 2.0 * per_run.std(ddof=1) / np.sqrt(len(per_run)) / per_run.mean() if len(per_run) > 1 else np.inf
+            table.loc[i, f"upper_{s}"] = ratio * float(np.sqrt(1.0 + rel))
 
 
 def bound_table(table: pd.DataFrame) -> pd.DataFrame:
@@ -178,10 +187,20 @@ BOUND_LABEL = "RMSE / √bound (generating model, the calibrated parameters unkn
 
 
 def bound_flags(table: pd.DataFrame) -> list[str]:
-    """One line per ratio below BELOW_BOUND: a modelling error in the bound or the study, not a result."""
-    return [f"{r['estimator']} {'' if r['parameter'] == 'nominal' else f'{r.parameter} {r.change_pct:+g}% '}"
-            f"{s} {r[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result"
-            for _, r in bound_table(table).iterrows() for s in BODY_STATE if r[s] < BELOW_BOUND]
+    """One line per ratio below BELOW_BOUND: a modelling error in the bound or the study, not a result; with
+    a sampling note where the ratio's 95 % upper limit from the spread of the runs reaches BELOW_BOUND (a
+    state seen once a run, such as v, has about one degree of freedom a run)."""
+    lines = []
+    runs = table.attrs.get("runs", 0)
+    for (_, r), (_, full) in zip(bound_table(table).iterrows(), table[table[f"ratio_{BODY_STATE[0]}"].notna()].iterrows()):
+        for s in BODY_STATE:
+            if r[s] < BELOW_BOUND:
+                line = (f"{r['estimator']} {'' if r['parameter'] == 'nominal' else f'{r.parameter} {r.change_pct:+g}% '}"
+                        f"{s} {r[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result")
+                if full.get(f"upper_{s}", np.nan) >= BELOW_BOUND:
+                    line += f" (or sampling: {runs} runs, 95 % upper limit {full[f'upper_{s}']:.3g}; more runs to tell)"
+                lines.append(line)
+    return lines
 
 
 def bound_lines(table: pd.DataFrame) -> list[str]:

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from ridelog.callable_module import make_callable
+from ridelog.errors import ConfigError
 from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator, resolve
 from ridelog.recorder.scenario import load_scenario
 from ridelog.studies.consistency import consistency, error_curves, nees_band, steady_rmse, steady_window
@@ -73,7 +74,9 @@ class MonteCarloResult:
         such as v gives about one degree of freedom a run), so its mean ± 2 sd / √runs bounds the
         study's; the ratio scales with the root of the relative upper limit."""
         rows = self.runs[(self.runs["estimator"] == name) & (self.runs["t"] >= self.t_steady)]
-        bound = self.bounds.set_index("t")[f"bound_{state}"]
+        whole = f"bound_whole_log_{state}"
+        offline = whole in self.bounds and _is_offline(name)
+        bound = self.bounds.set_index("t")[whole if offline else f"bound_{state}"]
         scaled = (rows[f"err_{state}"].to_numpy() / bound.loc[rows["t"]].to_numpy()) ** 2
         per_run = pd.Series(scaled).groupby(rows["seed"].to_numpy()).mean().to_numpy()
         if len(per_run) < 2 or not np.isfinite(per_run).all() or per_run.mean() == 0.0:
@@ -195,7 +198,7 @@ def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched:
         bound = generating_bound(scenarios, settings.wheel_motion.source, times, truth, settings.kinetic.initial_sigma[4])
         sd, kind, what = bound.sd, bound.kind, bound.what
     whole = None  # the whole-log bound, for the offline estimators (smoothers: the causal bound bounds nothing for them)
-    offline = [name for name in names if not matched and getattr(resolve(name), "offline", False)]
+    offline = [name for name in names if not matched and _is_offline(name)]
     if offline:
         source = "accelerometer" if any(getattr(resolve(name), "wheel_input", None) == "accelerations" for name in offline) \
             else settings.wheel_motion.source
@@ -216,6 +219,14 @@ def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched:
                 part[f"filter_ratio_{s}"] = rmse[f"rmse_{s}"].to_numpy() / filter_sd[:, i]
         ratios.append(part)
     return out, pd.concat(ratios, ignore_index=True), kind, what
+
+
+def _is_offline(name: str) -> bool:
+    """Whether the estimator so named uses the whole log (`Estimator.offline`: a smoother)."""
+    try:
+        return bool(getattr(resolve(name), "offline", False))
+    except ConfigError:  # a study's row name that is no estimator's (a matched run's)
+        return False
 
 
 def filter_model_pcrlb(sc, settings, times: np.ndarray, truth: np.ndarray) -> np.ndarray:

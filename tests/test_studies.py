@@ -213,6 +213,13 @@ def test_mismatch_reports_kinetic_adaptive_against_the_whole_log_bound(tmp_path)
     low.loc[low["estimator"] == "kinetic-adaptive", "ratio_v"] = 0.5
     assert "kinetic-adaptive M_B -50% v 0.5 < 0.9: below the bound — a modelling error, not a result" in format_mismatch(low)
     assert bound_table(low)["below the bound"].str.contains("v 0.5").all()
+    # the sampling note where the ratio's 95 % upper limit from the spread of the runs reaches 0.9
+    assert (adaptive[[f"upper_{s}" for s in states]].to_numpy() > adaptive[[f"ratio_{s}" for s in states]].to_numpy()).all()
+    low.loc[low["estimator"] == "kinetic-adaptive", "upper_v"] = 0.95
+    assert "v 0.5 < 0.9: below the bound — a modelling error, not a result (or sampling: 2 runs, 95 % upper limit 0.95" \
+        in format_mismatch(low)
+    low.loc[low["estimator"] == "kinetic-adaptive", "upper_v"] = 0.6
+    assert "v 0.5 < 0.9: below the bound — a modelling error, not a result (or sampling" not in format_mismatch(low)
     report = write_mismatch_report(low, tmp_path / "report", 2, "rough-road").read_text(encoding="utf-8")
     assert BOUND_LABEL in report and "below the bound — a modelling error" in report
     assert (tmp_path / "report" / "bound_ratio.csv").is_file()
