@@ -192,7 +192,8 @@ class KineticAdaptive(KineticIEKF):
     def _smoothed(self) -> FilterPass:
         """The states from the whole log (`smoothed_pass`): p in the state with its prior N(0, σ_p²),
         the dynamics linearised at p̂ (the whole log's calibration), forward and backward; the noise of
-        the dynamics the `[kinetic]` table's Q (`smoother_noise = "filter"`) or the wheel states' errors."""
+        the dynamics the `[kinetic]` table's Q (`smoother_noise = "filter"`) or the wheel states' errors;
+        the initial σ the `[kinetic]` table's, or `smoother_initial_sigma`."""
         cal = self.calibration
         k = len(self.parameters)
         sensitivity = LinearPlant(*sensitivity_system(self.vehicle(self.log_scale), self.parameters, relative=True),
@@ -201,8 +202,9 @@ class KineticAdaptive(KineticIEKF):
         parameters = EstimatedParameters(np.zeros(k), np.eye(k) * cal.prior_sigma**2, sensitivity,
                                          np.asarray(self.log_scale, dtype=float), ratio)
         plant = self.smoother_plant() if ratio is not None or cal.smoother_constant_speed else self.calibration_plant(self.log_scale)
+        sigma0 = self.config.initial_sigma if cal.smoother_initial_sigma is None else cal.smoother_initial_sigma
         return smoothed_pass(self._log(), len(self._frames), plant, self.camera,
-                             np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
+                             np.array(self.config.initial_state, dtype=float), np.diag(np.square(sigma0)),
                              IterationSettings(int(self.config.max_iterations), float(self.config.tolerance)), parameters)
 
     # -- the calibration: MAP of the filter's innovations ------------------------------------------

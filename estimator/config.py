@@ -104,6 +104,9 @@ class CalibrationSettings:
                               "(Var ε_i = c_i |x̃_w,i|, Section 4.1; wheel_motion.source = \"wheel-state\" only)")
     wheel_state_variance_ratio: tuple[float, float, float, float] = Field(
         (1e-5, 1e-4, 1e-5, 1e-4), description="c_i of the wheel-state errors for x1 [m], ẋ1 [m/s], x2 [m], ẋ2 [m/s]")
+    smoother_initial_sigma: tuple[float, float, float, float, float] | None = Field(
+        None, description="kinetic-adaptive's whole-log pass: σ of the initial state (x_c, ẋ_c, θ, θ̇, v), if not the "
+                          "[kinetic] table's (a log known to start at rest)")
     smoother_lag: int = Field(0, ge=0, description="kinetic-full-adaptive's final pass: each frame's body state smoothed over "
                                                   "the next so many frames (0: the whole log)")
     smoother_constant_speed: bool = Field(False, strict=True, description="the whole-log pass holds v constant (no process "
