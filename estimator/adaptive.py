@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import bisect
 import itertools
-import math
 
 import numpy as np
 from scipy.optimize import OptimizeResult, least_squares
@@ -142,12 +141,7 @@ class KineticAdaptive(KineticIEKF):
         return self.nominal.scaled(**dict(zip(self.parameters, np.exp(p).tolist())))
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        b = self.calibration.bound
-        lower, upper = np.full(len(self.parameters), -b), np.full(len(self.parameters), b)
-        if "W_A" in self.parameters:  # keep W_B = L − W_A ≥ 1 % of L
-            i = self.parameters.index("W_A")
-            upper[i] = min(b, math.log(0.99 * self.nominal.wheelbase / self.nominal.W_A))
-        return lower, upper
+        return self.calibration.log_scale_bounds(self.nominal)
 
     def calibration_plant(self, log_scale: np.ndarray) -> LinearPlant:
         """The plant of the calibration runs and the final pass: eq (21) with A(λ), B(λ) of (23)-(24) at λ(p)."""

@@ -9,9 +9,11 @@ docs/estimators.md and docs/kinetic-full.md say how the values were chosen.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 import pydantic
 from pydantic import ConfigDict, Field, field_validator, model_validator
 from pydantic.dataclasses import dataclass
@@ -111,6 +113,16 @@ class CalibrationSettings:
                                                   "the next so many frames (0: the whole log)")
     smoother_constant_speed: bool = Field(False, strict=True, description="the whole-log pass holds v constant (no process "
                                                                           "noise on v; always so with the wheel-state noise)")
+
+    def log_scale_bounds(self, nominal: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) of the log scale factors p, in `parameters`' order: |p| ≤ `bound`, and W_B = L − W_A
+        kept at 1 % of L or more."""
+        b = self.bound
+        lower, upper = np.full(len(self.parameters), -b), np.full(len(self.parameters), b)
+        if "W_A" in self.parameters:
+            i = self.parameters.index("W_A")
+            upper[i] = min(b, math.log(0.99 * nominal.wheelbase / nominal.W_A))
+        return lower, upper
 
     @field_validator("parameters")
     @classmethod

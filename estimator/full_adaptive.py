@@ -23,7 +23,6 @@ docs/kinetic-full.md, "Self-calibration on accelerometer logs", has the figures 
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -134,12 +133,7 @@ class KineticFullAdaptive(KineticFull):
         return count
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        b = self.calibration.bound
-        lower, upper = np.full(len(self.parameters), -b), np.full(len(self.parameters), b)
-        if "W_A" in self.parameters:  # keep W_B = L − W_A ≥ 1 % of L
-            i = self.parameters.index("W_A")
-            upper[i] = min(b, math.log(0.99 * self.nominal.wheelbase / self.nominal.W_A))
-        return lower, upper
+        return self.calibration.log_scale_bounds(self.nominal)
 
     def calibrate(self) -> OptimizeResult:
         """p̂ and Σ_p from the whole log: the grid's best points, then trust-region Gauss-Newton (Jacobian by

@@ -26,7 +26,6 @@ register's structure keeps each step O(n²) (n ≈ W + 13, W the delay in sample
 from __future__ import annotations
 
 import dataclasses
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -44,11 +43,11 @@ from ridelog.studies.generating_bound import (
     scenario_landmarks,
 )
 from ridelog.studies.pcrlb import ParameterBound, camera_information
+from ridelog.vehicle.derivatives import complex_step
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
 from ridelog.vehicle.parameters import VehicleParameters
 
-_STEP = 1e-30
 #: The accelerometer rows ẍ1, ẍ2 of the eight-state model (FULL_STATE order: x1, ẋ1, x2, ẋ2, …).
 _ACCEL_ROWS = (1, 3)
 
@@ -56,18 +55,9 @@ _ACCEL_ROWS = (1, 3)
 def full_matrix_derivatives(params: VehicleParameters, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(∂A8/∂p (m, 8, 8), ∂B8/∂p (m, 8, 2)) of the eight-state model ṡ = A8 s + B8 x0 (eq 17) with
     respect to the log scale factors p of `names` (λ ∂/∂λ; W_B moves with W_A), by complex step."""
-    base = dataclasses.asdict(params)
-    dA, dB = [], []
-    for name in names:
-        values = {k: complex(v) for k, v in base.items()}
-        step = _STEP * abs(base[name])
-        values[name] += 1j * step
-        if name == "W_A":
-            values["W_B"] -= 1j * step
-        A, B = HalfCarModel(SimpleNamespace(**values)).full_state_space
-        dA.append(A.imag / step * base[name])
-        dB.append(B.imag / step * base[name])
-    return np.array(dA), np.array(dB)
+    dA, dB = complex_step(params, tuple(names), lambda model: model.full_state_space)
+    scale = np.array([getattr(params, name) for name in names], dtype=float).reshape(-1, 1, 1)
+    return dA * scale, dB * scale
 
 
 @dataclasses.dataclass(frozen=True)

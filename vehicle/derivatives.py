@@ -8,6 +8,7 @@ is fixed, Section 5).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from types import SimpleNamespace
 
 import numpy as np
@@ -19,20 +20,28 @@ PARAMETERS = ("K_f", "K_r", "C_f", "C_r", "W_A", "M_B", "I_yy")  # eq (34)
 _STEP = 1e-30
 
 
-def matrix_derivatives(params: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
-    """(∂A/∂λ (7, 5, 5), ∂B/∂λ (7, 5, 4)) by complex step on the model's own construction."""
-    dA, dB = [], []
+def complex_step(
+    params: VehicleParameters, names: tuple[str, ...], matrices: Callable[[HalfCarModel], tuple[np.ndarray, ...]],
+) -> tuple[np.ndarray, ...]:
+    """∂M/∂λ of each matrix the model gives (`matrices(model)`), for each parameter of `names`, stacked
+    (len(names), *M.shape): complex step on the model's own construction (W_B moves with W_A)."""
     base = dataclasses.asdict(params)
-    for name in PARAMETERS:
+    out = []
+    for name in names:
         values = {k: complex(v) for k, v in base.items()}
         step = _STEP * abs(base[name])
         values[name] += 1j * step
         if name == "W_A":
             values["W_B"] -= 1j * step
-        A, B = HalfCarModel(SimpleNamespace(**values)).body_matrices
-        dA.append(A.imag / step)
-        dB.append(B.imag / step)
-    return np.array(dA), np.array(dB)
+        out.append([M.imag / step for M in matrices(HalfCarModel(SimpleNamespace(**values)))])
+    if not out:  # no parameter: empty stacks of the matrices' shapes
+        return tuple(np.zeros((0, *np.shape(M))) for M in matrices(HalfCarModel(params)))
+    return tuple(np.array(parts) for parts in zip(*out))
+
+
+def matrix_derivatives(params: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
+    """(∂A/∂λ (7, 5, 5), ∂B/∂λ (7, 5, 4)) of eqs (23)-(24) by complex step."""
+    return complex_step(params, PARAMETERS, lambda model: model.body_matrices)
 
 
 def sensitivity_system(
