@@ -113,6 +113,14 @@ class CalibrationSettings:
                                                   "the next so many frames (0: the whole log)")
     smoother_constant_speed: bool = Field(False, strict=True, description="the whole-log pass holds v constant (no process "
                                                                           "noise on v; always so with the wheel-state noise)")
+    speed_from_delay: bool = Field(False, strict=True, description="kinetic-full-adaptive: calibrate the constant speed v (eq 20) "
+                                                                   "with the parameters, from the delay L/v between the wheels' roads")
+    speed_diff_step: float = Field(1e-4, gt=0.0, description="kinetic-full-adaptive with speed_from_delay: the Jacobian's step in v [m/s]")
+    speed_bound: float = Field(0.5, gt=0.0, description="kinetic-full-adaptive with speed_from_delay: v within this of the "
+                                                        "forward pass's estimate [m/s]")
+    register_knot_samples: int | None = Field(None, ge=1, le=1000, strict=True,
+                                              description="kinetic-full-adaptive: the calibration's and the final pass's knot "
+                                                          "spacing, if not the [kinetic_full] table's (1: the exact register)")
 
     def log_scale_bounds(self, nominal: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) of the log scale factors p, in `parameters`' order: |p| ≤ `bound`, and W_B = L − W_A

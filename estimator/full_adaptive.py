@@ -13,8 +13,13 @@ S = H P̄ Hᵀ + R = L Lᵀ at the prior (the iterated update's first linearisat
     p̂ = argmin_p  ½ Σ ‖whitened innovations(p)‖² + ½ ‖p / σ_p‖²,
 
 trust-region Gauss-Newton from the best points of the grid p_i ∈ {−σ_p, 0, σ_p} (`starts` of them),
-and Σ_p = (JᵀJ)⁻¹ at p̂. The states are those of `kinetic-full` at λ(p̂) over the whole log (a forward
-pass), each frame reporting p̂ and its σ.
+and Σ_p = (JᵀJ)⁻¹ at p̂. The states are those of `kinetic-full` at λ(p̂) over the whole log (a smoother by
+state augmentation), each frame reporting p̂ and its σ.
+
+With `[calibration] speed_from_delay` the constant speed v (eq 20) is calibrated with p: each run holds v
+fixed at its candidate (no uncertainty, the register's model at that v exactly, no δ term), so the rear
+wheel's accelerometer, which reads the front road L/v earlier through the register, measures the delay
+and with it v; the prior on v is the `[kinetic_full]` table's initial (v, σ_v).
 
 `delay = "register"` only (the accelerometer innovations come from the register filter).
 docs/kinetic-full.md, "Self-calibration on accelerometer logs", has the figures and what is left.
@@ -39,6 +44,9 @@ from ridelog.vehicle.parameters import VehicleParameters
 
 #: The whitened residual of a run that fails (a model so wrong that S is not positive definite).
 _FAILED = 1e3
+#: With `speed_from_delay`, a run's speed is held at its candidate: σ_v at the start, and the model speed's step [m/s].
+_HELD_SPEED_SIGMA = 1e-9
+_HELD_SPEED_STEP = 1e-9
 
 
 @dataclass(frozen=True)
@@ -69,6 +77,8 @@ class KineticFullAdaptive(KineticFull):
         if calibration is not None:
             self.calibration = calibration
         self.parameters: tuple[str, ...] = tuple(self.calibration.parameters)
+        #: v calibrated with p (the last entry of θ = (p, v − v_ref)), from the delay between the wheels' roads
+        self.speed_from_delay: bool = self.calibration.speed_from_delay
 
     @classmethod
     def from_settings(cls, settings: EstimatorSettings) -> KineticFullAdaptive:
@@ -82,6 +92,9 @@ class KineticFullAdaptive(KineticFull):
         self._calls: list[BufferedCall] = []
         self.log_scale = np.zeros(len(self.parameters))
         self.log_scale_cov = np.eye(len(self.parameters)) * self.calibration.prior_sigma**2
+        self._v_ref = float(self.config.initial_state[4])  # θ's speed origin: the forward pass's v̂ (`calibrate`)
+        self.theta = self._theta(self.log_scale, self._v_ref)
+        self.theta_cov = np.diag(self._prior_sigmas() ** 2)
         self.evaluations = 0
         self._schedule: list[tuple[float, float]] | None = None
         self._count = None
@@ -94,18 +107,48 @@ class KineticFullAdaptive(KineticFull):
         self._calls.append(BufferedCall(frame=frame))
         return super().update(frame)
 
+    # -- the calibrated vector θ: p, then (with `speed_from_delay`) v − v_ref ------------------------
+    def _theta(self, log_scale: np.ndarray, speed: float) -> np.ndarray:
+        return np.r_[log_scale, [speed - self._v_ref] if self.speed_from_delay else []]
+
+    def _prior_sigmas(self) -> np.ndarray:
+        """θ's prior σ: σ_p for each p, the `[kinetic_full]` table's initial σ_v for v."""
+        sd = [self.calibration.prior_sigma] * len(self.parameters)
+        return np.array(sd + ([self.config.initial_sigma[4]] if self.speed_from_delay else []))
+
+    def _prior_residuals(self, theta: np.ndarray) -> np.ndarray:
+        """(θ − prior mean) / prior σ: p / σ_p, and (v − v_0) / σ_v0 with v_0, σ_v0 the filter's initial speed."""
+        mean = np.r_[np.zeros(len(self.parameters)), [self.config.initial_state[4] - self._v_ref] if self.speed_from_delay else []]
+        return (theta - mean) / self._prior_sigmas()
+
     # -- a run of kinetic-full over the buffered log ------------------------------------------------
     def vehicle(self, log_scale: np.ndarray | None = None) -> VehicleParameters:
-        """The filter's vehicle at log scale factors p (default: the current estimate)."""
-        p = self.log_scale if log_scale is None else log_scale
+        """The filter's vehicle at log scale factors p (default: the current estimate; θ's p part if longer)."""
+        p = self.log_scale if log_scale is None else np.asarray(log_scale)[: len(self.parameters)]
         return self.nominal.scaled(**dict(zip(self.parameters, np.exp(p).tolist())))
 
-    def filter_at(self, log_scale: np.ndarray, smoothing: bool = False,
+    def run_config(self, theta: np.ndarray) -> KineticFullConfig:
+        """`kinetic-full`'s settings for a run at θ: the vehicle at λ(p), the calibration's knot spacing, and with
+        `speed_from_delay` v held at v_ref + θ_v (σ_v ~ 0, no process noise on v, the model at that v exactly)."""
+        cal, config = self.calibration, replace(self.config, vehicle=self.vehicle(theta))
+        if cal.register_knot_samples is not None:
+            config = replace(config, register_knot_samples=cal.register_knot_samples)
+        if self.speed_from_delay:
+            v = self._v_ref + float(theta[len(self.parameters)])
+            config = replace(config, initial_state=(*config.initial_state[:4], v), initial_sigma=(*config.initial_sigma[:4], _HELD_SPEED_SIGMA),
+                             speed_noise=0.0, speed_step=_HELD_SPEED_STEP, register_speed_scale=0.0)
+        return config
+
+    def filter_at(self, theta: np.ndarray, smoothing: bool = False,
                   schedule: list[tuple[float, float]] | None = None) -> _WhitenedRun:
-        """`kinetic-full` at λ(p) through the buffered calls, its whitened innovations kept; with `smoothing`
-        its body states at the frames carried to the end of the log; with `schedule` its register model at
-        those (speed, σ_v) keys (`_WhitenedRun`)."""
-        run = _WhitenedRun(replace(self.config, vehicle=self.vehicle(log_scale)), smoothing, schedule, self.calibration.smoother_lag)
+        """`kinetic-full` at θ (`run_config`; p alone is θ without the speed) through the buffered calls, its
+        whitened innovations kept; with `smoothing` its body states at the frames carried to the end of the
+        log; with `schedule` its register model at those (speed, σ_v) keys (`_WhitenedRun`; not with the
+        speed held, whose keys do not flip)."""
+        theta = np.asarray(theta, dtype=float)
+        if self.speed_from_delay and theta.size == len(self.parameters):
+            theta = np.r_[theta, self.theta[-1]]
+        run = _WhitenedRun(self.run_config(theta), smoothing, None if self.speed_from_delay else schedule, self.calibration.smoother_lag)
         run.start(self.landmarks, self.camera, self._t0)
         for call in self._calls:
             if call.frame is None:
@@ -124,16 +167,26 @@ class KineticFullAdaptive(KineticFull):
             r = None
         if r is None or not np.isfinite(r).all():  # (a run the NIS watch flags keeps its innovations: large, not failed)
             r = np.full(self._residual_count(), _FAILED)
-        return np.concatenate((r, p / self.calibration.prior_sigma))
+        return np.concatenate((r, self._prior_residuals(p)))
 
     def _residual_count(self) -> int:
         count = getattr(self, "_count", None)
         if count is None:
-            count = self._count = self.filter_at(np.zeros(len(self.parameters)), schedule=self._schedule).residuals().size
+            count = self._count = self.filter_at(self._theta(np.zeros(len(self.parameters)), self._v_ref),
+                                                 schedule=self._schedule).residuals().size
         return count
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.calibration.log_scale_bounds(self.nominal)
+        lower, upper = self.calibration.log_scale_bounds(self.nominal)
+        if self.speed_from_delay:
+            b = self.calibration.speed_bound
+            lower, upper = np.r_[lower, -b], np.r_[upper, b]
+        return lower, upper
+
+    def _steps(self) -> np.ndarray:
+        """θ's finite-difference steps: `diff_step` in p, `speed_diff_step` in v."""
+        cal = self.calibration
+        return np.r_[np.full(len(self.parameters), cal.diff_step), [cal.speed_diff_step] if self.speed_from_delay else []]
 
     def calibrate(self) -> OptimizeResult:
         """p̂ and Σ_p from the whole log: the grid's best points, then trust-region Gauss-Newton (Jacobian by
@@ -142,26 +195,41 @@ class KineticFullAdaptive(KineticFull):
         The register's model is evaluated at the speed and σ_v the filter has estimated, rounded
         (`speed_step`, quarter octaves), so a run's innovations jump where a rounding flips. The calibration
         runs therefore follow one run's schedule of those keys (the nominal run's for the grid and the first
-        optimisation, then p̂'s for a last one from p̂): smooth in p, as Gauss-Newton's differences need."""
+        optimisation, then p̂'s for a last one from p̂): smooth in p, as Gauss-Newton's differences need.
+
+        With `speed_from_delay` θ = (p, v − v_ref), v_ref the forward pass's v̂; the grid is over p at v_ref.
+        Sets `theta`, `theta_cov` too."""
         cal = self.calibration
         k = len(self.parameters)
+        if self.speed_from_delay:
+            self._v_ref = float(self.x[self.layout.v])
         lower, upper = self._bounds()
-        self._schedule = self.filter_at(np.zeros(k)).schedule
-        grid = np.clip(np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=k))) * cal.prior_sigma, lower, upper)
+        origin = self._theta(np.zeros(k), self._v_ref)
+        self._schedule = self.filter_at(origin).schedule
+        grid = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=k))) * cal.prior_sigma
+        grid = np.clip(np.hstack((grid, np.zeros((len(grid), origin.size - k)))), lower, upper)
         costs = [float(np.sum(self._residuals(g) ** 2)) for g in grid]
         best = min((self._optimise(start) for start in grid[np.argsort(costs)[: cal.starts]]), key=lambda r: r.cost)
         self._schedule = self.filter_at(best.x).schedule  # linearised at p̂
         best = self._optimise(best.x)
-        self.log_scale, self.log_scale_cov = best.x, np.linalg.pinv(best.jac.T @ best.jac)
+        self.theta, self.theta_cov = best.x, np.linalg.pinv(best.jac.T @ best.jac)
+        self.log_scale, self.log_scale_cov = self.theta[:k], self.theta_cov[:k, :k]
         self.calibration_result = best
         return best
+
+    def calibrated_speed(self) -> tuple[float, float] | None:
+        """(v̂, σ_v) of the calibration with `speed_from_delay`, else None."""
+        if not self.speed_from_delay:
+            return None
+        return self._v_ref + float(self.theta[-1]), float(np.sqrt(self.theta_cov[-1, -1]))
 
     def _optimise(self, start: np.ndarray) -> OptimizeResult:
         """Trust-region Gauss-Newton (scipy's `least_squares`, Jacobian by differences) from `start`."""
         cal = self.calibration
         lower, upper = self._bounds()
+        scale = np.r_[np.full(len(self.parameters), cal.prior_sigma), [cal.speed_diff_step * 10] if self.speed_from_delay else []]
         return least_squares(self._residuals, np.clip(start, lower, upper), bounds=(lower, upper), method="trf",
-                             diff_step=cal.diff_step, x_scale=cal.prior_sigma, max_nfev=cal.max_evaluations,
+                             diff_step=self._steps(), x_scale=scale, max_nfev=cal.max_evaluations,
                              xtol=cal.step_tolerance, ftol=cal.cost_tolerance)
 
     def parameter_estimates(self) -> dict[str, tuple[float, float]]:
@@ -174,7 +242,7 @@ class KineticFullAdaptive(KineticFull):
         if not any(call.frame is not None for call in self._calls):
             return []
         self.calibrate()
-        final = self.filter_at(self.log_scale, smoothing=self.smoothed_states)
+        final = self.filter_at(self.theta, smoothing=self.smoothed_states)
         reports = final.smoothed_reports() if self.smoothed_states else final.reports
         if self.calibration.consider:
             self._add_parameter_share(reports, final.schedule)
@@ -187,19 +255,19 @@ class KineticFullAdaptive(KineticFull):
 
 
     def _add_parameter_share(self, reports: list[FrameReport], schedule: list[tuple[float, float]]) -> None:
-        """Each frame's covariance plus what p̂'s uncertainty adds: P_k += J_k Σ_p J_kᵀ, J_k = ∂x̂_k/∂p by
+        """Each frame's covariance plus what θ̂'s uncertainty adds: P_k += J_k Σ_θ J_kᵀ, J_k = ∂x̂_k/∂θ by
         central differences of the final pass (on its schedule of the register's keys, so smooth in p)."""
-        h = self.calibration.diff_step
-        J = np.zeros((len(reports), 5, len(self.parameters)))
-        for i in range(len(self.parameters)):
-            step = h * np.eye(len(self.parameters))[i]
+        steps = self._steps()
+        J = np.zeros((len(reports), 5, steps.size))
+        for i, h in enumerate(steps):
+            step = h * np.eye(steps.size)[i]
             states = []
             for sign in (1.0, -1.0):
-                run = self.filter_at(self.log_scale + sign * step, self.smoothed_states, schedule)
+                run = self.filter_at(self.theta + sign * step, self.smoothed_states, schedule)
                 states.append(np.array([r.x for r in (run.smoothed_reports() if self.smoothed_states else run.reports)]))
             J[:, :, i] = (states[0] - states[1]) / (2 * h)
         for k, report in enumerate(reports):
-            report.P = report.P + J[k] @ self.log_scale_cov @ J[k].T
+            report.P = report.P + J[k] @ self.theta_cov @ J[k].T
 
 
 class _WhitenedRun(KineticFull):
@@ -290,7 +358,7 @@ class _WhitenedRun(KineticFull):
         return self.reports
 
     def accelerometer_innovations(self, white: np.ndarray) -> None:
-        self._accelerometer_residuals.append(white[np.isfinite(white)])
+        self._accelerometer_residuals.append(white.copy())  # (samples, 2), NaN where a channel had none
 
     def update(self, frame: Observation) -> FrameReport:
         if frame.t > self.t + 1e-12:
@@ -311,7 +379,8 @@ class _WhitenedRun(KineticFull):
 
     def residuals(self) -> np.ndarray:
         """Every whitened innovation of the run, stacked: the accelerometers', then the frames'."""
-        return np.concatenate([np.empty(0), *self._accelerometer_residuals, *self._camera_residuals])
+        accelerometers = [w[np.isfinite(w)] for w in self._accelerometer_residuals]
+        return np.concatenate([np.empty(0), *accelerometers, *self._camera_residuals])
 
 
 __all__ = ["KineticFullAdaptive"]

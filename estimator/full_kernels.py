@@ -179,7 +179,8 @@ def _sparse_rows(A_c, A_k, src, coef, count):
 
 
 @njit(cache=True)
-def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, y, x, P, head, phase, knots, white):
+def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, y, x, P, head, phase, knots, white,
+                  dF_cols, dF_coef, dH_cols, dH_coef, v_model, carry):
     """The Kalman filter on the knot register's periodic model (`road_register.PhaseSet`) through the rows
     y (rows, 2): before row j, steps[j] ≥ 0 steps of the model, then each finite y_ji as the scalar
     accelerometer measurement (variance r), its whitened innovation ν/√s written to white[j, i] (NaN where
@@ -194,7 +195,12 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
     channels are one pass over P −= Σ ph phᵀ / s. Within the pass P is held as the core rows (whole) and the
     knot block's upper triangle (the rest is their mirror, written at the end): the knot block's downdate
     takes half the flops and a step writes no column. The results are those of the whole-matrix update, bit
-    for bit (each entry's terms in the same order). Returns (x, P, head, phase), x and P updated in place."""
+    for bit (each entry's terms in the same order). Returns (x, P, head, phase), x and P updated in place.
+
+    With `carry` the delay's dependence on v (`PhaseSet.carries_speed`): a step's core rows and each
+    accelerometer row have the v column c = (∂F/∂v) x̂ (dF_coef on the logical columns dF_cols; dH likewise),
+    at the estimate before the step or the sample, so F' = F + c e_vᵀ in the covariance and the mean is
+    F x̂ + c (v̂ − v_model) (the extended Kalman filter's linearisation about v_model)."""
     n = P.shape[0]
     nc = F_cc.shape[1]
     K = knots
@@ -218,6 +224,9 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
     ph = np.empty((2, n))
     g = np.empty((2, n))
     inv = np.empty(2)
+    vi = 8  # v in the core
+    cv = np.zeros(nc)  # a step's v column
+    nd = dF_cols.shape[1]
     for j in range(y.shape[0]):
         for _ in range(steps[j]):
             p = phase
@@ -231,6 +240,16 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
                     _knot_row(P, slots[t], nc, rows, nc + t)
             for a in range(nc):  # Z = F_p P into the core rows
                 _chain(P, a, rows, f_src, f_coef, p, a, 0, f_count[p, a, 1], 0, True)
+            if carry:  # the v column c = (∂F/∂v) x̂: Z += c P[v, :]
+                for a in range(nc):
+                    acc_c = 0.0
+                    for t in range(nd):
+                        col = dF_cols[p, t]
+                        acc_c += dF_coef[p, a, t] * x[col if col < nc else nc + (head + col - nc) % K]
+                    cv[a] = acc_c
+                    if acc_c != 0.0:
+                        for b in range(n):
+                            P[a, b] += acc_c * rows[vi, b]
             for a in range(nc):  # the core block Z F_pᵀ + Q_p and the core's mean, on the nonzero terms
                 for b in range(a, nc):
                     Pcc[a, b] = Q_cc[p, a, b]
@@ -243,6 +262,10 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
                     for a in range(b + 1):
                         Pcc[a, b] += P[a, col] * f
                 xn[b] = acc_x
+                if carry and cv[b] != 0.0:  # Z F'ᵀ's v term, the mean's first-order move
+                    for a in range(b + 1):
+                        Pcc[a, b] += P[a, vi] * cv[b]
+                    xn[b] += cv[b] * (x[vi] - v_model)
             for a in range(nc):
                 x[a] = xn[a]
                 for b in range(a, nc):
@@ -277,14 +300,25 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
                 nu -= H_c[p, i, c] * x[c]
             for t in range(nh):
                 nu -= H_k[p, i, t] * x[hslots[t]]
+            hv = 0.0  # the row's v entry (∂H_i/∂v) x̂
+            if carry:
+                for t in range(nd):
+                    col = dH_cols[p, t]
+                    hv += dH_coef[p, i, t] * x[col if col < nc else nc + (head + col - nc) % K]
+                nu -= hv * (x[vi] - v_model)
             _chain(ph, used, P, h_src, h_coef, p, i, 0, h_count[p, i, 0], 0, True)  # P h_i (P symmetric)
             _chain(ph, used, rows, h_src, h_coef, p, i, h_count[p, i, 0], h_count[p, i, 1], 0, False)
+            if hv != 0.0:  # P h_i's v term: the core row v is whole
+                for a in range(n):
+                    ph[used, a] += hv * P[vi, a]
             for u in range(used):  # the earlier channel's update: P h_i − g_u (ph_uᵀ h_i)
                 proj = 0.0
                 for c in range(nc):
                     proj += ph[u, c] * H_c[p, i, c]
                 for t in range(nh):
                     proj += ph[u, hslots[t]] * H_k[p, i, t]
+                if carry:
+                    proj += ph[u, vi] * hv
                 for a in range(n):
                     ph[used, a] -= g[u, a] * proj
             s_i = r
@@ -292,6 +326,8 @@ def register_pass(F_cc, F_k, F_knots, Q_cc, H_c, H_k, H_knots, shift, r, steps, 
                 s_i += H_c[p, i, c] * ph[used, c]
             for t in range(nh):
                 s_i += H_k[p, i, t] * ph[used, hslots[t]]
+            if carry:
+                s_i += hv * ph[used, vi]
             inv[used] = 1.0 / s_i
             white[j, i] = nu * np.sqrt(inv[used])
             for a in range(n):

@@ -373,7 +373,8 @@ class KineticFull(Estimator):
         white = np.empty_like(y)
         out = register_pass(phases.F_cc, phases.F_k, phases.F_knots, phases.Q_cc, phases.H_c, phases.H_k, phases.H_knots,
                             phases.shift, self.model.noise.accel_density**2 / self._sample_dt, np.asarray(steps, dtype=np.int64),
-                            y, np.ascontiguousarray(x), np.ascontiguousarray(P), head, phase, self.layout.knots, white)
+                            y, np.ascontiguousarray(x), np.ascontiguousarray(P), head, phase, self.layout.knots, white,
+                            phases.dF_cols, phases.dF_coef, phases.dH_cols, phases.dH_coef, phases.speed, phases.carries_speed)
         self.accelerometer_innovations(white)
         return out
 

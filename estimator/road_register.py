@@ -17,6 +17,14 @@ bridge's stationary variance is that of a random walk of step variance q = σ²(
 averaged over the phase, q (m² − 1)/(6 m), plus q δ with δ = D σ_v / v the delay's uncertainty in
 samples from the speed's σ; both scaled by the settings.
 
+The delay depends on v (eq 30): x02 moves with v as −(D/v) ∂x02/∂D, ∂x02/∂D the slope of the
+interpolation (the knots' difference over their spacing). With `speed_jacobian_below` > 0 the model
+carries that dependence once δ is below it (an extended Kalman filter in v: the step's and the
+accelerometer rows' v column −(D/v) (∂F/∂D) x at the knots' estimates, the mean moved by it times
+v̂ − v_model), and the δ term is then off: the rear wheel's accelerometer, reading the front road L/v
+earlier, measures v. Above it (the speed not yet known to a fraction of a sample's delay) the δ term
+stands in, as without the option.
+
 The knots do not move between shifts: at phase m − 1 the step makes the new sample a knot (g_0 ← x01)
 and renames the others (g_i ← g_{i−1}). So a step is a map of the dense core (half-car, v, biases,
 x01, b) whose half-car rows read at most four knots: the first-order hold of eq (17) on (x01, x02) at
@@ -50,6 +58,10 @@ CORE = 13
 MAX_KNOTS = 4096
 #: Knots read by a step's half-car rows (two at each end of the step) and by an accelerometer row.
 STEP_KNOTS, ROW_KNOTS = 4, 2
+#: Columns a row's derivative in v reads (the delay's interpolations at both ends of a step, a kink's sides).
+SPEED_TERMS = 8
+#: The delay step of the rows' derivative in D [samples] (exact: the rows are linear in the weights).
+_DELAY_STEP = 1e-4
 
 
 def knot_count(wheelbase: float, min_speed: float, dt: float, spacing: int) -> int:
@@ -117,10 +129,21 @@ class PhaseSet:
     rear_k: np.ndarray  # (m, ROW_KNOTS)
     shift: np.ndarray  # (m,) bool: phase m − 1
     bridge_variance: float
+    dF_cols: np.ndarray  # (m, SPEED_TERMS) int64 logical columns of the step's derivative in v (`carries_speed`; else zero)
+    dF_coef: np.ndarray  # (m, CORE, SPEED_TERMS): ∂F_core/∂v on them
+    dH_cols: np.ndarray  # (m, SPEED_TERMS) int64
+    dH_coef: np.ndarray  # (m, 2, SPEED_TERMS): ∂H/∂v on them
+    speed: float  # the v the phases are evaluated at (v_model)
+    carries_speed: bool  # the derivatives in v carried (module docstring)
 
     @property
     def spacing(self) -> int:
         return self.shift.size
+
+    def speed_columns(self, p: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The v columns at phase p and the logical state x: (∂(F_core x)/∂v (CORE,), ∂(H x)/∂v (2,)), the
+        extended Kalman filter's Jacobian columns (zero unless `carries_speed`)."""
+        return self.dF_coef[p] @ x[self.dF_cols[p]], self.dH_coef[p] @ x[self.dH_cols[p]]
 
     def dense(self, p: int, knots: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Φ_p, Q_p, H_p) on the whole logical state (for tests and the numpy reference filter)."""
@@ -153,6 +176,7 @@ class RegisterModel:
     bridge_scale: float  # on the bridge's phase-averaged variance q (m² − 1)/(6 m)
     speed_scale: float  # on the delay uncertainty's q δ
     bridge_rate: float  # the bridge's decorrelation, per knot interval (ρ_b = e^(−rate/m))
+    speed_jacobian_below: float = 0.0  # carry ∂x02/∂v once δ = D σ_v / v is below this (0: never)
 
     @cached_property
     def halfcar(self) -> HalfCarModel:
@@ -178,11 +202,16 @@ class RegisterModel:
         rho = math.exp(-self.road.a * v * dt)
         return rho, self.road.sigma**2 * (1.0 - rho**2)
 
+    def carries_speed(self, v: float, dt: float, speed_sigma: float) -> bool:
+        """Whether the phases at (v, σ_v) carry ∂x02/∂v: δ = D σ_v / v below `speed_jacobian_below`."""
+        return self.delay_samples(v, dt) * speed_sigma / v < self.speed_jacobian_below
+
     def bridge_variance(self, v: float, dt: float, speed_sigma: float) -> float:
-        """Var b = q [bridge_scale (m² − 1)/(6 m) + speed_scale δ], δ = min(D σ_v / v, D)."""
+        """Var b = q [bridge_scale (m² − 1)/(6 m) + speed_scale δ], δ = min(D σ_v / v, D) (0 where the phases
+        carry ∂x02/∂v)."""
         _, q = self.road_sample_law(v, dt)
         m, D = self.spacing, self.delay_samples(v, dt)
-        delta = min(D * speed_sigma / v, D)
+        delta = 0.0 if self.carries_speed(v, dt, speed_sigma) else min(D * speed_sigma / v, D)
         return q * (self.bridge_scale * (m * m - 1) / (6.0 * m) + self.speed_scale * delta)
 
     def halfcar_step(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -200,7 +229,8 @@ class RegisterModel:
 
     def phases(self, v: float, dt: float, speed_sigma: float) -> PhaseSet:
         """The periodic model at speed v (module docstring): eq (17) stepped with the first-order hold on
-        (x01, x02), x02 from eq (30) on the knots, x01 by eq (33) on the samples."""
+        (x01, x02), x02 from eq (30) on the knots, x01 by eq (33) on the samples; with `carries_speed` the
+        rows' derivatives in v through the delay."""
         m, K, lay = self.spacing, self.knots(dt), RegisterLayout(self.knots(dt))
         D = self.delay_samples(v, dt)
         A8, B8 = self.halfcar.full_state_space
@@ -209,14 +239,18 @@ class RegisterModel:
         var_b = self.bridge_variance(v, dt, speed_sigma)
         rho_b = math.exp(-self.bridge_rate / m)
         q_b = var_b * (1.0 - rho_b**2)
+        carry = self.carries_speed(v, dt, speed_sigma)
         nz = self.noise
-        out = {k: [] for k in ("F_cc", "F_k", "F_knots", "Q_cc", "H_c", "H_k", "H_knots", "rear_c", "rear_k")}
-        for p in range(m):
+
+        def rows(p: int, delay: float):
+            """The step's core rows F (CORE, CORE + K) and the accelerometer rows H (2, CORE + K) at phase p
+            with the rear road at `delay` samples, x02[k]'s row, the interpolation columns now and next, and
+            the road innovation's loading on x02[k+1]."""
             shift = p == m - 1
-            cols, w = interpolation(D, p, m, K)
+            cols, w = interpolation(delay, p, m, K)
             now = _row(cols, w, K)  # x02[k] on the state at k (logical)
             now[lay.bridge] += 1.0
-            cols_n, w_n = interpolation(D, 0 if shift else p + 1, m, K)
+            cols_n, w_n = interpolation(delay, 0 if shift else p + 1, m, K)
             nxt = np.zeros(CORE + K)  # x02[k+1] on the state at k; its innovation loadings (e, e_b)
             load = np.array([0.0, 1.0])
             for c, wc in zip(cols_n.tolist(), w_n.tolist()):
@@ -237,6 +271,18 @@ class RegisterModel:
             F[lay.v, lay.v] = F[9, 9] = F[10, 10] = 1.0
             F[lay.road_front, lay.road_front] = rho
             F[lay.bridge, lay.bridge] = rho_b
+            H = np.zeros((2, CORE + K))
+            H[:, :8] = A8[[1, 3]]
+            H += B8[[1, 3]] @ np.vstack((front, now))
+            H[0, 9] += 1.0
+            H[1, 10] += 1.0
+            return F, H, now, cols, cols_n, load
+
+        out = {k: [] for k in ("F_cc", "F_k", "F_knots", "Q_cc", "H_c", "H_k", "H_knots", "rear_c", "rear_k",
+                               "dF_cols", "dF_coef", "dH_cols", "dH_coef")}
+        for p in range(m):
+            shift = p == m - 1
+            F, H, now, cols, cols_n, load = rows(p, D)
             G = np.zeros((CORE, 2))  # the loadings of (e, e_b)
             G[:8] = G1 @ np.array([[1.0, 0.0], load])
             G[lay.road_front, 0] = 1.0
@@ -257,11 +303,6 @@ class RegisterModel:
                     seen.add(i)
             if np.abs(np.delete(F[:, CORE:], knots, axis=1)).max(initial=0.0) > 0.0:  # pragma: no cover - by construction
                 raise AssertionError("a step reads a knot outside its list")
-            H = np.zeros((2, CORE + K))
-            H[:, :8] = A8[[1, 3]]
-            H += B8[[1, 3]] @ np.vstack((front, now))
-            H[0, 9] += 1.0
-            H[1, 10] += 1.0
             h_knots, rear_k = _knot_part(now, K)
             out["F_cc"].append(F[:, :CORE])
             out["F_k"].append(F_k)
@@ -272,8 +313,17 @@ class RegisterModel:
             out["H_knots"].append(h_knots)
             out["rear_c"].append(now[:CORE])
             out["rear_k"].append(rear_k)
+            dF, dH = np.zeros((CORE, CORE + K)), np.zeros((2, CORE + K))
+            if carry:  # ∂/∂v = −(D/v) ∂/∂D; the rows are linear in the interpolation's weights (a kink's sides averaged)
+                up, down = rows(p, D + _DELAY_STEP), rows(p, D - _DELAY_STEP)
+                scale = -D / v / (2.0 * _DELAY_STEP)
+                dF, dH = (up[0] - down[0]) * scale, (up[1] - down[1]) * scale
+            for name, d in (("dF", dF), ("dH", dH)):
+                c, coef = _sparse_columns(d)
+                out[f"{name}_cols"].append(c)
+                out[f"{name}_coef"].append(coef)
         arrays = {k: np.ascontiguousarray(np.array(v)) for k, v in out.items()}
-        return PhaseSet(**arrays, shift=np.arange(m) == m - 1, bridge_variance=var_b)
+        return PhaseSet(**arrays, shift=np.arange(m) == m - 1, bridge_variance=var_b, speed=float(v), carries_speed=carry)
 
     def register_covariance(self, v: float, dt: float, speed_sigma: float) -> np.ndarray:
         """The stationary law of the core's roads and the knots at phase 0 (lags 0, m, 2m, …):
@@ -286,6 +336,18 @@ class RegisterModel:
         P[np.ix_(idx, idx)] = self.road.sigma**2 * rho ** np.abs(lags[:, None] - lags[None, :])
         P[RegisterLayout.bridge, RegisterLayout.bridge] = self.bridge_variance(v, dt, speed_sigma)
         return P
+
+
+def _sparse_columns(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(columns (SPEED_TERMS,), coefficients (rows, SPEED_TERMS)) of a derivative's nonzero columns, padded with
+    column 0 at zero weight."""
+    nz = np.flatnonzero(np.abs(d).sum(axis=0))
+    if nz.size > SPEED_TERMS:  # pragma: no cover - two interpolations of two or three points each
+        raise AssertionError(f"a delay derivative reads {nz.size} columns")
+    cols = np.zeros(SPEED_TERMS, dtype=np.int64)
+    coef = np.zeros((d.shape[0], SPEED_TERMS))
+    cols[: nz.size], coef[:, : nz.size] = nz, d[:, nz]
+    return cols, coef
 
 
 def _row(cols: np.ndarray, w: np.ndarray, K: int) -> np.ndarray:
@@ -303,4 +365,4 @@ def _knot_part(row: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
     return idx, w
 
 
-__all__ = ["CORE", "MAX_KNOTS", "PhaseSet", "RegisterLayout", "RegisterModel", "interpolation", "knot_count"]
+__all__ = ["CORE", "MAX_KNOTS", "SPEED_TERMS", "PhaseSet", "RegisterLayout", "RegisterModel", "interpolation", "knot_count"]

@@ -304,14 +304,14 @@ class ParameterAccelerometerModel:
 
 def accelerometer_parameter_bound(
     scenarios: list[Scenario], frame_steps: np.ndarray, v_sigma: float, names: tuple[str, ...], prior_sigma: float,
-    smoothed: bool = True, speed_in_delay: bool = False,
+    smoothed: bool = True, speed_in_delay: bool = True,
 ) -> ParameterBound:
     """The bound (causal and whole-log) of each run's log with `names` unknown, averaged over runs: body
     blocks (frames, 5, 5) at the frames `frame_steps` (internal steps, a subset of the camera's frames),
     p's (frames, m, m). One scenario per run (its seed gives its road and truth, the camera linearised
-    at the true body state). The delay of eq (30) is held at the true speed, as the Monte Carlo study's
-    bound holds it; `speed_in_delay` adds its dependence on v (docs/kinetic-full.md, "Self-calibration": the
-    delay between the wheels' roads then measures v to micrometres a second)."""
+    at the true body state). `speed_in_delay`: eq (30)'s delay L/v depends on v, as in the data (the delay
+    between the wheels' roads then measures v to tens of micrometres a second: docs/kinetic-full.md,
+    "The bound's delay"); False holds it at the true speed (a reference, not the data's model)."""
     sc = scenarios[0]
     model = ParameterAccelerometerModel(sc, v_sigma, names, prior_sigma, speed_in_delay)
     landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)

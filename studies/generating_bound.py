@@ -457,17 +457,28 @@ def truth_of(scenario: Scenario) -> np.ndarray:
 
 def generating_bound(
     scenarios: list[Scenario], wheel_source: str, frame_times: np.ndarray, body_truth: np.ndarray, v_sigma: float,
+    speed_in_delay: bool = True,
 ) -> GeneratingBound:
     """The bound of the model that generated the runs' logs (one scenario per run, the same but for
     the seed), for estimators fed `wheel_source` ("accelerometer" or "wheel-state").
 
     frame_times (frames,) the frames reported; body_truth (runs, frames, 5) the true body state there
-    (the camera's linearisation, and its average over runs for the accelerometer PCRLB).
+    (the camera's linearisation, and its average over runs for the accelerometer PCRLB of a known road).
+
+    On a random road the rear wheel's road is the front's L/v earlier, so the accelerometers time the
+    delay and measure v: the bound is then per run, through `accelerometer_parameter_bound` with the
+    delay's dependence on v linearised at the truth (`speed_in_delay`; False: the delay held at the true
+    speed, a reference for estimators that take v from the camera alone, labelled so).
     """
     sc = scenarios[0]
     dt = sc.dt
     steps = np.round(np.asarray(frame_times) / dt).astype(int)
     landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
+    if wheel_source == "accelerometer" and markov_road(sc) is not None:
+        bound = generating_bound_with_parameters(scenarios, wheel_source, frame_times, body_truth, v_sigma, ("M_B",), 1e-9,
+                                                 speed_in_delay=speed_in_delay, smoothed=False)
+        what = bound.what.split(", M_B unknown")[0]
+        return GeneratingBound(t=bound.t, sd=bound.causal_sd, kind=bound.kind, what=what)
     if wheel_source == "wheel-state":
         if not sc.wheel_state.enabled:
             raise ValueError(f"{sc.name}: the estimators use /wheel/state, which the scenario does not write")
@@ -496,22 +507,29 @@ def generating_bound(
 
 def generating_bound_with_parameters(
     scenarios: list[Scenario], wheel_source: str, frame_times: np.ndarray, body_truth: np.ndarray, v_sigma: float,
-    names: tuple[str, ...], prior_sigma: float,
+    names: tuple[str, ...], prior_sigma: float, speed_in_delay: bool = True, smoothed: bool = True,
 ) -> GeneratingBound:
     """The whole-log bound of the model that generated the runs' logs with the parameters `names`
     unknown (prior N(0, prior_sigma²) on their log scale factors), its smoothed body block: for
     wheel-state logs `generating_bound`'s best linear estimator through `wheel_state_parameter_bound`,
     for accelerometer logs the PCRLB of `AccelerometerModel` with p in the state
-    (`accelerometer_parameter_bound`, the camera linearised at each run's truth)."""
+    (`accelerometer_parameter_bound`, the camera linearised at each run's truth; on a random road the
+    delay L/v depends on v, `speed_in_delay`). `smoothed` False: the causal bound alone (sd = causal_sd)."""
     sc = scenarios[0]
     steps = np.round(np.asarray(frame_times) / sc.dt).astype(int)
     unknown = f"{', '.join(names)} unknown (log scale factors, prior N(0, {prior_sigma:g}²)), whole log"
     if wheel_source == "accelerometer":
         from ridelog.studies.accelerometer_parameter_bound import accelerometer_parameter_bound  # it builds on this module
 
-        bound = accelerometer_parameter_bound(scenarios, steps, v_sigma, names, prior_sigma)
-        sd, causal = (np.sqrt(np.clip(np.diagonal(b, axis1=1, axis2=2), 0.0, None)) for b in (bound.smoothed_x, bound.x))
-        road = "known road" if markov_road(sc) is None else f"{type(sc.road).__name__} with its delay register"
+        bound = accelerometer_parameter_bound(scenarios, steps, v_sigma, names, prior_sigma, smoothed, speed_in_delay)
+        causal = np.sqrt(np.clip(np.diagonal(bound.x, axis1=1, axis2=2), 0.0, None))
+        sd = np.sqrt(np.clip(np.diagonal(bound.smoothed_x, axis1=1, axis2=2), 0.0, None)) if smoothed else causal
+        if markov_road(sc) is None:
+            road = "known road"
+        elif speed_in_delay:
+            road = f"{type(sc.road).__name__} with its delay register (the delay L/v of the estimated speed)"
+        else:
+            road = f"{type(sc.road).__name__} with its delay register held at the true speed (a reference, not the data's model)"
         what = f"accelerometers only: half-car, {road}, biases, camera linearised at the truth, {unknown}"
         return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=PCRLB, what=what, causal_sd=causal)
     if wheel_source != "wheel-state":
@@ -527,11 +545,13 @@ def generating_bound_with_parameters(
 
 def generating_bound_whole_log(
     scenarios: list[Scenario], wheel_source: str, frame_times: np.ndarray, body_truth: np.ndarray, v_sigma: float,
+    speed_in_delay: bool = True,
 ) -> GeneratingBound:
     """`generating_bound`'s counterpart for an estimator that uses the whole log (a smoother): the
     fixed-interval bound of the same model, through `generating_bound_with_parameters` with one parameter
     known to 10⁻⁹ (its prior), which leaves the model as it is."""
-    bound = generating_bound_with_parameters(scenarios, wheel_source, frame_times, body_truth, v_sigma, ("M_B",), 1e-9)
+    bound = generating_bound_with_parameters(scenarios, wheel_source, frame_times, body_truth, v_sigma, ("M_B",), 1e-9,
+                                             speed_in_delay=speed_in_delay)
     what = bound.what.split(", M_B unknown")[0] + ", whole log"
     return GeneratingBound(t=bound.t, sd=bound.sd, kind=bound.kind, what=what, causal_sd=bound.causal_sd)
 

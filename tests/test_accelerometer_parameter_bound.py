@@ -15,7 +15,7 @@ from ridelog.studies.accelerometer_parameter_bound import (
     full_matrix_derivatives,
     truth_and_road,
 )
-from ridelog.studies.generating_bound import S_IN_Y, camera_variance, generating_bound, scenario_camera, scenario_landmarks, truth_of
+from ridelog.studies.generating_bound import S_IN_Y, AccelerometerModel, camera_variance, generating_bound, scenario_camera, scenario_landmarks, truth_of
 from ridelog.studies.pcrlb import camera_information
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
@@ -163,12 +163,25 @@ def test_a_vanishing_prior_gives_the_known_parameter_bound(runs):
     scenarios, steps = runs
     sc = scenarios[0]
     tiny = accelerometer_parameter_bound(scenarios[:1], steps, 5.0, NAMES, 1e-9, smoothed=False, speed_in_delay=False)
-    body = np.column_stack((truth_of(sc)[steps, 4:8], np.full(len(steps), sc.speed)))[None]
-    known = generating_bound(scenarios[:1], "accelerometer", steps * sc.dt, body, 5.0)
-    np.testing.assert_allclose(np.sqrt(np.einsum("kii->ki", tiny.x)), known.sd, rtol=1e-7)
+    truth = truth_of(sc)
+    landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
+
+    def info(k):
+        return camera_information(np.r_[truth[k, 4:8], sc.speed][None], k * sc.dt, landmarks, camera, r_xy)
+
+    model = AccelerometerModel(sc, 5.0)  # the known-parameter Riccati recursion, the delay at the true speed
+    known = np.sqrt(np.einsum("kii->ki", model.riccati(sc.steps, info)))[steps // model.frame_every]
+    np.testing.assert_allclose(np.sqrt(np.einsum("kii->ki", tiny.x)), known, rtol=1e-7)
     coupled = accelerometer_parameter_bound(scenarios[:1], steps, 5.0, NAMES, 1e-9, smoothed=False, speed_in_delay=True)
-    ratio = np.sqrt(np.einsum("kii->ki", coupled.x))[-5:] / known.sd[-5:]
+    ratio = np.sqrt(np.einsum("kii->ki", coupled.x))[-5:] / known[-5:]
     assert (ratio[:, 4] < 0.01).all()  # the delay between the wheels' roads measures v
+    body = np.column_stack((truth[steps, 4:8], np.full(len(steps), sc.speed)))[None]
+    generating = generating_bound(scenarios[:1], "accelerometer", steps * sc.dt, body, 5.0)  # the data's model: coupled
+    np.testing.assert_allclose(generating.sd, np.sqrt(np.einsum("kii->ki", coupled.x)), rtol=1e-6)
+    assert "the delay L/v of the estimated speed" in generating.what
+    reference = generating_bound(scenarios[:1], "accelerometer", steps * sc.dt, body, 5.0, speed_in_delay=False)
+    np.testing.assert_allclose(reference.sd, known, rtol=1e-6)
+    assert "held at the true speed" in reference.what
 
 
 def test_unknown_parameters_raise_the_causal_bound_and_the_whole_log_lowers_it(runs):

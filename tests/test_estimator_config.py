@@ -18,11 +18,12 @@ SHIPPED = sorted(ESTIMATOR_DIR.glob("*.toml"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_shipped_files_load_with_the_default_calibration(path):
-    """Every shipped file calibrates as the defaults say; the whole-log pass's noise model, initial σ and lag
-    are chosen per file (docs/estimators.md, docs/kinetic-full.md), the wheel states' noise only where the
-    wheel motion is /wheel/state's."""
+    """Every shipped file calibrates as the defaults say; the whole-log pass's noise model, initial σ and lag,
+    and kinetic-full-adaptive's speed and knots, are chosen per file (docs/estimators.md, docs/kinetic-full.md),
+    the wheel states' noise only where the wheel motion is /wheel/state's."""
     settings = load_settings(path)
-    smoother = ("smoother_noise", "smoother_constant_speed", "smoother_initial_sigma", "smoother_lag")
+    smoother = ("smoother_noise", "smoother_constant_speed", "smoother_initial_sigma", "smoother_lag",
+                "speed_from_delay", "register_knot_samples")  # the last two: kinetic-full-adaptive's runs
     cal = settings.calibration
     assert dataclasses.replace(cal, **{k: getattr(CalibrationSettings(), k) for k in smoother}) == CalibrationSettings()
     assert KineticAdaptive.calibration == CalibrationSettings()

@@ -26,12 +26,13 @@ NAMES = ("W_A", "M_B", "I_yy")
 @pytest.fixture(scope="module")
 def mismatch_run(tmp_path_factory):
     """A 1.5 s accelerometer-only rough-road log; kinetic-full at the truth, and kinetic-full-adaptive
-    with W_A at −50 % (the truth nominal)."""
+    with W_A at −50 % (the truth nominal), its speed from the camera."""
     log = tmp_path_factory.mktemp("full-adaptive") / "rough.mcap"
     record(load_scenario("rough-road", ["wheel_state.enabled=false", "duration=1.5"], seed=4242), log, progress=False)
     settings = load_settings(ROOT / "data/estimators/accelerometer.toml")
     wrong = dataclasses.replace(settings.kinetic_full, vehicle=settings.kinetic_full.vehicle.scaled(W_A=0.5))
-    adaptive = KineticFullAdaptive(wrong, settings.calibration)
+    camera_speed = dataclasses.replace(settings.calibration, speed_from_delay=False, register_knot_samples=None)
+    adaptive = KineticFullAdaptive(wrong, camera_speed)  # v from the camera (`speed_run` below: from the delay)
     plain = KineticFull(wrong)
     plain.name = "kinetic-full W_A"
     correct = KineticFull(settings.kinetic_full)
@@ -157,3 +158,52 @@ def test_a_lag_keeps_each_copy_so_many_frames(mismatch_run):
         assert run.x.size == run._static_start() + 3 * 5
     finally:
         adaptive.calibration, adaptive._calls = cal, calls
+
+
+@pytest.fixture(scope="module")
+def speed_run(tmp_path_factory):
+    """The same kind of log (1.5 s, accelerometers only), kinetic-full-adaptive with the speed calibrated
+    from the delay (`speed_from_delay`, the exact register) from W_A −50 %, beside the plain one."""
+    log = tmp_path_factory.mktemp("full-adaptive-speed") / "rough.mcap"
+    record(load_scenario("rough-road", ["wheel_state.enabled=false", "duration=1.5"], seed=4243), log, progress=False)
+    settings = load_settings(ROOT / "data/estimators/accelerometer.toml")
+    wrong = dataclasses.replace(settings.kinetic_full, vehicle=settings.kinetic_full.vehicle.scaled(W_A=0.5))
+    speed = KineticFullAdaptive(wrong, dataclasses.replace(settings.calibration, speed_from_delay=True, register_knot_samples=1))
+    plain = KineticFullAdaptive(wrong, dataclasses.replace(settings.calibration, speed_from_delay=False, register_knot_samples=None))
+    plain.name = "kinetic-full-adaptive camera speed"
+    df = results_frame(replay_log(log, [speed, plain], settings, progress=False).rows)
+    return df, speed, plain
+
+
+def test_the_delay_between_the_wheels_roads_measures_the_speed(speed_run):
+    """v̂ within 3σ of the truth (13.45 m/s), its σ a twentieth of what the camera leaves (the same
+    calibration with v from the camera); W_A recovered within 3σ; the reported v and its σ are the
+    calibration's, each frame."""
+    df, speed, plain = speed_run
+    v, sd = speed.calibrated_speed()
+    assert abs(v - 13.45) <= 3 * sd, (v, sd)
+    rows, camera = df[df["estimator"] == speed.name], df[df["estimator"] == plain.name]
+    assert sd < 0.05 * camera["sd_v"].iloc[-1], (sd, camera["sd_v"].iloc[-1])
+    np.testing.assert_allclose(rows["v"].to_numpy(), v, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rows["sd_v"].to_numpy(), sd, rtol=1e-3)
+    p, p_sd = speed.log_scale[0], np.sqrt(speed.log_scale_cov[0, 0])
+    assert abs(p - np.log(2.0)) <= 3 * p_sd and p_sd < np.sqrt(plain.log_scale_cov[0, 0]), (p, p_sd)
+    assert plain.calibrated_speed() is None
+
+
+def test_with_the_speed_held_the_rear_wheels_innovations_are_unit_variance(speed_run):
+    """At the true parameters and speed, held (the exact register, no delay uncertainty), each channel's
+    whitened accelerometer innovations have a mean square inside the 99.9 % band of a χ² mean: the rear
+    channel, which reads the front road through the register, as well as the front."""
+    from scipy.stats import chi2
+
+    _, speed, _ = speed_run
+    theta = np.array([np.log(2.0), 0.0, 0.0, 13.45 - speed._v_ref])
+    run = speed.filter_at(theta)
+    white = np.concatenate(run._accelerometer_residuals)
+    assert np.isfinite(white).all()
+    n = white.shape[0]
+    low, high = chi2.ppf([0.0005, 0.9995], n) / n
+    for channel in (0, 1):
+        ms = float(np.mean(white[:, channel] ** 2))
+        assert low < ms < high, (channel, ms, low, high)

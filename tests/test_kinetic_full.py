@@ -29,6 +29,7 @@ from ridelog.vehicle.parameters import VehicleParameters
 
 V = 13.45
 DT = 1e-3
+CORE_STATES = 13  # estimator.road_register.CORE
 
 
 @pytest.fixture(scope="module")
@@ -601,6 +602,92 @@ def test_register_compiled_path_equals_a_dense_kalman_filter():
     assert est._phase == phase and est._head != 0
     np.testing.assert_allclose(est.x[order], x, rtol=1e-7, atol=1e-10)
     np.testing.assert_allclose(est.P[np.ix_(order, order)], P, rtol=1e-6, atol=1e-13)
+
+
+def _dense_speed_ekf(phases, K, r, y, steps, x, P, phase):
+    """The extended Kalman filter in v on the logical state with the dense (Φ_p, Q_p, H_p) and the delay's
+    v columns (`PhaseSet.speed_columns`) at the estimate: F' = Φ + c e_vᵀ, x' = Φ x + c (v̂ − v_model), and
+    each channel a scalar update linearised at the estimate after the one before."""
+    v, m = 8, phases.spacing
+    for row, s in zip(y, steps):
+        for _ in range(s):
+            Phi, Q, _ = phases.dense(phase, K)
+            c, _ = phases.speed_columns(phase, x)
+            Phi_v = Phi.copy()
+            Phi_v[:CORE_STATES, v] += c
+            x = Phi @ x
+            x[:CORE_STATES] += c * (x[v] - phases.speed)
+            P = Phi_v @ P @ Phi_v.T + Q
+            phase = (phase + 1) % m
+        _, _, H = phases.dense(phase, K)
+        for i in np.flatnonzero(np.isfinite(row)):
+            _, hv = phases.speed_columns(phase, x)
+            h = H[i].copy()
+            h[v] += hv[i]
+            nu = row[i] - H[i] @ x - hv[i] * (x[v] - phases.speed)
+            ph = P @ h
+            sk = h @ ph + r
+            x, P = x + ph * nu / sk, P - np.outer(ph, ph) / sk
+            P = 0.5 * (P + P.T)
+    return x, P, phase
+
+
+@pytest.mark.parametrize("m", [1, 3])
+def test_register_speed_jacobian_is_the_extended_kalman_filter_in_v(m):
+    """With `register_speed_jacobian` (σ_v small enough that the phases carry ∂x02/∂v) register_pass equals a
+    dense extended Kalman filter in v (`_dense_speed_ekf`): mean and covariance, over samples with a missing
+    channel and a gap; the v column is not zero, and v̂ moves off its start, learnt from the delay alone."""
+    cfg = _register(m, V + 0.003, min_speed=12.0, register_speed_scale=1.0, register_speed_jacobian=1.0,
+                    initial_sigma=(0.01, 0.1, 0.01, 0.1, 0.01))
+    est = KineticFull(cfg)
+    est.start(_landmarks(), _camera(), 0.0)
+    phases = est._register_phases()
+    assert phases.carries_speed and phases.bridge_variance == est.model.bridge_variance(phases.speed, DT, 0.0)
+    order = est.logical_order()
+    x, P, phase = est.x[order].copy(), est.P[np.ix_(order, order)].copy(), 0
+    rng = np.random.default_rng(18)
+    times = DT * np.r_[np.arange(1, 40), np.arange(43, 90)]
+    y = rng.normal(scale=2.0, size=(times.size, 2))
+    y[5, 0] = y[17, 1] = np.nan
+    est.propagate(times[:50], y[:50])
+    est.propagate(times[50:], y[50:])
+    steps = np.diff(np.r_[0, np.rint(times / DT).astype(int)])
+    x, P, phase = _dense_speed_ekf(phases, est.layout.knots, est.model.noise.accel_density**2 / DT, y, steps, x, P, phase)
+    order = est.logical_order()
+    assert est._phase == phase
+    np.testing.assert_allclose(est.x[order], x, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(est.P[np.ix_(order, order)], P, rtol=1e-6, atol=1e-13)
+    assert np.abs(phases.dF_coef).max() > 0 and np.abs(phases.dH_coef).max() > 0
+    assert abs(est.x[8] - (V + 0.003)) > 1e-6  # v moved by the accelerometers
+
+
+def test_register_speed_jacobian_rows_are_the_rows_derivative_in_v():
+    """The phases' v columns against central differences of the phases' rows in the delay's speed, D = L/(v Δt)
+    (the road's ρ = e^(−a v Δt) held: the Jacobian carries the delay alone), on a random logical state, off a
+    kink (the interpolation's weights are linear in D inside a segment)."""
+    from unittest import mock
+
+    from ridelog.estimator.road_register import RegisterModel
+
+    model = _register(2, min_speed=12.0, register_speed_jacobian=1.0).model()
+    v, h = 13.3, 1e-6
+    ph = model.phases(v, DT, 1e-4)
+    delay = RegisterModel.delay_samples
+
+    def at(speed):
+        with mock.patch.object(RegisterModel, "delay_samples", lambda self, _, dt: delay(self, speed, dt)):
+            return model.phases(v, DT, 1e-4)
+
+    up, down = at(v + h), at(v - h)
+    K = model.knots(DT)
+    x = np.random.default_rng(3).normal(size=CORE_STATES + K)
+    for p in range(2):
+        c, hv = ph.speed_columns(p, x)
+        Fu, _, Hu = up.dense(p, K)
+        Fd, _, Hd = down.dense(p, K)
+        np.testing.assert_allclose(c, ((Fu - Fd) @ x)[:CORE_STATES] / (2 * h), rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(hv, (Hu - Hd) @ x / (2 * h), rtol=1e-5, atol=1e-9)
+        assert np.abs(hv).max() > 0
 
 
 def test_register_report_is_the_quadratic_form_on_the_whole_state():
