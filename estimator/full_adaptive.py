@@ -135,7 +135,8 @@ class KineticFullAdaptive(KineticFull):
             config = replace(config, register_knot_samples=cal.register_knot_samples)
         if self.speed_from_delay:
             v = self._v_ref + float(theta[len(self.parameters)])
-            config = replace(config, initial_state=(*config.initial_state[:4], v), initial_sigma=(*config.initial_sigma[:4], _HELD_SPEED_SIGMA),
+            config = replace(config, initial_state=(*config.initial_state[:4], v),
+                             initial_sigma=(*config.initial_sigma[:4], _HELD_SPEED_SIGMA),
                              speed_noise=0.0, speed_step=_HELD_SPEED_STEP, register_speed_scale=0.0)
         return config
 

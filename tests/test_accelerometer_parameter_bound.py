@@ -15,7 +15,15 @@ from ridelog.studies.accelerometer_parameter_bound import (
     full_matrix_derivatives,
     truth_and_road,
 )
-from ridelog.studies.generating_bound import S_IN_Y, AccelerometerModel, camera_variance, generating_bound, scenario_camera, scenario_landmarks, truth_of
+from ridelog.studies.generating_bound import (
+    S_IN_Y,
+    AccelerometerModel,
+    camera_variance,
+    generating_bound,
+    scenario_camera,
+    scenario_landmarks,
+    truth_of,
+)
 from ridelog.studies.pcrlb import camera_information
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
