@@ -60,7 +60,7 @@ Both are reported as √ of the body-state block (x_c, ẋ_c, θ, θ̇, v) after
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -446,6 +446,23 @@ class GeneratingBound:
     kind: str
     what: str
     causal_sd: np.ndarray | None = None  # a whole-log bound's causal counterpart (the data up to each frame), if computed
+    no_bound: dict[str, str] = field(default_factory=dict)  # state → why no Cramér-Rao bound holds for it
+
+
+def states_without_bound(scenario: Scenario, wheel_source: str, speed_in_delay: bool = True) -> dict[str, str]:
+    """The body states for which the data's model admits no Cramér-Rao bound: v when the rear wheel's road
+    is the front's a whole number of samples earlier, D = L/(v Δt) ∈ ℕ (the paper's rough road, 2.69 m at
+    13.45 m/s, 200 samples). The recorder joins the road's samples linearly, so the rear road then has a kink
+    in v at the true speed: the likelihood is not differentiable there, the bound (the kink's two sides
+    averaged) is not a bound, and an estimator that times the delay can land on the kink (docs/kinetic-full.md,
+    "The bound's delay")."""
+    if wheel_source != "accelerometer" or not speed_in_delay or markov_road(scenario) is None:
+        return {}
+    D = scenario.vehicle.wheelbase / (scenario.speed * scenario.dt)
+    if abs(D - round(D)) > 1e-6:
+        return {}
+    return {"v": f"no bound for v: the delay L/(v Δt) is {round(D)} samples, a whole number, and the rear road has a kink "
+                 "in v at the true speed"}
 
 
 def truth_of(scenario: Scenario) -> np.ndarray:
@@ -478,7 +495,7 @@ def generating_bound(
         bound = generating_bound_with_parameters(scenarios, wheel_source, frame_times, body_truth, v_sigma, ("M_B",), 1e-9,
                                                  speed_in_delay=speed_in_delay, smoothed=False)
         what = bound.what.split(", M_B unknown")[0]
-        return GeneratingBound(t=bound.t, sd=bound.causal_sd, kind=bound.kind, what=what)
+        return GeneratingBound(t=bound.t, sd=bound.causal_sd, kind=bound.kind, what=what, no_bound=bound.no_bound)
     if wheel_source == "wheel-state":
         if not sc.wheel_state.enabled:
             raise ValueError(f"{sc.name}: the estimators use /wheel/state, which the scenario does not write")
@@ -531,7 +548,8 @@ def generating_bound_with_parameters(
         else:
             road = f"{type(sc.road).__name__} with its delay register held at the true speed (a reference, not the data's model)"
         what = f"accelerometers only: half-car, {road}, biases, camera linearised at the truth, {unknown}"
-        return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=PCRLB, what=what, causal_sd=causal)
+        return GeneratingBound(t=np.asarray(frame_times, dtype=float), sd=sd, kind=PCRLB, what=what, causal_sd=causal,
+                               no_bound=states_without_bound(sc, wheel_source, speed_in_delay))
     if wheel_source != "wheel-state":
         raise ValueError(f"no bound with unknown parameters for wheel motion from {wheel_source}")
     if not sc.wheel_state.enabled:
@@ -553,7 +571,7 @@ def generating_bound_whole_log(
     bound = generating_bound_with_parameters(scenarios, wheel_source, frame_times, body_truth, v_sigma, ("M_B",), 1e-9,
                                              speed_in_delay=speed_in_delay)
     what = bound.what.split(", M_B unknown")[0] + ", whole log"
-    return GeneratingBound(t=bound.t, sd=bound.sd, kind=bound.kind, what=what, causal_sd=bound.causal_sd)
+    return GeneratingBound(t=bound.t, sd=bound.sd, kind=bound.kind, what=what, causal_sd=bound.causal_sd, no_bound=bound.no_bound)
 
 
 def bound_of_log(path, wheel_source: str | None = None, v_sigma: float = 5.0) -> GeneratingBound:
@@ -580,4 +598,4 @@ def bound_of_log(path, wheel_source: str | None = None, v_sigma: float = 5.0) ->
 __all__ = ["BEST_LINEAR", "PCRLB", "AccelerometerModel", "GeneratingBound", "RoadRegister", "body_prior", "bound_of_log",
            "camera_variance", "generating_bound", "generating_bound_whole_log",
            "generating_bound_with_parameters", "information_update", "scenario_camera",
-           "scenario_landmarks", "truth_of", "wheel_state_bound", "wheel_state_parameter_bound"]
+           "scenario_landmarks", "states_without_bound", "truth_of", "wheel_state_bound", "wheel_state_parameter_bound"]

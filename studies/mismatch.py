@@ -150,7 +150,7 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     bound = generating_bound_with_parameters(scenarios, source, times, truth, v_sigma, tuple(cal.parameters), cal.prior_sigma)
     steady = times >= t_steady
     table.attrs["runs"] = len(seeds)
-    table.attrs["bound"] = {"what": bound.what, "kind": bound.kind,
+    table.attrs["bound"] = {"what": bound.what, "kind": bound.kind, "no_bound": dict(bound.no_bound),
                             "sd": dict(zip(BODY_STATE, bound.sd[steady].mean(axis=0).tolist()))}
     if bound.causal_sd is not None:
         table.attrs["bound"]["causal_sd"] = dict(zip(BODY_STATE, bound.causal_sd[steady].mean(axis=0).tolist()))
@@ -176,10 +176,12 @@ def bound_table(table: pd.DataFrame) -> pd.DataFrame:
     """The calibrating estimators' rows: RMSE / √bound per state, the states above the goal and those
     below the bound (flagged)."""
     rows = table[table[f"ratio_{BODY_STATE[0]}"].notna()]
+    none = table.attrs.get("bound", {}).get("no_bound", {})
     out = rows[["estimator", "parameter", "change_pct"] + [f"ratio_{s}" for s in BODY_STATE]].copy()
     out.columns = ["estimator", "parameter", "change_pct", *BODY_STATE]
     out["above the goal"] = [", ".join(s for s in BODY_STATE if r[s] > SELF_CALIBRATION_GOAL) for _, r in out.iterrows()]
-    out["below the bound"] = [", ".join(f"{s} {r[s]:.3g}" for s in BODY_STATE if r[s] < BELOW_BOUND) for _, r in out.iterrows()]
+    out["below the bound"] = [", ".join(f"{s} {r[s]:.3g}" for s in BODY_STATE if r[s] < BELOW_BOUND and s not in none)
+                              for _, r in out.iterrows()]
     return out.reset_index(drop=True)
 
 
@@ -192,11 +194,14 @@ def bound_flags(table: pd.DataFrame) -> list[str]:
     state seen once a run, such as v, has about one degree of freedom a run)."""
     lines = []
     runs = table.attrs.get("runs", 0)
+    none = table.attrs.get("bound", {}).get("no_bound", {})
     for (_, r), (_, full) in zip(bound_table(table).iterrows(), table[table[f"ratio_{BODY_STATE[0]}"].notna()].iterrows()):
+        label = f"{r['estimator']} {'' if r['parameter'] == 'nominal' else f'{r.parameter} {r.change_pct:+g}% '}"
         for s in BODY_STATE:
-            if r[s] < BELOW_BOUND:
-                line = (f"{r['estimator']} {'' if r['parameter'] == 'nominal' else f'{r.parameter} {r.change_pct:+g}% '}"
-                        f"{s} {r[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result")
+            if r[s] < BELOW_BOUND and s in none:
+                lines.append(f"{label}{s} {r[s]:.3g} < {BELOW_BOUND:g}: {none[s]} (not a modelling error)")
+            elif r[s] < BELOW_BOUND:
+                line = f"{label}{s} {r[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result"
                 if full.get(f"upper_{s}", np.nan) >= BELOW_BOUND:
                     line += f" (or sampling: {runs} runs, 95 % upper limit {full[f'upper_{s}']:.3g}; more runs to tell)"
                 lines.append(line)

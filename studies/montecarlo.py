@@ -52,6 +52,7 @@ class MonteCarloResult:
     ratios: pd.DataFrame = field(default_factory=pd.DataFrame)  # per (estimator, t): ratio_*, filter_ratio_*
     bound_kind: str = ""  # PCRLB | best linear (generating_bound), or "" when no bound applies
     bound_what: str = ""  # the model the bound is for, one line
+    no_bound: dict[str, str] = field(default_factory=dict)  # states the data's model admits no bound for, and why
 
     @property
     def bound_label(self) -> str:
@@ -64,7 +65,7 @@ class MonteCarloResult:
         steady = self.ratios[self.ratios["t"] >= self.t_steady]
         table = steady.groupby("estimator", sort=False)[[f"ratio_{s}" for s in BODY_STATE]].mean()
         table.columns = list(BODY_STATE)
-        table["below the bound"] = [", ".join(f"{s} {row[s]:.3g}" for s in BODY_STATE if row[s] < BELOW_BOUND)
+        table["below the bound"] = [", ".join(f"{s} {row[s]:.3g}" for s in BODY_STATE if row[s] < BELOW_BOUND and s not in self.no_bound)
                                     for _, row in table.iterrows()]
         return table
 
@@ -92,7 +93,9 @@ class MonteCarloResult:
         lines = []
         for name, row in table.iterrows():
             for s in BODY_STATE:
-                if row[s] < BELOW_BOUND:
+                if row[s] < BELOW_BOUND and s in self.no_bound:
+                    lines.append(f"{name}: {s} {row[s]:.3g} < {BELOW_BOUND:g}: {self.no_bound[s]} (not a modelling error)")
+                elif row[s] < BELOW_BOUND:
                     line = f"{name}: {s} {row[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result"
                     upper = self.upper_ratio(name, s)
                     if upper >= BELOW_BOUND:
@@ -141,11 +144,11 @@ def run_montecarlo(
 def summarize(scenario: str, df: pd.DataFrame, spec: RunSpec, matched: bool) -> MonteCarloResult:
     curves = error_curves(df)
     t_steady = steady_window(df["t"].to_numpy())
-    bounds, ratios, kind, what = study_bounds(df, spec, curves, matched)
+    bounds, ratios, kind, what, no_bound = study_bounds(df, spec, curves, matched)
     return MonteCarloResult(
         scenario=scenario, runs=df, curves=curves, steady=steady_rmse(curves, t_steady),
         consistency=consistency(df, t_steady=t_steady), bounds=bounds, t_steady=t_steady, matched=matched, ratios=ratios,
-        bound_kind=kind, bound_what=what,
+        bound_kind=kind, bound_what=what, no_bound=no_bound,
     )
 
 
@@ -168,8 +171,10 @@ def _body_truth(df: pd.DataFrame, name: str, times: np.ndarray) -> tuple[list[in
     return seeds, truth
 
 
-def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched: bool) -> tuple[pd.DataFrame, pd.DataFrame, str, str]:
-    """(bounds per t, ratios per (estimator, t), kind, what) for the study's camera estimators.
+def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame,
+                 matched: bool) -> tuple[pd.DataFrame, pd.DataFrame, str, str, dict[str, str]]:
+    """(bounds per t, ratios per (estimator, t), kind, what, the states without a bound) for the study's
+    camera estimators.
 
     The bound is that of the model that generated the logs (`studies.generating_bound`), from the
     scenario each run's log carries (`load_scenario(spec.scenario, overrides, seed)`, the recorder's
@@ -180,7 +185,7 @@ def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched:
     """
     names = camera_estimators(df, spec, matched)
     if not names:
-        return pd.DataFrame(), pd.DataFrame(), "", ""
+        return pd.DataFrame(), pd.DataFrame(), "", "", {}
     settings = settings_for(spec)
     times = np.sort(df[df["estimator"] == names[0]]["t"].unique())
     seeds, truth = _body_truth(df, names[0], times)
@@ -192,17 +197,18 @@ def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched:
         for i, s in enumerate(BODY_STATE):
             out[f"filter_pcrlb_{s}"] = filter_sd[:, i]
     if matched:
-        sd, kind, what = filter_sd, PCRLB, "matched: the kinetic filter's own model generated the data"
+        sd, kind, what, no_bound = filter_sd, PCRLB, "matched: the kinetic filter's own model generated the data", {}
     else:
         scenarios = [load_scenario(spec.scenario, list(spec.overrides), seed=seed) for seed in seeds]
         bound = generating_bound(scenarios, settings.wheel_motion.source, times, truth, settings.kinetic.initial_sigma[4])
-        sd, kind, what = bound.sd, bound.kind, bound.what
+        sd, kind, what, no_bound = bound.sd, bound.kind, bound.what, dict(bound.no_bound)
     whole = None  # the whole-log bound, for the offline estimators (smoothers: the causal bound bounds nothing for them)
     offline = [name for name in names if not matched and _is_offline(name)]
     if offline:
         source = "accelerometer" if any(getattr(resolve(name), "wheel_input", None) == "accelerations" for name in offline) \
             else settings.wheel_motion.source
-        whole = generating_bound_whole_log(scenarios, source, times, truth, settings.kinetic.initial_sigma[4]).sd
+        whole_bound = generating_bound_whole_log(scenarios, source, times, truth, settings.kinetic.initial_sigma[4])
+        whole, no_bound = whole_bound.sd, {**no_bound, **whole_bound.no_bound}
         what += f"; {', '.join(offline)} against the whole-log bound (fixed interval)"
         for i, s in enumerate(BODY_STATE):
             out[f"bound_whole_log_{s}"] = whole[:, i]
@@ -218,7 +224,7 @@ def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame, matched:
             if filter_sd is not None and (matched or name == "kinetic"):
                 part[f"filter_ratio_{s}"] = rmse[f"rmse_{s}"].to_numpy() / filter_sd[:, i]
         ratios.append(part)
-    return out, pd.concat(ratios, ignore_index=True), kind, what
+    return out, pd.concat(ratios, ignore_index=True), kind, what, no_bound
 
 
 def _is_offline(name: str) -> bool:

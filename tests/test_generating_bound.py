@@ -304,6 +304,9 @@ def test_bound_is_below_the_kinetic_filters_rmse_and_reported(tmp_path):
     ratios.loc[ratios["estimator"] == "kinetic", "ratio_x_c"] *= 0.5 / steady.loc["kinetic", "x_c"]
     low = dataclasses.replace(result, ratios=ratios)
     assert "kinetic: x_c 0.5 < 0.9: below the bound — a modelling error, not a result" in format_summary(low)
+    kinked = dataclasses.replace(low, no_bound={"x_c": "no bound for x_c: a kink"})
+    assert "kinetic: x_c 0.5 < 0.9: no bound for x_c: a kink (not a modelling error)" in format_summary(kinked)
+    assert "x_c" not in kinked.steady_ratios().loc["kinetic", "below the bound"]
     report = write_report(low, tmp_path).read_text(encoding="utf-8")
     assert "x_c 0.5 < 0.9: below the bound" in report and (tmp_path / "filter_pcrlb_ratio.png").stat().st_size > 0
 

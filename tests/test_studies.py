@@ -223,6 +223,26 @@ def test_mismatch_reports_kinetic_adaptive_against_the_whole_log_bound(tmp_path)
     report = write_mismatch_report(low, tmp_path / "report", 2, "rough-road").read_text(encoding="utf-8")
     assert BOUND_LABEL in report and "below the bound — a modelling error" in report
     assert (tmp_path / "report" / "bound_ratio.csv").is_file()
+    # a state the data's model admits no bound for (`states_without_bound`) is flagged as such, not as an error
+    kinked = low.copy()
+    kinked.attrs = {**low.attrs, "bound": {**low.attrs["bound"], "no_bound": {"v": "no bound for v: a kink"}}}
+    assert "kinetic-adaptive M_B -50% v 0.5 < 0.9: no bound for v: a kink (not a modelling error)" in format_mismatch(kinked)
+    assert not bound_table(kinked)["below the bound"].str.contains("v 0.5").any()
+
+
+def test_states_without_bound_at_a_whole_sample_delay():
+    """v has no Cramér-Rao bound on an accelerometer log whose delay L/(v Δt) is a whole number of samples
+    (the rough road at 13.45 m/s: 200), as the data's model (the rear road a kink in v) holds it; at 13.4 m/s,
+    on the wheel states and with the delay held at the true speed, every state has one."""
+    from ridelog.recorder.scenario import load_scenario
+    from ridelog.studies.generating_bound import states_without_bound
+
+    sc = load_scenario("rough-road", ["wheel_state.enabled=false"])
+    assert sc.vehicle.wheelbase / (sc.speed * sc.dt) == pytest.approx(200.0, abs=1e-9)
+    assert set(states_without_bound(sc, "accelerometer")) == {"v"}
+    assert "200 samples" in states_without_bound(sc, "accelerometer")["v"]
+    assert states_without_bound(load_scenario("rough-road", ["wheel_state.enabled=false", "speed=13.4"]), "accelerometer") == {}
+    assert states_without_bound(sc, "wheel-state") == {} and states_without_bound(sc, "accelerometer", speed_in_delay=False) == {}
 
 
 def test_consistency_steady_columns_count_the_steady_frames_only():
