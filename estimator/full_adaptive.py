@@ -129,7 +129,8 @@ class KineticFullAdaptive(KineticFull):
 
     def run_config(self, theta: np.ndarray) -> KineticFullConfig:
         """`kinetic-full`'s settings for a run at θ: the vehicle at λ(p), the calibration's knot spacing, and with
-        `speed_from_delay` v held at v_ref + θ_v (σ_v ~ 0, no process noise on v, the model at that v exactly)."""
+        `speed_from_delay` v held at v_ref + θ_v (σ_v ~ 0, no process noise on v, the model at that v exactly, its
+        dependence on v not carried: the calibration's own derivative in θ_v measures it)."""
         cal, config = self.calibration, replace(self.config, vehicle=self.vehicle(theta))
         if cal.register_knot_samples is not None:
             config = replace(config, register_knot_samples=cal.register_knot_samples)
@@ -137,7 +138,8 @@ class KineticFullAdaptive(KineticFull):
             v = self._v_ref + float(theta[len(self.parameters)])
             config = replace(config, initial_state=(*config.initial_state[:4], v),
                              initial_sigma=(*config.initial_sigma[:4], _HELD_SPEED_SIGMA),
-                             speed_noise=0.0, speed_step=_HELD_SPEED_STEP, register_speed_scale=0.0)
+                             speed_noise=0.0, speed_step=_HELD_SPEED_STEP, register_speed_scale=0.0,
+                             register_speed_jacobian=0.0)
         return config
 
     def filter_at(self, theta: np.ndarray, smoothing: bool = False,

@@ -81,8 +81,11 @@ class KineticFullConfig:
     register_speed_scale: float = Field(1.0, ge=0.0, description="delay = register: scale of the bridge's delay-uncertainty variance")
     register_bridge_rate: float = Field(3.0, gt=0.0, description="delay = register: the bridge's decorrelation rate per knot interval")
     register_speed_jacobian: float = Field(
-        0.0, ge=0.0, description="delay = register: carry the delay's dependence on v (∂x02/∂v, an extended Kalman filter in v) "
-                                 "once the delay's uncertainty D σ_v / v is below this many samples (0: never; the δ term instead)")
+        0.0, ge=0.0, description="delay = register: carry the delay's dependence on v (∂x02/∂v, linearised over the delay's "
+                                 "uncertainty, so the rear wheel's accelerometer measures v) once the delay is known to fewer "
+                                 "samples than this (D σ_v / v; 0: never, the δ term instead)")
+    register_secant_width: float = Field(3.0, ge=1.0, description="delay = register with register_speed_jacobian: the secant's "
+                                         "half-width over the delay, in σ of the delay (k: D ± k D σ_v / v)")
     accel_noise_density: float = Field(0.002, gt=0.0, description="N of the accelerometers [m/s^2/sqrt(Hz)]")
     bias_sigma: float = Field(0.005, gt=0.0, description="prior σ of each accelerometer's constant bias [m/s^2]")
     bias_drift: float = Field(1e-8, ge=0.0, description="density of the biases' random walk [(m/s^2)^2/s]")
@@ -127,7 +130,7 @@ class KineticFullConfig:
 
             return RegisterModel(self.vehicle, self.road.prior(), noise, self.register_knot_samples, self.register_min_speed,
                                  self.register_bridge_scale, self.register_speed_scale, self.register_bridge_rate,
-                                 self.register_speed_jacobian)
+                                 self.register_speed_jacobian, self.register_secant_width)
         delay = None
         if self.delay == "pade":
             delay = PadeDelay(self.delay_order, residual_scale=self.delay_residual_scale, residual_rate=self.delay_residual_rate,

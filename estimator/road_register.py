@@ -17,13 +17,18 @@ bridge's stationary variance is that of a random walk of step variance q = σ²(
 averaged over the phase, q (m² − 1)/(6 m), plus q δ with δ = D σ_v / v the delay's uncertainty in
 samples from the speed's σ; both scaled by the settings.
 
-The delay depends on v (eq 30): x02 moves with v as −(D/v) ∂x02/∂D, ∂x02/∂D the slope of the
-interpolation (the knots' difference over their spacing). With `speed_jacobian_below` > 0 the model
-carries that dependence once δ is below it (an extended Kalman filter in v: the step's and the
-accelerometer rows' v column −(D/v) (∂F/∂D) x at the knots' estimates, the mean moved by it times
-v̂ − v_model), and the δ term is then off: the rear wheel's accelerometer, reading the front road L/v
-earlier, measures v. Above it (the speed not yet known to a fraction of a sample's delay) the δ term
-stands in, as without the option.
+The delay depends on v (eq 30): x02 moves with v as −(D/v) ∂x02/∂D. With `speed_jacobian` = J > 0 the
+model carries that dependence once δ < J samples, statistically linearised over the delay's uncertainty:
+the slope is the secant of the interpolation over D ± h, h = k δ (k = `secant_width`; within the
+register's reach; at a small fraction of a sample the local slope, the extended Kalman filter's). The
+step's and the accelerometer rows' v column is −(D/v) (∂F/∂D) x at the knots' estimates, the mean moved
+by it times v̂ − v_model: the rear wheel's accelerometer, reading the front road L/v earlier, measures v.
+What the secant leaves is the δ term: for the road a random walk of step variance q and the delay error
+u ~ N(0, δ²), E[(x02(D + u) − x02(D) − s u)²] = q E[|u| − u²/(2h)] over |u| < h plus q E[u²/(2h)] beyond,
+= q δ c(k) (`secant_residual`), taken as q c(k) δ² / max(δ, 1) (the road is linear within a sample). Above J (the speed known to
+many samples' delay: a rough road's slope there says nothing of v) the δ term q δ stands in, as without
+the option. A wide secant (k = 3) keeps the filter from locking on to a wrong delay when it opens with v̂
+a few σ off (docs/kinetic-full.md, "The speed from the delay").
 
 The knots do not move between shifts: at phase m − 1 the step makes the new sample a knot (g_0 ← x01)
 and renames the others (g_i ← g_{i−1}). So a step is a map of the dense core (half-car, v, biases,
@@ -60,7 +65,7 @@ MAX_KNOTS = 4096
 STEP_KNOTS, ROW_KNOTS = 4, 2
 #: Columns a row's derivative in v reads (the delay's interpolations at both ends of a step, a kink's sides).
 SPEED_TERMS = 8
-#: The delay step of the rows' derivative in D [samples] (exact: the rows are linear in the weights).
+#: The smallest half-width of the secant in D [samples] (the rows are linear in the weights within a segment).
 _DELAY_STEP = 1e-4
 
 
@@ -134,7 +139,7 @@ class PhaseSet:
     dH_cols: np.ndarray  # (m, SPEED_TERMS) int64
     dH_coef: np.ndarray  # (m, 2, SPEED_TERMS): ∂H/∂v on them
     speed: float  # the v the phases are evaluated at (v_model)
-    carries_speed: bool  # the derivatives in v carried (module docstring)
+    carries_speed: bool  # the derivatives in v carried (module docstring, `speed_jacobian`)
 
     @property
     def spacing(self) -> int:
@@ -164,6 +169,14 @@ class PhaseSet:
         return Phi, Q, H
 
 
+def secant_residual(k: float) -> float:
+    """c(k): a random walk's mean-square deviation from its secant over ±k δ at a N(0, δ²) offset, per unit
+    step variance and δ: √(2/π) (1 − e^(−k²/2)) + (1 − 2 A)/(2k), A = E[u²; |u| < k δ]/δ² (module docstring)."""
+    tail = math.exp(-0.5 * k * k)
+    inner = math.erf(k / math.sqrt(2.0)) - k * math.sqrt(2.0 / math.pi) * tail
+    return math.sqrt(2.0 / math.pi) * (1.0 - tail) + (1.0 - 2.0 * inner) / (2.0 * k)
+
+
 @dataclass(frozen=True)
 class RegisterModel:
     """The whole model of `kinetic-full` with the rear road from the knot register (module docstring)."""
@@ -176,7 +189,8 @@ class RegisterModel:
     bridge_scale: float  # on the bridge's phase-averaged variance q (m² − 1)/(6 m)
     speed_scale: float  # on the delay uncertainty's q δ
     bridge_rate: float  # the bridge's decorrelation, per knot interval (ρ_b = e^(−rate/m))
-    speed_jacobian_below: float = 0.0  # carry ∂x02/∂v once δ = D σ_v / v is below this (0: never)
+    speed_jacobian: float = 0.0  # carry ∂x02/∂v once δ is below this many samples (0: never)
+    secant_width: float = 3.0  # k: the secant's half-width h = k δ
 
     @cached_property
     def halfcar(self) -> HalfCarModel:
@@ -202,16 +216,27 @@ class RegisterModel:
         rho = math.exp(-self.road.a * v * dt)
         return rho, self.road.sigma**2 * (1.0 - rho**2)
 
+    def delay_sigma(self, v: float, dt: float, speed_sigma: float) -> float:
+        """δ = min(D σ_v / v, D): the delay's uncertainty in samples."""
+        D = self.delay_samples(v, dt)
+        return min(D * speed_sigma / v, D)
+
     def carries_speed(self, v: float, dt: float, speed_sigma: float) -> bool:
-        """Whether the phases at (v, σ_v) carry ∂x02/∂v: δ = D σ_v / v below `speed_jacobian_below`."""
-        return self.delay_samples(v, dt) * speed_sigma / v < self.speed_jacobian_below
+        """Whether the phases at (v, σ_v) carry ∂x02/∂v: δ below `speed_jacobian`."""
+        return self.delay_sigma(v, dt, speed_sigma) < self.speed_jacobian
+
+    def secant_half_width(self, v: float, dt: float, speed_sigma: float) -> float:
+        """h of the statistical linearisation's secant over D ± h: k δ, within the register's reach and above zero."""
+        D, reach = self.delay_samples(v, dt), float((self.knots(dt) - 2) * self.spacing)
+        return max(_DELAY_STEP, min(self.secant_width * self.delay_sigma(v, dt, speed_sigma), D - _DELAY_STEP, reach - D))
 
     def bridge_variance(self, v: float, dt: float, speed_sigma: float) -> float:
-        """Var b = q [bridge_scale (m² − 1)/(6 m) + speed_scale δ], δ = min(D σ_v / v, D) (0 where the phases
-        carry ∂x02/∂v)."""
+        """Var b = q [bridge_scale (m² − 1)/(6 m) + speed_scale δ] without `speed_jacobian`; with it the δ part
+        is what the secant leaves, speed_scale c(k) δ² / max(δ, 1) (`secant_residual`), where the phases carry it."""
         _, q = self.road_sample_law(v, dt)
-        m, D = self.spacing, self.delay_samples(v, dt)
-        delta = 0.0 if self.carries_speed(v, dt, speed_sigma) else min(D * speed_sigma / v, D)
+        m, delta = self.spacing, self.delay_sigma(v, dt, speed_sigma)
+        if self.carries_speed(v, dt, speed_sigma):
+            delta = secant_residual(self.secant_width) * delta**2 / max(delta, 1.0)
         return q * (self.bridge_scale * (m * m - 1) / (6.0 * m) + self.speed_scale * delta)
 
     def halfcar_step(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -240,6 +265,7 @@ class RegisterModel:
         rho_b = math.exp(-self.bridge_rate / m)
         q_b = var_b * (1.0 - rho_b**2)
         carry = self.carries_speed(v, dt, speed_sigma)
+        h = self.secant_half_width(v, dt, speed_sigma)
         nz = self.noise
 
         def rows(p: int, delay: float):
@@ -314,9 +340,9 @@ class RegisterModel:
             out["rear_c"].append(now[:CORE])
             out["rear_k"].append(rear_k)
             dF, dH = np.zeros((CORE, CORE + K)), np.zeros((2, CORE + K))
-            if carry:  # ∂/∂v = −(D/v) ∂/∂D; the rows are linear in the interpolation's weights (a kink's sides averaged)
-                up, down = rows(p, D + _DELAY_STEP), rows(p, D - _DELAY_STEP)
-                scale = -D / v / (2.0 * _DELAY_STEP)
+            if carry:  # ∂/∂v = −(D/v) ∂/∂D, ∂/∂D the secant over D ± h (the rows are linear in the interpolation's weights)
+                up, down = rows(p, D + h), rows(p, D - h)
+                scale = -D / v / (2.0 * h)
                 dF, dH = (up[0] - down[0]) * scale, (up[1] - down[1]) * scale
             for name, d in (("dF", dF), ("dH", dH)):
                 c, coef = _sparse_columns(d)

@@ -634,15 +634,23 @@ def _dense_speed_ekf(phases, K, r, y, steps, x, P, phase):
 
 @pytest.mark.parametrize("m", [1, 3])
 def test_register_speed_jacobian_is_the_extended_kalman_filter_in_v(m):
-    """With `register_speed_jacobian` (σ_v small enough that the phases carry ∂x02/∂v) register_pass equals a
-    dense extended Kalman filter in v (`_dense_speed_ekf`): mean and covariance, over samples with a missing
-    channel and a gap; the v column is not zero, and v̂ moves off its start, learnt from the delay alone."""
+    """With `register_speed_jacobian` register_pass equals a dense extended Kalman filter in v
+    (`_dense_speed_ekf`): mean and covariance, over samples with a missing channel and a gap; the v column is
+    not zero, and v̂ moves off its start, learnt from the delay alone. The δ term is what the secant leaves:
+    q c(k) δ² below a sample's delay uncertainty (`secant_residual`)."""
     cfg = _register(m, V + 0.003, min_speed=12.0, register_speed_scale=1.0, register_speed_jacobian=1.0,
                     initial_sigma=(0.01, 0.1, 0.01, 0.1, 0.01))
     est = KineticFull(cfg)
     est.start(_landmarks(), _camera(), 0.0)
     phases = est._register_phases()
-    assert phases.carries_speed and phases.bridge_variance == est.model.bridge_variance(phases.speed, DT, 0.0)
+    model = est.model
+    delta = model.delay_sigma(phases.speed, DT, est._speed_sigma())
+    _, q = model.road_sample_law(phases.speed, DT)
+    assert phases.carries_speed and 0.0 < delta < 1.0
+    from ridelog.estimator.road_register import secant_residual
+
+    residual = secant_residual(model.secant_width)
+    assert phases.bridge_variance == pytest.approx(q * ((m * m - 1) / (6.0 * m) + residual * delta**2), rel=1e-12)
     order = est.logical_order()
     x, P, phase = est.x[order].copy(), est.P[np.ix_(order, order)].copy(), 0
     rng = np.random.default_rng(18)
@@ -659,6 +667,35 @@ def test_register_speed_jacobian_is_the_extended_kalman_filter_in_v(m):
     np.testing.assert_allclose(est.P[np.ix_(order, order)], P, rtol=1e-6, atol=1e-13)
     assert np.abs(phases.dF_coef).max() > 0 and np.abs(phases.dH_coef).max() > 0
     assert abs(est.x[8] - (V + 0.003)) > 1e-6  # v moved by the accelerometers
+
+
+@pytest.mark.parametrize("k", [1.0, 3.0])
+def test_register_secant_residual_is_a_random_walks_deviation_from_its_chord(k):
+    """The δ term where the phases carry ∂x02/∂v is the rear road's deviation from the secant over D ± k δ,
+    simulated: a random walk of the model's step variance q, read by linear interpolation at D + u,
+    u ~ N(0, δ²), against q c(k) δ for δ > 1 sample (`secant_residual`)."""
+    model = _register(1, min_speed=10.0, register_speed_jacobian=40.0, register_secant_width=k).model()
+    D = model.delay_samples(V, DT)
+    delta = 16.0
+    speed_sigma = delta * V / D
+    h = model.secant_half_width(V, DT, speed_sigma)
+    _, q = model.road_sample_law(V, DT)
+    assert model.carries_speed(V, DT, speed_sigma) and h == pytest.approx(k * delta)
+    rng = np.random.default_rng(31)
+    n, half = 40_000, int(h + 5 * delta) + 2
+    road = np.cumsum(rng.normal(0.0, math.sqrt(q), size=(n, 2 * half + 1)), axis=1)
+    c = half + (D - math.floor(D))  # the delay's position in the walk, off the samples as D is
+
+    def at(x):
+        i = np.floor(x).astype(int)
+        f = x - i
+        rows = np.arange(n)
+        return (1.0 - f) * road[rows, i] + f * road[rows, i + 1]
+
+    u = np.clip(rng.normal(0.0, delta, size=n), -(half - 2), half - 2)
+    slope = (at(np.full(n, c + h)) - at(np.full(n, c - h))) / (2.0 * h)
+    residual = at(c + u) - at(np.full(n, c)) - slope * u
+    assert np.mean(residual**2) == pytest.approx(model.bridge_variance(V, DT, speed_sigma), rel=0.05)
 
 
 def test_register_speed_jacobian_rows_are_the_rows_derivative_in_v():
@@ -680,6 +717,9 @@ def test_register_speed_jacobian_rows_are_the_rows_derivative_in_v():
 
     up, down = at(v + h), at(v - h)
     K = model.knots(DT)
+    D, reach = model.delay_samples(v, DT), (K - 2) * 2
+    assert model.secant_half_width(v, DT, 1e-4) == pytest.approx(3.0 * D * 1e-4 / v, rel=1e-12)  # k δ, k = 3
+    assert model.secant_half_width(v, DT, 3.0) == pytest.approx(reach - D, rel=1e-12)  # within the register's reach
     x = np.random.default_rng(3).normal(size=CORE_STATES + K)
     for p in range(2):
         c, hv = ph.speed_columns(p, x)
