@@ -13,8 +13,12 @@ from __future__ import annotations
 
 import importlib
 
-from ridelog import replay as _replay_package  # the package alone: it imports nothing
-from ridelog.callable_module import make_callable
+from ridelog.blas import pin_kernels
+
+pin_kernels()  # before numpy loads: the same OpenBLAS kernels, so the same results, on every x86-64 machine
+
+from ridelog import replay as _replay_package  # noqa: E402  (the package alone: it imports nothing)
+from ridelog.callable_module import make_callable  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -75,7 +75,7 @@ def test_a_replay_through_the_compiled_kernels_is_the_jit_replay_bit_for_bit_wit
     assert runs["aot"]["digest"] == runs["jit"]["digest"]
     assert runs["aot"]["parquet"] == runs["jit"]["parquet"]
     if not extra:
-        assert runs["aot"]["digest"] == "d25dbc37fd6b4969"
+        assert runs["aot"]["digest"] == "0c4a2cbdde2ad318"
         assert not runs["aot"]["numba"] and not runs["aot"]["llvmlite"]  # every kernel of the default replay compiled
     assert runs["jit"]["numba"]
 

@@ -163,13 +163,16 @@ def test_a_lag_keeps_each_copy_so_many_frames(mismatch_run):
 @pytest.fixture(scope="module")
 def speed_run(tmp_path_factory):
     """The same kind of log (1.5 s, accelerometers only), kinetic-full-adaptive with the speed calibrated
-    from the delay (`speed_from_delay`, the exact register) from W_A −50 %, beside the plain one."""
+    from the delay (`speed_from_delay`, the exact register) from W_A −50 %, beside the plain one with v from the
+    camera alone (its runs' register at v̂, `register_speed_jacobian` off)."""
     log = tmp_path_factory.mktemp("full-adaptive-speed") / "rough.mcap"
     record(load_scenario("rough-road", ["wheel_state.enabled=false", "duration=1.5"], seed=4243), log, progress=False)
     settings = load_settings(ROOT / "data/estimators/accelerometer.toml")
     wrong = dataclasses.replace(settings.kinetic_full, vehicle=settings.kinetic_full.vehicle.scaled(W_A=0.5))
     speed = KineticFullAdaptive(wrong, dataclasses.replace(settings.calibration, speed_from_delay=True, register_knot_samples=1))
-    plain = KineticFullAdaptive(wrong, dataclasses.replace(settings.calibration, speed_from_delay=False, register_knot_samples=None))
+    camera_speed = dataclasses.replace(wrong, register_speed_jacobian=0.0)  # v from the camera alone
+    plain = KineticFullAdaptive(camera_speed, dataclasses.replace(settings.calibration, speed_from_delay=False,
+                                                                  register_knot_samples=None))
     plain.name = "kinetic-full-adaptive camera speed"
     df = results_frame(replay_log(log, [speed, plain], settings, progress=False).rows)
     return df, speed, plain

@@ -287,7 +287,8 @@ def test_settings_files_load_and_reject_unknown_keys(tmp_path):
     values named by their dotted key, in one line."""
 
     rough, bump = (load_settings(ESTIMATOR_DIR / name).kinetic_full for name in ("accelerometer.toml", "bump-accelerometer.toml"))
-    assert (rough.delay, rough.register_knot_samples, rough.road.a, bump.delay, bump.road.a) == ("register", 2, 0.4, "register", 10.0)
+    assert (rough.delay, rough.register_knot_samples, rough.road.a, bump.delay, bump.road.a) == ("register", 1, 0.4, "register", 10.0)
+    assert (rough.register_speed_jacobian, rough.register_secant_width, bump.register_speed_jacobian) == (1.0, 3.0, 0.0)
     assert load_settings(ESTIMATOR_DIR / "default.toml").kinetic_full == KineticFullConfig()  # no table: the defaults
     bad = tmp_path / "bad.toml"
     for text, expected in (

@@ -43,14 +43,14 @@ def _same_as_in_memory(log, names, settings, tmp_path, batch_frames=7):
 
 def test_default_estimators_streamed_in_batches_of_7_frames(rough_log, tmp_path):
     held = _same_as_in_memory(rough_log, DEFAULT_ESTIMATORS, None, tmp_path)
-    assert held.digest == "a5693b8bd5350301"
+    assert held.digest == "8c8680e865db08cb"
 
 
 def test_bump_and_accelerometer_settings(bump_log, rough_log, tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    assert _same_as_in_memory(bump_log, DEFAULT_ESTIMATORS, None, tmp_path / "a", batch_frames=1).digest == "d25dbc37fd6b4969"
-    assert _same_as_in_memory(rough_log, DEFAULT_ESTIMATORS, ACCELEROMETER, tmp_path / "b").digest == "b4457834a46ffe28"
+    assert _same_as_in_memory(bump_log, DEFAULT_ESTIMATORS, None, tmp_path / "a", batch_frames=1).digest == "0c4a2cbdde2ad318"
+    assert _same_as_in_memory(rough_log, DEFAULT_ESTIMATORS, ACCELEROMETER, tmp_path / "b").digest == "9450cdd7b9365be1"
 
 
 @pytest.mark.slow
