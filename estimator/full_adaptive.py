@@ -22,7 +22,7 @@ wheel's accelerometer, which reads the front road L/v earlier through the regist
 and with it v; the prior on v is the `[kinetic_full]` table's initial (v, σ_v).
 
 `delay = "register"` only (the accelerometer innovations come from the register filter).
-docs/kinetic-full.md, "Self-calibration on accelerometer logs", has the figures and what is left.
+docs/kinetic-full.md, "Self-calibration on accelerometer logs", has the figures.
 """
 
 from __future__ import annotations

@@ -25,9 +25,9 @@ step's and the accelerometer rows' v column is −(D/v) (∂F/∂D) x at the kno
 by it times v̂ − v_model: the rear wheel's accelerometer, reading the front road L/v earlier, measures v.
 What the secant leaves is the δ term: for the road a random walk of step variance q and the delay error
 u ~ N(0, δ²), E[(x02(D + u) − x02(D) − s u)²] = q E[|u| − u²/(2h)] over |u| < h plus q E[u²/(2h)] beyond,
-= q δ c(k) (`secant_residual`), taken as q c(k) δ² / max(δ, 1) (the road is linear within a sample). Above J (the speed known to
-many samples' delay: a rough road's slope there says nothing of v) the δ term q δ stands in, as without
-the option. A wide secant (k = 3) keeps the filter from locking on to a wrong delay when it opens with v̂
+= q δ c(k) (`secant_residual`), taken as q c(k) δ² / max(δ, 1) (the road is linear within a sample).
+Above J (the speed known to many samples' delay: a rough road's slope there says nothing of v) the δ
+term q δ stands in, as without the option. A wide secant (k = 3) keeps the filter from locking on to a wrong delay when it opens with v̂
 a few σ off (docs/kinetic-full.md, "The speed from the delay").
 
 The knots do not move between shifts: at phase m − 1 the step makes the new sample a knot (g_0 ← x01)
@@ -63,7 +63,7 @@ CORE = 13
 MAX_KNOTS = 4096
 #: Knots read by a step's half-car rows (two at each end of the step) and by an accelerometer row.
 STEP_KNOTS, ROW_KNOTS = 4, 2
-#: Columns a row's derivative in v reads (the delay's interpolations at both ends of a step, a kink's sides).
+#: Columns a row's derivative in v reads (the interpolations at D + h and D − h, at both ends of a step).
 SPEED_TERMS = 8
 #: The smallest half-width of the secant in D [samples] (the rows are linear in the weights within a segment).
 _DELAY_STEP = 1e-4

@@ -26,7 +26,7 @@ from ridelog.callable_module import make_callable
 from ridelog.errors import ConfigError
 from ridelog.paths import DATA_DIR
 from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
-from ridelog.studies.montecarlo import BELOW_BOUND, _body_truth, spawn_seeds
+from ridelog.studies.montecarlo import BELOW_BOUND, _body_truth, below_bound_line, spawn_seeds, upper_limit
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.report import markdown_table, write_tables
 from ridelog.studies.runs import RunSpec, Variant, cached_run, check_counts, estimator_names, settings_file, settings_for
@@ -168,8 +168,7 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
             table.loc[i, f"ratio_{s}"] = ratio
             # its 95 % upper limit from the spread of the runs (each run's steady mean of (error/√bound)² one sample)
             per_run = pd.Series((rows[f"err_{s}"].to_numpy() / bound.sd[k, j]) ** 2).groupby(rows["seed"].to_numpy()).mean()
-            rel = 2.0 * per_run.std(ddof=1) / np.sqrt(len(per_run)) / per_run.mean() if len(per_run) > 1 else np.inf
-            table.loc[i, f"upper_{s}"] = ratio * float(np.sqrt(1.0 + rel))
+            table.loc[i, f"upper_{s}"] = upper_limit(ratio, per_run.to_numpy())
 
 
 def bound_table(table: pd.DataFrame) -> pd.DataFrame:
@@ -198,13 +197,8 @@ def bound_flags(table: pd.DataFrame) -> list[str]:
     for (_, r), (_, full) in zip(bound_table(table).iterrows(), table[table[f"ratio_{BODY_STATE[0]}"].notna()].iterrows()):
         label = f"{r['estimator']} {'' if r['parameter'] == 'nominal' else f'{r.parameter} {r.change_pct:+g}% '}"
         for s in BODY_STATE:
-            if r[s] < BELOW_BOUND and s in none:
-                lines.append(f"{label}{s} {r[s]:.3g} < {BELOW_BOUND:g}: {none[s]} (not a modelling error)")
-            elif r[s] < BELOW_BOUND:
-                line = f"{label}{s} {r[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result"
-                if full.get(f"upper_{s}", np.nan) >= BELOW_BOUND:
-                    line += f" (or sampling: {runs} runs, 95 % upper limit {full[f'upper_{s}']:.3g}; more runs to tell)"
-                lines.append(line)
+            if r[s] < BELOW_BOUND:
+                lines.append(below_bound_line(label, s, r[s], none, lambda: full.get(f"upper_{s}", np.nan), runs))
     return lines
 
 

@@ -9,6 +9,7 @@ a Dask cluster and are cached on disk.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,10 +81,7 @@ class MonteCarloResult:
         bound = self.bounds.set_index("t")[whole if offline else f"bound_{state}"]
         scaled = (rows[f"err_{state}"].to_numpy() / bound.loc[rows["t"]].to_numpy()) ** 2
         per_run = pd.Series(scaled).groupby(rows["seed"].to_numpy()).mean().to_numpy()
-        if len(per_run) < 2 or not np.isfinite(per_run).all() or per_run.mean() == 0.0:
-            return float("inf")
-        rel = 2.0 * per_run.std(ddof=1) / np.sqrt(len(per_run)) / per_run.mean()
-        return float(self.steady_ratios().loc[name, state] * np.sqrt(1.0 + rel))
+        return upper_limit(float(self.steady_ratios().loc[name, state]), per_run)
 
     def flags(self) -> list[str]:
         """One line per steady ratio below BELOW_BOUND: a modelling error, not a result; with the
@@ -93,15 +91,33 @@ class MonteCarloResult:
         lines = []
         for name, row in table.iterrows():
             for s in BODY_STATE:
-                if row[s] < BELOW_BOUND and s in self.no_bound:
-                    lines.append(f"{name}: {s} {row[s]:.3g} < {BELOW_BOUND:g}: {self.no_bound[s]} (not a modelling error)")
-                elif row[s] < BELOW_BOUND:
-                    line = f"{name}: {s} {row[s]:.3g} < {BELOW_BOUND:g}: below the bound — a modelling error, not a result"
-                    upper = self.upper_ratio(name, s)
-                    if upper >= BELOW_BOUND:
-                        line += f" (or sampling: {runs} runs, 95 % upper limit {upper:.3g}; more runs to tell)"
-                    lines.append(line)
+                if row[s] < BELOW_BOUND:
+                    lines.append(below_bound_line(f"{name}: ", s, row[s], self.no_bound, lambda: self.upper_ratio(name, s), runs))
         return lines
+
+
+def upper_limit(ratio: float, per_run: np.ndarray) -> float:
+    """A steady ratio's 95 % upper limit from the runs' steady means of (error / √bound)², each run one
+    independent sample: their mean + 2 sd / √runs, relative, under the ratio's root (∞ with under two runs)."""
+    per_run = np.asarray(per_run, dtype=float)
+    if len(per_run) < 2 or not np.isfinite(per_run).all() or per_run.mean() == 0.0:
+        return float("inf")
+    rel = 2.0 * per_run.std(ddof=1) / np.sqrt(len(per_run)) / per_run.mean()
+    return float(ratio * np.sqrt(1.0 + rel))
+
+
+def below_bound_line(label: str, state: str, ratio: float, no_bound: dict[str, str], upper: Callable[[], float],
+                     runs: int) -> str:
+    """The flag of a ratio below BELOW_BOUND: a state without a bound says why (not a modelling error); any other
+    is a modelling error, with the sampling note where its 95 % upper limit (`upper()`) reaches BELOW_BOUND."""
+    head = f"{label}{state} {ratio:.3g} < {BELOW_BOUND:g}: "
+    if state in no_bound:
+        return head + f"{no_bound[state]} (not a modelling error)"
+    line = head + "below the bound — a modelling error, not a result"
+    limit = upper()
+    if limit >= BELOW_BOUND:
+        line += f" (or sampling: {runs} runs, 95 % upper limit {limit:.3g}; more runs to tell)"
+    return line
 
 
 def study(
@@ -360,6 +376,7 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
     return path
 
 
-__all__ = ["BELOW_BOUND", "MonteCarloResult", "format_summary", "run_montecarlo", "spawn_seeds", "study", "write_report"]
+__all__ = ["BELOW_BOUND", "MonteCarloResult", "below_bound_line", "format_summary", "run_montecarlo", "spawn_seeds", "study",
+           "upper_limit", "write_report"]
 
 make_callable(__name__, f"{__name__}:study")
