@@ -62,9 +62,11 @@ from ridelog.estimator.calibration_plan import CalibrationPlan, calibration_plan
 from ridelog.estimator.checkpoints import Checkpoint, checkpoint_schedule
 from ridelog.estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
 from ridelog.estimator.consider import ConsiderParameters, EstimatedParameters, FilterPass, filter_pass, smoothed_pass
+from ridelog.estimator.full_model import stationary_body_covariance
 from ridelog.estimator.iekf import KineticIEKF
 from ridelog.estimator.kernels import IterationSettings
 from ridelog.estimator.plant import LinearPlant
+from ridelog.estimator.road_prior import RoadPrior
 from ridelog.vehicle.derivatives import sensitivity_system
 from ridelog.vehicle.halfcar import HalfCarModel
 from ridelog.vehicle.parameters import VehicleParameters
@@ -85,11 +87,14 @@ class KineticAdaptive(KineticIEKF):
     #: The default calibration settings (the settings file's `[calibration]` table replaces them).
     calibration: CalibrationSettings = CalibrationSettings()
 
-    def __init__(self, config: FilterConfig, calibration: CalibrationSettings | None = None) -> None:
+    def __init__(self, config: FilterConfig, calibration: CalibrationSettings | None = None,
+                 road: RoadPrior | None = None) -> None:
         super().__init__(config)
         self.nominal: VehicleParameters = config.vehicle
         if calibration is not None:
             self.calibration = calibration
+        #: the road prior of `initial_law = "stationary"` (the [kinetic_full] table's)
+        self.road = road if road is not None else RoadPrior(0.012, 0.40)
         self.parameters: tuple[str, ...] = tuple(self.calibration.parameters)  # the order of p
 
     @classmethod
@@ -99,7 +104,7 @@ class KineticAdaptive(KineticIEKF):
         if calibration.smoother_noise == "wheel-states" and settings.wheel_motion.source != "wheel-state":
             raise ConfigError(f'calibration: smoother_noise = "wheel-states" needs wheel_motion.source = "wheel-state" '
                               f'(the wheel motion here comes from the {settings.wheel_motion.source}s)')
-        return cls(settings.kinetic, calibration)
+        return cls(settings.kinetic, calibration, settings.kinetic_full.road.prior())
 
     # -- online: the nominal kinetic filter, and the log buffered ------------------------------
     def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
@@ -108,6 +113,7 @@ class KineticAdaptive(KineticIEKF):
         self._pending_t: list[np.ndarray] = []
         self._pending_u: list[np.ndarray] = []
         self._frames: list[BufferedFrame] = []
+        self._online_speed: list[float] = []  # the online pass's v after each frame (`initial_prior`)
         self.log_scale = np.zeros(len(self.parameters))
         self.log_scale_cov = np.eye(len(self.parameters)) * self.calibration.prior_sigma**2
         self.history: list[Checkpoint] = []
@@ -132,7 +138,9 @@ class KineticAdaptive(KineticIEKF):
             rejected=int(used.rejected),
         ))
         self._pending_t, self._pending_u = [], []
-        return super().update(frame)
+        report = super().update(frame)
+        self._online_speed.append(float(report.x[4]))
+        return report
 
     # -- offline: calibrate, then filter at the calibrated parameters -----------------------------
     def vehicle(self, log_scale: np.ndarray | None = None) -> VehicleParameters:
@@ -167,8 +175,7 @@ class KineticAdaptive(KineticIEKF):
                                       np.zeros((5 * (len(self.parameters) + 1),) * 2))
             terms = ConsiderParameters(log_scale, consider, sensitivity)
         count = len(self._frames) if reports else (frames or self._window(None))
-        return filter_pass(self._log(), count, self.calibration_plant(log_scale), self.camera,
-                           np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
+        return filter_pass(self._log(), count, self.calibration_plant(log_scale), self.camera, *self.initial_prior(log_scale, count),
                            IterationSettings(int(self.config.max_iterations), float(tolerance)), reports, terms)
 
     def smoother_plant(self) -> LinearPlant:
@@ -187,7 +194,7 @@ class KineticAdaptive(KineticIEKF):
         """The states from the whole log (`smoothed_pass`): p in the state with its prior N(0, σ_p²),
         the dynamics linearised at p̂ (the whole log's calibration), forward and backward; the noise of
         the dynamics the `[kinetic]` table's Q (`smoother_noise = "filter"`) or the wheel states' errors;
-        the initial σ the `[kinetic]` table's, or `smoother_initial_sigma`."""
+        the prior at the log start `smoother_prior`."""
         cal = self.calibration
         k = len(self.parameters)
         sensitivity = LinearPlant(*sensitivity_system(self.vehicle(self.log_scale), self.parameters, relative=True),
@@ -196,10 +203,30 @@ class KineticAdaptive(KineticIEKF):
         parameters = EstimatedParameters(np.zeros(k), np.eye(k) * cal.prior_sigma**2, sensitivity,
                                          np.asarray(self.log_scale, dtype=float), ratio)
         plant = self.smoother_plant() if ratio is not None or cal.smoother_constant_speed else self.calibration_plant(self.log_scale)
-        sigma0 = self.config.initial_sigma if cal.smoother_initial_sigma is None else cal.smoother_initial_sigma
-        return smoothed_pass(self._log(), len(self._frames), plant, self.camera,
-                             np.array(self.config.initial_state, dtype=float), np.diag(np.square(sigma0)),
+        x0, P0 = self.smoother_prior()
+        return smoothed_pass(self._log(), len(self._frames), plant, self.camera, x0, P0,
                              IterationSettings(int(self.config.max_iterations), float(self.config.tolerance)), parameters)
+
+    def initial_prior(self, log_scale: np.ndarray, frames: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, P0) at the log start of a pass at λ(p) over the first `frames` frames: the `[kinetic]`
+        table's initial state and σ; with `initial_law = "stationary"` the body's block is its stationary
+        law on the road prior instead (mean zero, `stationary_body_covariance` at λ(p) and at the online
+        pass's speed after those frames), v's as the table's."""
+        x0 = np.array(self.config.initial_state, dtype=float)
+        P0 = np.diag(np.square(self.config.initial_sigma))
+        if self.calibration.initial_law == "stationary":
+            v = self._online_speed[min(frames, len(self._online_speed)) - 1] if self._online_speed else x0[4]
+            x0[:4] = 0.0
+            P0[:4, :4] = stationary_body_covariance(self.vehicle(log_scale), self.road, v)
+        return x0, P0
+
+    def smoother_prior(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, P0) of the whole-log pass: `initial_prior` at p̂, or the `[kinetic]` initial state with
+        `smoother_initial_sigma` (a log known to start at rest)."""
+        cal = self.calibration
+        if cal.smoother_initial_sigma is None:
+            return self.initial_prior(self.log_scale, len(self._frames))
+        return np.array(self.config.initial_state, dtype=float), np.diag(np.square(cal.smoother_initial_sigma))
 
     # -- the calibration: MAP of the filter's innovations ------------------------------------------
     def _residuals(self, p: np.ndarray, frames: int) -> np.ndarray:
@@ -219,8 +246,8 @@ class KineticAdaptive(KineticIEKF):
         """`_run(p, tolerance, frames=frames).residuals` (the kinetic IEKF of eqs 21-24, 28 at λ(p) over the
         frames [0, frames), default: up to the last with landmarks) in one compiled call through the plan
         (`plan_residuals`). LinAlgError where the Python pass fails (S not positive definite)."""
-        return plan_residuals(self._plan(), self.calibration_plant(p), frames or self._window(None),
-                              np.array(self.config.initial_state, dtype=float), np.diag(np.square(self.config.initial_sigma)),
+        count = frames or self._window(None)
+        return plan_residuals(self._plan(), self.calibration_plant(p), count, *self.initial_prior(p, count),
                               self._camera_args, IterationSettings(int(self.config.max_iterations), float(self.calibration.tolerance)))
 
     def _plan(self) -> CalibrationPlan:

@@ -109,6 +109,10 @@ class CalibrationSettings:
     smoother_initial_sigma: tuple[float, float, float, float, float] | None = Field(
         None, description="kinetic-adaptive's whole-log pass: σ of the initial state (x_c, ẋ_c, θ, θ̇, v), if not the "
                           "[kinetic] table's (a log known to start at rest)")
+    initial_law: Literal["settings", "stationary"] = Field(
+        "settings", description="kinetic-adaptive's prior on the body state at the log start, in the calibration and the final "
+                                "pass: the [kinetic] table's initial state and σ, or the body's stationary law on the "
+                                "[kinetic_full] table's road prior at λ(p) and the online pass's speed (a log that starts mid-drive)")
     smoother_lag: int = Field(0, ge=0, description="kinetic-full-adaptive's final pass: each frame's body state smoothed over "
                                                   "the next so many frames (0: the whole log)")
     smoother_constant_speed: bool = Field(False, strict=True, description="the whole-log pass holds v constant (no process "
@@ -144,6 +148,12 @@ class CalibrationSettings:
         if len(set(names)) != len(names):
             raise ValueError(f"a parameter named twice in {list(names)}")
         return names
+
+    @model_validator(mode="after")
+    def _one_initial_law(self) -> CalibrationSettings:
+        if self.initial_law == "stationary" and self.smoother_initial_sigma is not None:
+            raise ValueError('initial_law = "stationary" gives the body\'s prior: smoother_initial_sigma cannot be set as well')
+        return self
 
     @field_validator("wheel_state_variance_ratio")
     @classmethod

@@ -269,4 +269,15 @@ class FullModel:
         return out
 
 
-__all__ = ["BODY_NAMES", "FullModel", "NoiseSettings", "StateLayout"]
+def stationary_body_covariance(vehicle: VehicleParameters, road: RoadPrior, v: float, delay_order: int = 8) -> np.ndarray:
+    """The covariance (4 × 4) of the body state (x_c, ẋ_c, θ, θ̇) in its stationary law on the road prior
+    at speed v: the half-car of eq (17) driven by the road alone (eq 33, the rear wheel's road the
+    front's through a Padé delay of L/v), the state of a car that has long been driving on that road.
+    The continuous road ("diffusion": one Lyapunov equation; the recorder's linearly joined samples give
+    the same law to 10⁻⁶ at 1 kHz)."""
+    model = FullModel(vehicle, road, NoiseSettings(0.0, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0), PadeDelay(delay_order), "diffusion")
+    body = model.layout.body[:4]
+    return model.stationary_covariance(v)[np.ix_(body, body)]
+
+
+__all__ = ["BODY_NAMES", "FullModel", "NoiseSettings", "StateLayout", "stationary_body_covariance"]

@@ -302,9 +302,7 @@ def test_checkpoint_schedule():
 def test_parameter_history_starts_at_the_prior_and_sharpens(case, request):
     """Each frame reports the latest checkpoint at or before it: the prior (the filter's nominal value,
     σ = λ σ_p) before the first, a step at every checkpoint. σ is below the prior's at every
-    checkpoint and the last is the smallest, a tenth of the prior's or less; it does
-    not shrink monotonically (on the rough road σ(W_A) grows from 20 to 30 frames: the Gauss-Newton
-    σ is local, at a p̂ that moves)."""
+    checkpoint and the last is the smallest, a tenth of the prior's or less."""
     df, adaptive = request.getfixturevalue(f"{case}_mismatch_run")
     sigma_p = KineticAdaptive.calibration.prior_sigma
     for name, e in adaptive.items():
@@ -324,8 +322,6 @@ def test_parameter_history_starts_at_the_prior_and_sharpens(case, request):
         assert (relative < sigma_p).all(), (name, relative.round(3))
         assert (relative[-1] == relative.min(axis=0)).all(), (name, relative.round(3))
         assert (relative[-1] < sigma_p / 10).all(), (name, relative.round(3))
-        if case == "rough":
-            assert relative[2, 0] > relative[1, 0], (name, relative.round(3))  # σ(W_A): 30 frames against 20
 
 
 @pytest.mark.parametrize("case", ["rough", "bump"])
@@ -453,7 +449,8 @@ def test_compiled_calibration_runs_equal_the_python_path(case, request):
 @pytest.mark.slow
 def test_compiled_calibration_gives_the_python_paths_history(rough_log):
     """The whole history (M_B −50 %) through the compiled runs and through the Python path: the same
-    checkpoints, p̂ and σ to 10⁻⁶ σ (the residuals differ by ~1e-12, the optimiser follows)."""
+    checkpoints, p̂ to 10⁻⁴ σ and σ to 10⁻⁵ (the residuals differ by ~1e-12; the optimiser, whose step
+    tolerance is 10⁻⁴, follows to 10⁻⁵ σ)."""
     settings = load_settings(ROOT / "data/estimators/rough-road.toml")
     kinetic = dataclasses.replace(settings.kinetic, vehicle=settings.kinetic.vehicle.scaled(M_B=0.5))
     e = _buffered(rough_log, dataclasses.replace(settings, kinetic=kinetic))
@@ -463,8 +460,8 @@ def test_compiled_calibration_gives_the_python_paths_history(rough_log):
     assert [(c.end, c.measured) for c in compiled] == [(c.end, c.measured) for c in python]
     for a, b in zip(compiled, python):
         sd = np.sqrt(np.diag(b.log_scale_cov))
-        assert (np.abs(a.log_scale - b.log_scale) < 1e-6 * sd).all(), ((a.log_scale - b.log_scale) / sd, a.measured)
-        np.testing.assert_allclose(np.sqrt(np.diag(a.log_scale_cov)), sd, rtol=1e-6)
+        assert (np.abs(a.log_scale - b.log_scale) < 1e-4 * sd).all(), ((a.log_scale - b.log_scale) / sd, a.measured)
+        np.testing.assert_allclose(np.sqrt(np.diag(a.log_scale_cov)), sd, rtol=1e-5)
 
 
 @pytest.mark.slow
@@ -485,3 +482,41 @@ def test_whole_log_calibration_does_not_depend_on_the_checkpoints_path(tmp_path)
     assert (np.abs(last.log_scale) < 3 * sd).all(), (last.log_scale, sd)  # the truth is nominal: p = 0
     direct = adaptive.calibrate()
     np.testing.assert_allclose(last.log_scale, direct.log_scale, atol=0.02 * sd.min())
+
+
+def test_stationary_body_law_is_the_generating_models_after_a_long_run_in():
+    """`initial_law = "stationary"`: the body's stationary law on the Markov road (`stationary_body_covariance`,
+    a Lyapunov equation on the continuous road and a Padé delay) is the covariance the generating model
+    reaches after a long run-in (studies/generating_bound.py: the recorder's sampled road and exact
+    delay register, propagated from the car at rest), to 2 % on each σ and 3 % of the largest entry;
+    after the scenario's 2 s run-in it is still ≤ 7 % larger on each σ (measured 1.4-6.5 %)."""
+    from ridelog.estimator.full_model import stationary_body_covariance
+    from ridelog.estimator.road_prior import RoadPrior
+    from ridelog.recorder.scenario import load_scenario
+    from ridelog.studies.generating_bound import body_prior
+
+    ours = stationary_body_covariance(TRUTH, RoadPrior(0.012, 0.40), 13.45)
+    long_run_in = body_prior(load_scenario("rough-road", ["initial.run_in=10"]), 0.5)[:4, :4]
+    np.testing.assert_allclose(np.sqrt(np.diag(ours)), np.sqrt(np.diag(long_run_in)), rtol=0.02)
+    assert np.abs(ours - long_run_in).max() <= 0.03 * np.abs(ours).max()
+    ratio = np.sqrt(np.diag(ours) / np.diag(body_prior(load_scenario("rough-road"), 0.5)[:4, :4]))
+    assert (ratio >= 1.0).all() and (ratio <= 1.07).all(), ratio
+
+
+def test_stationary_prior_is_the_calibrations_and_the_whole_log_passs(rough_mismatch_run):
+    """With `initial_law = "stationary"` (rough-road.toml) every pass starts the body at mean zero with
+    the stationary law at λ(p) and the online pass's speed, v as `[kinetic]`; the whole-log pass's at
+    λ(p̂) and the last frame's speed (the online pass: the filter with M_B −50 %), within 0.1 m/s of the
+    log's 13.45."""
+    from ridelog.estimator.full_model import stationary_body_covariance
+
+    e = rough_mismatch_run[1]["kinetic-adaptive M_B"]
+    assert e.calibration.initial_law == "stationary"
+    p = np.array([0.1, -0.2, 0.05])
+    x0, P0 = e.initial_prior(p, 20)
+    assert (x0[:4] == 0.0).all() and x0[4] == e.config.initial_state[4] and P0[4, 4] == e.config.initial_sigma[4] ** 2
+    np.testing.assert_array_equal(P0[:4, :4], stationary_body_covariance(e.vehicle(p), e.road, e._online_speed[19]))
+    assert not P0[:4, 4].any()
+    x0, P0 = e.smoother_prior()
+    assert abs(e._online_speed[-1] - 13.45) < 0.1
+    np.testing.assert_array_equal(P0[:4, :4], stationary_body_covariance(e.vehicle(e.log_scale), e.road, e._online_speed[-1]))

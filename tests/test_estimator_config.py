@@ -22,7 +22,7 @@ def test_shipped_files_load_with_the_default_calibration(path):
     and kinetic-full-adaptive's speed and knots, are chosen per file (docs/estimators.md, docs/kinetic-full.md),
     the wheel states' noise only where the wheel motion is /wheel/state's."""
     settings = load_settings(path)
-    smoother = ("smoother_noise", "smoother_constant_speed", "smoother_initial_sigma", "smoother_lag",
+    smoother = ("smoother_noise", "smoother_constant_speed", "smoother_initial_sigma", "smoother_lag", "initial_law",
                 "speed_from_delay", "register_knot_samples")  # the last two: kinetic-full-adaptive's runs
     cal = settings.calibration
     assert dataclasses.replace(cal, **{k: getattr(CalibrationSettings(), k) for k in smoother}) == CalibrationSettings()
@@ -76,6 +76,7 @@ consider = false
         ("wheel_state_variance_ratio = [1e-5, 1e-4]",
          "calibration.wheel_state_variance_ratio.2: Field required (and 1 more)"),
         ("smoother_constant_speed = 1", "calibration.smoother_constant_speed: Input should be a valid boolean (got 1)"),
+        ('initial_law = "rest"', "calibration.initial_law: Input should be 'settings' or 'stationary' (got 'rest')"),
     ],
 )
 def test_bad_calibration_values_name_the_key_and_file(tmp_path, table, expected):
@@ -86,6 +87,15 @@ def test_bad_calibration_values_name_the_key_and_file(tmp_path, table, expected)
     message = str(info.value)
     assert message == f"{path}: {expected}"
     assert "\n" not in message
+
+
+def test_the_stationary_prior_excludes_a_smoother_initial_sigma(tmp_path):
+    path = tmp_path / "both.toml"
+    path.write_text('[calibration]\ninitial_law = "stationary"\nsmoother_initial_sigma = [1e-3, 1e-3, 1e-3, 1e-3, 0.5]\n')
+    with pytest.raises(ConfigError) as info:
+        load_settings(path)
+    assert str(info.value).startswith(f"{path}: ") and "smoother_initial_sigma cannot be set as well" in str(info.value)
+    assert "\n" not in str(info.value)
 
 
 def test_an_unknown_table_is_named(tmp_path):
