@@ -62,6 +62,7 @@ from ridelog.estimator.calibration_plan import CalibrationPlan, calibration_plan
 from ridelog.estimator.checkpoints import Checkpoint, checkpoint_schedule
 from ridelog.estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
 from ridelog.estimator.consider import ConsiderParameters, EstimatedParameters, FilterPass, filter_pass, smoothed_pass
+from ridelog.estimator.full_config import MarkovRoadPrior
 from ridelog.estimator.full_model import stationary_body_covariance
 from ridelog.estimator.iekf import KineticIEKF
 from ridelog.estimator.kernels import IterationSettings
@@ -93,8 +94,8 @@ class KineticAdaptive(KineticIEKF):
         self.nominal: VehicleParameters = config.vehicle
         if calibration is not None:
             self.calibration = calibration
-        #: the road prior of `initial_law = "stationary"` (the [kinetic_full] table's)
-        self.road = road if road is not None else RoadPrior(0.012, 0.40)
+        #: the road prior of `initial_law = "stationary"` (the [kinetic_full] table's; by default its default)
+        self.road = road if road is not None else MarkovRoadPrior().prior()
         self.parameters: tuple[str, ...] = tuple(self.calibration.parameters)  # the order of p
 
     @classmethod
