@@ -8,7 +8,7 @@ subprocesses, one after the other:
 
 * `ridelog replay LOG -o OUT.parquet --no-progress` (the three default estimators; the results streamed);
 * the same with `--rrd OUT.rrd` (unless `--no-rrd`);
-* with `--held`, `ridelog.replay(LOG, output=OUT.parquet)` from Python: the results held in memory as a
+* with `--held`, `ridelog.replay_log(LOG, output=OUT.parquet)` from Python: the results held in memory as a
   DataFrame and written at the end, as `ridelog replay` did before it streamed them.
 
 Wall time and peak RSS come from the child's rusage (`os.wait4`), the digest from its output. The goal:
@@ -35,7 +35,7 @@ RIDELOG = str(Path(PYTHON).with_name("ridelog"))
 DURATIONS_S = (300, 1800, 3600)
 QUICK_DURATIONS_S = (20, 60, 120)
 GOAL_RATIO = 1.2
-_HELD = ("import sys, ridelog; r = ridelog.replay(sys.argv[1], output=sys.argv[2]); "
+_HELD = ("import sys, ridelog; r = ridelog.replay_log(sys.argv[1], output=sys.argv[2]); "
          "print(f'results digest {r.digest}')")
 
 

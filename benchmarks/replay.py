@@ -33,7 +33,7 @@ Messages/s is the number of messages in the log over the wall time of the pass.
 It also times one IEKF frame update (`KineticIEKF.update`, all iterations, after propagation)
 against one filterpy `ExtendedKalmanFilter` predict + update on the same data (5 states, 4
 landmarks = 8 measurements, F/Q/B from the filter's own `plant.step(dt)`, h and H from
-`ridelog.estimator.measurement.landmark_measurement`), set up as in
+`ridelog.estimator.core.measurement.landmark_measurement`), set up as in
 tests/test_estimator_math.py::test_single_iteration_equals_filterpy_ekf. Each repetition runs
 many calls on fresh copies of the filter state; µs per call is the best repetition.
 
@@ -495,7 +495,7 @@ class UpdateRow:
 
 def update_setup(settings: EstimatorSettings):
     """The data of test_single_iteration_equals_filterpy_ekf, with the filter tuned by `settings`."""
-    from ridelog.estimator.measurement import landmark_measurement
+    from ridelog.estimator.core.measurement import landmark_measurement
     from ridelog.paths import DATA_DIR
     from ridelog.vehicle.camera import CameraGeometry
 
@@ -529,8 +529,8 @@ def iekf_copies(f: Any, n: int) -> list[Any]:
 def measure_updates(settings: EstimatorSettings, calls: int) -> tuple[list[UpdateRow], dict[str, Any]]:
     from filterpy.kalman import ExtendedKalmanFilter
 
-    from ridelog.estimator.iekf import KineticIEKF
-    from ridelog.estimator.measurement import landmark_measurement
+    from ridelog.estimator.camera.iekf import KineticIEKF
+    from ridelog.estimator.core.measurement import landmark_measurement
 
     cfg, camera, landmarks, frames, wheel_t, x_w = update_setup(settings)
     ours = KineticIEKF(cfg)

@@ -19,7 +19,7 @@ by side in one run, best of 3 repetitions each (1 and 2 jobs interleaved), it ti
    channel, and for the kinetic and kinematic models a filterpy `ExtendedKalmanFilter` predicts
    once per wheel sample (F, Q and B = [Γ0 Γ1] from the filter's own `plant.step(1e-3)`,
    u = (x_w[j-1], x_w[j])) and updates once per camera frame (h and H from
-   `ridelog.estimator.measurement.landmark_measurement`, landmarks from `/map/landmarks`, camera from
+   `ridelog.estimator.core.measurement.landmark_measurement`, landmarks from `/map/landmarks`, camera from
    `/camera/info`, R from the settings' pixel_sigma); direct integration is the same predict
    without updates. Initial state and covariance are the settings' own.
 
@@ -207,7 +207,7 @@ def read_log(path: Path) -> tuple[np.ndarray, np.ndarray, list, dict[int, np.nda
 
 def filterpy_models(settings) -> list[tuple[str, Any, np.ndarray, np.ndarray, np.ndarray, bool]]:
     """(name, config, F, B, Q, uses camera) per estimator, from our filters' own plants."""
-    from ridelog.estimator.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
+    from ridelog.estimator.camera.iekf import DirectIntegration, KinematicIEKF, KineticIEKF
 
     out = []
     for name, cls in (("kinetic", KineticIEKF), ("kinematic", KinematicIEKF), ("direct", DirectIntegration)):
@@ -221,7 +221,7 @@ def filterpy_run(path: Path, models) -> dict[str, np.ndarray]:
     """One log through the three filterpy estimators: per estimator, the state after each frame (frames, 5)."""
     from filterpy.kalman import ExtendedKalmanFilter
 
-    from ridelog.estimator.measurement import landmark_measurement
+    from ridelog.estimator.core.measurement import landmark_measurement
 
     wheel_t, x_w, frames, positions, camera = read_log(path)
     px, py = camera.geometry.pixel_pitch

@@ -15,10 +15,10 @@ from typing import Any
 #: Public names and the module each comes from.
 _EXPORTS = {
     "Estimator": "base", "CameraModel": "base", "FrameReport": "base", "LandmarkMap": "base", "Observation": "base",
-    "KineticIEKF": "iekf", "KinematicIEKF": "iekf", "DirectIntegration": "iekf",
-    "KineticUKF": "ukf", "KineticSmoother": "smoother", "KineticAdaptive": "adaptive",
-    "KineticFull": "kinetic_full", "FullFrameReport": "kinetic_full", "KineticFullAdaptive": "full_adaptive",
-    "EstimatorSettings": "config", "FilterConfig": "config", "KineticFullConfig": "full_config", "load_settings": "config",
+    "KineticIEKF": "camera.iekf", "KinematicIEKF": "camera.iekf", "DirectIntegration": "camera.iekf",
+    "KineticUKF": "camera.ukf", "KineticSmoother": "camera.smoother", "KineticAdaptive": "calibration.adaptive",
+    "KineticFull": "full.kinetic_full", "FullFrameReport": "full.kinetic_full", "KineticFullAdaptive": "calibration.full_adaptive",
+    "EstimatorSettings": "config", "FilterConfig": "config", "KineticFullConfig": "full.config", "load_settings": "config",
     "make_estimator": "registry", "resolve": "registry",
 }
 

@@ -2,7 +2,7 @@
 
 One file per scenario (chosen by the log's scenario name, `default.toml` otherwise); each has a
 `[wheel_motion]` table shared by all estimators, one table per estimator (`[kinetic_full]`: the
-whole-model filter's, `estimator.full_config`) and `[calibration]`, how `kinetic-adaptive` calibrates
+whole-model filter's, `estimator.full.config`) and `[calibration]`, how `kinetic-adaptive` calibrates
 its parameters (it filters with `[kinetic]`'s tuning). The paper gives no Q, R or P0:
 docs/estimators.md and docs/kinetic-full.md say how the values were chosen.
 """
@@ -19,7 +19,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 from pydantic.dataclasses import dataclass
 
 from ridelog.errors import ConfigError
-from ridelog.estimator.full_config import KineticFullConfig
+from ridelog.estimator.full.config import KineticFullConfig
 from ridelog.paths import DATA_DIR
 from ridelog.toml_files import read_toml
 from ridelog.validation import describe_validation_error

@@ -41,14 +41,14 @@ class _BuiltIns(Mapping):
 
 
 ESTIMATORS: Mapping[str, type[Estimator]] = _BuiltIns({
-    "kinetic": "iekf:KineticIEKF",
-    "kinematic": "iekf:KinematicIEKF",
-    "direct": "iekf:DirectIntegration",
-    "kinetic-ukf": "ukf:KineticUKF",
-    "kinetic-smoother": "smoother:KineticSmoother",
-    "kinetic-adaptive": "adaptive:KineticAdaptive",
-    "kinetic-full": "kinetic_full:KineticFull",
-    "kinetic-full-adaptive": "full_adaptive:KineticFullAdaptive",
+    "kinetic": "camera.iekf:KineticIEKF",
+    "kinematic": "camera.iekf:KinematicIEKF",
+    "direct": "camera.iekf:DirectIntegration",
+    "kinetic-ukf": "camera.ukf:KineticUKF",
+    "kinetic-smoother": "camera.smoother:KineticSmoother",
+    "kinetic-adaptive": "calibration.adaptive:KineticAdaptive",
+    "kinetic-full": "full.kinetic_full:KineticFull",
+    "kinetic-full-adaptive": "calibration.full_adaptive:KineticFullAdaptive",
 })
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 ENTRY_POINT_GROUP = "ridelog.estimators"

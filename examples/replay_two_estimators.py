@@ -32,7 +32,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
 
     log = ridelog.record("bump", out / "bump.mcap", duration=4.0)
-    run = ridelog.replay(log, ["kinetic", "kinematic"], rrd=out / "replay.rrd", spawn=args.spawn)
+    run = ridelog.replay_log(log, ["kinetic", "kinematic"], rrd=out / "replay.rrd", spawn=args.spawn)
 
     fig, axes = plt.subplots(len(STATES), 1, figsize=(7, 8), sharex=True)
     for ax, state in zip(axes, STATES):

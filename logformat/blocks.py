@@ -13,8 +13,8 @@ from typing import NamedTuple
 
 import numpy as np
 from google.protobuf.message import DecodeError
+from numba import njit
 
-from ridelog.compiled import njit
 from ridelog.logformat.encoding import DoubleMessageDecoder
 
 

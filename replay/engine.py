@@ -30,7 +30,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ridelog import startup
 from ridelog.errors import LogError
 from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameStep, LandmarkMap, Observation
 from ridelog.estimator.config import EstimatorSettings
@@ -446,7 +445,6 @@ class _Engine:
         status = self.status = StreamStatus()
         run = summary.metadata.get(T.RUN_METADATA, {})
         total = float(run.get("duration_s", summary.duration_s or 0.0))
-        startup.resume()  # the imports are done: the collector, if the command line paused it, runs again
         bar = progress_bar(progress, total=round(total, 3), unit="s", desc=f"replay {self.path.name}", leave=False)
         shown = 0.0
         topics = read_topics(self.wheel_source, self.wheel.accelerations, bool(self.sinks), road=self.road_truth is not None,

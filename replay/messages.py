@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 from google.protobuf.message import DecodeError
+from numba import njit
 
-from ridelog.compiled import njit
 from ridelog.errors import LogError
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
 from ridelog.logformat import topics as T

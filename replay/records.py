@@ -12,8 +12,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-
-from ridelog.compiled import njit
+from numba import njit
 
 _MESSAGE = 0x05
 _HEAD = 9  # opcode + length

@@ -9,12 +9,9 @@ integrator instead of a pure double integral:
 i.e. x̂ = HP(s)·a/s² with HP a third-order Butterworth high-pass at ω = 2π·corner_hz: constant
 bias, initial-velocity and initial-position errors all decay instead of growing, at the cost of
 attenuating and phase-shifting wheel motion well below the corner (docs/wheel-motion.md). The
-filters are discretised with the bilinear (trapezoid) rule and run as direct-form II transposed
-IIR filters on batches with their state carried, so the result does not depend on how the samples
-are batched. Both steps do, operation for operation, what ``scipy.signal.cont2discrete(...,
-method="bilinear")`` and ``scipy.signal.lfilter`` do, so the values are bit-identical to theirs
-(tests/test_wheel_motion.py) without importing scipy.signal (it costs more than the whole replay
-of a short log).
+filters are discretised with the bilinear (trapezoid) rule (``scipy.signal.cont2discrete``) and run
+as IIR filters (``scipy.signal.lfilter``) on batches with their state carried, so the result does not
+depend on how the samples are batched.
 """
 
 from __future__ import annotations
@@ -23,57 +20,23 @@ import math
 
 import numpy as np
 
-from ridelog.compiled import njit
-
 
 def _digital(num: list[float], den: list[float], dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(b, a) of the bilinear discretisation of num(s)/den(s) (den monic, len(num) < len(den)), as
-    ``scipy.signal.cont2discrete((num, den), dt, method="bilinear")`` computes them: the controllable
-    canonical state space (tf2ss), the generalized bilinear transform with alpha = 1/2 (gbt), and
-    back to a transfer function through the characteristic polynomials (ss2tf)."""
-    from scipy.linalg import solve  # scipy.linalg, not scipy.signal: the estimators import it anyway
+    """(b, a) of the bilinear discretisation of num(s)/den(s)."""
+    from scipy.signal import cont2discrete
 
-    den_c = np.asarray(den, dtype=float)
-    if den_c[0] != 1.0 or len(num) >= len(den_c):
-        raise ValueError("expected a monic denominator of higher order than the numerator")
-    k = len(den_c)
-    num_c = np.concatenate((np.zeros(k - len(num)), np.asarray(num, dtype=float)))[np.newaxis, :]
-    A = np.r_[-np.array([den_c[1:]]), np.eye(k - 2, k - 1)]
-    B = np.eye(k - 1, 1)
-    C = num_c[:, 1:] - np.outer(num_c[:, 0], den_c[1:])
-    D = num_c[:, :1]
-    alpha, n = 0.5, k - 1
-    ima = np.eye(n) - alpha * dt * A
-    ad = solve(ima, np.eye(n) + (1.0 - alpha) * dt * A)
-    bd = solve(ima, dt * B)
-    cd = solve(ima.transpose(), C.transpose()).transpose()
-    dd = D + alpha * np.dot(C, bd)
-    a = np.poly(ad)
-    b = np.poly(ad - np.dot(bd, cd)) + (dd[0] - 1) * a
-    b, a = np.ravel(b), np.ravel(a)
-    return np.ascontiguousarray(b / a[0]), np.ascontiguousarray(a / a[0])  # normalized as lfilter does (a[0] is 1)
-
-
-@njit(cache=True)
-def _iir(b: np.ndarray, a: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """y for x through b/a (a[0] == 1, len(a) == len(b) > 1) in direct form II transposed, the state z
-    (len(b) - 1) carried in place: scipy.signal.lfilter's recurrence, in its order of operations."""
-    n = b.size
-    y = np.empty(x.size)
-    for k in range(x.size):
-        xn = x[k]
-        yn = z[0] + b[0] * xn
-        for j in range(1, n - 1):
-            z[j - 1] = z[j] + xn * b[j] - yn * a[j]
-        z[n - 2] = xn * b[n - 1] - yn * a[n - 1]
-        y[k] = yn
-    return y
+    b, a, _ = cont2discrete((num, den), dt, method="bilinear")
+    return np.ravel(b), np.ravel(a)
 
 
 def _lfilter(ba: tuple[np.ndarray, np.ndarray], x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(y, final state) as ``scipy.signal.lfilter(b, a, x, zi=z)`` for a filter `_digital` made."""
-    z = np.array(z, dtype=float)
-    return _iir(ba[0], ba[1], x, z), z
+    """(y, final state) of x through the filter b/a from the state z (kept as it is by an empty batch:
+    lfilter does not return it then)."""
+    if x.size == 0:
+        return np.empty(0), z
+    from scipy.signal import lfilter
+
+    return lfilter(ba[0], ba[1], x, zi=z)
 
 
 class DriftFreeIntegrator:

@@ -3,28 +3,33 @@
 The API (docs/api.md), loaded on first use so that ``import ridelog`` stays light:
 
 - ``ridelog.record(scenario, output, ...)``: simulate a scenario and write its MCAP log;
-- ``ridelog.replay(log, estimators, ...)``: replay a log, a `Replay` with the results table, the
-  comparison with the truth and the digest (``ridelog.replay`` is also the package of the engine);
-- ``ridelog.studies.montecarlo(...)``, ``.mismatch``, ``.latency``, ``.sensitivity``: the studies;
+- ``ridelog.replay_log(log, estimators, ...)``: replay a log, a `Replay` with the results table, the
+  comparison with the truth and the digest;
+- ``ridelog.studies.montecarlo_study(...)``, ``mismatch_study``, ``latency_study``, ``sensitivity_study``: the studies;
 - ``ridelog.Estimator``, the interface of a plug-in; the built-in classes in ``ridelog.estimator``.
+
+Importing ridelog changes nothing in the process: no environment variables, no garbage collector settings,
+no files written.
 """
 
 from __future__ import annotations
 
 import importlib
-
-from ridelog.blas import pin_kernels
-
-pin_kernels()  # before numpy loads: the same OpenBLAS kernels, so the same results, on every x86-64 machine
-
-from ridelog import replay as _replay_package  # noqa: E402  (the package alone: it imports nothing)
-from ridelog.callable_module import make_callable  # noqa: E402
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+if TYPE_CHECKING:
+    from ridelog import data, estimator, logformat, paths, recorder, replay, studies, vehicle, viewer  # noqa: F401
+    from ridelog.api import Replay, record, replay_log  # noqa: F401
+    from ridelog.errors import ConfigError, LogError, RidelogError, RidelogFailure, UsageError  # noqa: F401
+    from ridelog.estimator.base import Estimator  # noqa: F401
+    from ridelog.estimator.config import EstimatorSettings, load_settings  # noqa: F401
 
 #: Attributes loaded on first use, and the module each comes from.
 _LAZY = {
     "record": "ridelog.api",
+    "replay_log": "ridelog.api",
     "Replay": "ridelog.api",
     "Estimator": "ridelog.estimator.base",
     "EstimatorSettings": "ridelog.estimator.config",
@@ -35,12 +40,10 @@ _LAZY = {
     "RidelogFailure": "ridelog.errors",
     "LogError": "ridelog.errors",
 }
-#: Modules and sub-packages imported on first use.
-_MODULES = ("api", "data", "errors", "estimator", "logformat", "paths", "recorder", "studies", "vehicle", "viewer")
+#: Sub-packages and modules imported on first use.
+_MODULES = ("api", "data", "errors", "estimator", "logformat", "paths", "recorder", "replay", "studies", "vehicle", "viewer")
 
-make_callable(_replay_package.__name__, "ridelog.api:replay")
-
-__all__ = ["__version__", "replay", *_LAZY, "studies"]
+__all__ = ["__version__", *_LAZY, "studies"]
 
 
 def __getattr__(name: str) -> object:

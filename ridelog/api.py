@@ -1,7 +1,7 @@
 """The Python API: record a scenario, replay a log through estimators (docs/api.md).
 
 The command line (`ridelog.cli`) is a layer over these functions: `ridelog record` is `record`,
-`ridelog replay` is `replay` (it picks the settings from the log in the same way and prints the same digest).
+`ridelog replay` is `replay_log` (it picks the settings from the log in the same way and prints the same digest).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from ridelog.replay.results import ComparisonFigures
     from ridelog.replay.results_sink import ResultsTotals
 
-#: The estimators `replay` runs when none are named (those of `ridelog.estimator.registry`).
+#: The estimators `replay_log` runs when none are named (those of `ridelog.estimator.registry`).
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
 
 
@@ -111,7 +111,7 @@ class Replay:
 
 
 class IncompleteLog(LogError):
-    """`replay(..., strict=True)` of a log that is not readable to its end: nothing was written to
+    """`replay_log(..., strict=True)` of a log that is not readable to its end: nothing was written to
     `output`. `outcome` is the replay's (what was read, how far)."""
 
     def __init__(self, message: str, outcome: Any) -> None:
@@ -119,7 +119,7 @@ class IncompleteLog(LogError):
         self.outcome = outcome
 
 
-def replay(
+def replay_log(
     log: str | Path, estimators: str | Iterable[str | type[Estimator] | Estimator] = DEFAULT_ESTIMATORS, *,
     settings: str | Path | EstimatorSettings | None = None, wheel_input: str | None = None,
     output: str | Path | None = None, results: bool = True, strict: bool = False, batch_frames: int | None = None,
@@ -265,4 +265,4 @@ class _RerunOutput:
                 raise RidelogFailure(f"{self.rrd}: cannot write: {write_reason(exc, self.partial, self.rrd)}") from None
 
 
-__all__ = ["DEFAULT_ESTIMATORS", "IncompleteLog", "Replay", "record", "replay"]
+__all__ = ["DEFAULT_ESTIMATORS", "IncompleteLog", "Replay", "record", "replay_log"]

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ridelog.estimator.config import load_settings
-from ridelog.estimator.full_config import KineticFullConfig
-from ridelog.estimator.kinetic_full import KineticFull
+from ridelog.estimator.full.config import KineticFullConfig
+from ridelog.estimator.full.kinetic_full import KineticFull
 from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.logformat.blocks import BlockDecoder

@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ridelog.estimator.plant import LinearPlant
+from ridelog.estimator.core.plant import LinearPlant
 from ridelog.estimator.registry import make_estimator
 from ridelog.logformat import messages as pb
 from ridelog.logformat.blocks import BlockDecoder

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Create .venv (if missing) and install ridelog (editable) with the exact versions of requirements.lock,
-# test and Dask extras included, then compile the kernels ahead of time (`ridelog build-kernels`, docs/install.md;
-# skipped with a note if there is no C compiler: the JIT is used). Regenerate the lock with scripts/lock.sh.
+# test and Dask extras included. Nothing is compiled here: numba compiles the kernels on first use and caches
+# them (docs/install.md). Regenerate the lock with scripts/lock.sh.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -15,5 +15,3 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ requirements.lock -
   .venv/bin/python -m pip install --quiet --no-deps -e .
   touch "$stamp"
 fi
-# the compiled kernels (a no-op when they match the sources); without a compiler the JIT is used
-.venv/bin/ridelog build-kernels || echo "note: the kernels are not compiled ahead of time; replays use numba's JIT"

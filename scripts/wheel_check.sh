@@ -3,6 +3,7 @@
 # record and replay a scenario from an empty directory there: the installed package must carry its data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+root=$(pwd)
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 PY=${PYTHON:-python3}
@@ -22,12 +23,15 @@ mkdir "$work/run"
 cd "$work/run"
 "$work/venv/bin/ridelog" --help >/dev/null
 "$work/venv/bin/ridelog" record bump -o bump.mcap --no-progress
-"$work/venv/bin/ridelog" replay bump.mcap --no-progress  # the JIT: no compiled kernels yet
-# the compiled kernels in the installed package (or the user cache): the same digest, no numba in the replay
-"$work/venv/bin/ridelog" build-kernels -q || echo "note: no compiled kernels (no C compiler); skipping their check"
-jit_digest=$(RIDELOG_KERNELS=jit "$work/venv/bin/ridelog" replay bump.mcap -q -o jit.parquet | tail -1)
-aot_digest=$("$work/venv/bin/ridelog" replay bump.mcap -q -o aot.parquet | tail -1)
-[ "$jit_digest" = "$aot_digest" ] || { echo "compiled kernels: $aot_digest, JIT: $jit_digest" >&2; exit 1; }
+# the first replay compiles the kernels (numba, cached beside the installed sources), the second loads them:
+# the same digest, and the same as the checkout's editable install gives
+cold_digest=$("$work/venv/bin/ridelog" replay bump.mcap -q -o cold.parquet | tail -1)
+warm_digest=$("$work/venv/bin/ridelog" replay bump.mcap -q -o warm.parquet | tail -1)
+[ "$cold_digest" = "$warm_digest" ] || { echo "cold cache: $cold_digest, warm cache: $warm_digest" >&2; exit 1; }
+"$root/.venv/bin/ridelog" record bump -o here.mcap --no-progress -q
+here_digest=$("$root/.venv/bin/ridelog" replay here.mcap -q -o here.parquet | tail -1)
+[ "$cold_digest" = "$here_digest" ] || { echo "installed wheel: $cold_digest, editable install: $here_digest" >&2; exit 1; }
+echo "replay digests agree: $cold_digest"
 "$work/venv/bin/python" -c "import ridelog, ridelog.recorder, ridelog.estimator; print('import ridelog from', ridelog.__file__)"
 case "$("$work/venv/bin/python" -c "import ridelog; print(ridelog.__file__)")" in
   "$work/venv/"*) ;;

@@ -4,10 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
+from ridelog.cli.blas import pin_kernels
 
-from ridelog.recorder.recorder import record
-from ridelog.recorder.scenario import load_scenario
+# The test process is ridelog's own: OpenBLAS's kernels pinned before numpy loads, as the `ridelog` command
+# does, so that the golden digests hold on every x86-64 machine (ridelog.cli.blas).
+pin_kernels()
+
+import pytest  # noqa: E402
+
+from ridelog.recorder.recorder import record  # noqa: E402
+from ridelog.recorder.scenario import load_scenario  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 
-from ridelog.estimator.schedule import CARRIED, HeldStep, StepRun
+from ridelog.estimator.core.schedule import CARRIED, HeldStep, StepRun
 
 EPS = 1e-12
 
 
 def reference_schedule(t: float, started: bool, times: np.ndarray, bounds: np.ndarray, frame_t: np.ndarray):
-    """The propagation schedule (estimator/schedule.py) written out sample by sample: per segment its
+    """The propagation schedule (estimator/core/schedule.py) written out sample by sample: per segment its
     steps, then the state times and input rows after each segment."""
     segments, t_after, input_after = [], [], []
     u = CARRIED
@@ -50,7 +50,7 @@ def reference_schedule(t: float, started: bool, times: np.ndarray, bounds: np.nd
 
 def iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations: int, tolerance: float):
     """Iterated EKF measurement update for any h (Gauss-Newton on the MAP cost; Bell & Cathey 1993): the
-    reference for the compiled `estimator.kernels.camera_iterated_update`.
+    reference for the compiled `estimator.core.kernels.camera_iterated_update`.
 
     x_{i+1} = x̄ + K_i (z - h(x_i) - H_i (x̄ - x_i)),  K_i = P̄ H_iᵀ (H_i P̄ H_iᵀ + R)⁻¹,
     until every |x_{i+1} - x_i| < tolerance · σ̄ (σ̄ the prior standard deviations). The covariance
@@ -93,7 +93,7 @@ def iterated_update(x_prior, P_prior, z, r_diag, h_fn, max_iterations: int, tole
 
 
 def reference_measurement(landmarks: np.ndarray, camera, t: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """h(x), H of eq (28) in plain Python floats: the reference for `estimator.kernels.camera_measurement`.
+    """h(x), H of eq (28) in plain Python floats: the reference for `estimator.core.kernels.camera_measurement`.
     With dx = X0 − x_c − h, dz = Z0 − v t, eq (27): N_X = cos θ dx − sin θ dz − d0, N_Y = Y0,
     D = sin θ dx + cos θ dz − l; eq (28): X = f N_X / D, Y = f N_Y / D."""
     g = camera.geometry

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ridelog.estimator.adaptive import KineticAdaptive, checkpoint_schedule
+from ridelog.estimator.calibration.adaptive import KineticAdaptive, checkpoint_schedule
 from ridelog.estimator.config import load_settings
 from ridelog.estimator.registry import make_estimator
 from ridelog.replay.engine import replay_log
@@ -130,9 +130,9 @@ def test_adaptive_filter_against_the_plain_and_the_correct_kinetic_filter(case, 
 
 def _smoothed_at(e: KineticAdaptive, prior_mean: np.ndarray, prior_cov: np.ndarray):
     """`smoothed_pass` over e's buffered log at its calibration p̂, with the given prior on p."""
-    from ridelog.estimator.consider import EstimatedParameters, smoothed_pass
-    from ridelog.estimator.kernels import IterationSettings
-    from ridelog.estimator.plant import LinearPlant
+    from ridelog.estimator.calibration.consider import EstimatedParameters, smoothed_pass
+    from ridelog.estimator.core.kernels import IterationSettings
+    from ridelog.estimator.core.plant import LinearPlant
     from ridelog.vehicle.derivatives import sensitivity_system
 
     k = len(e.parameters)
@@ -160,9 +160,9 @@ def test_states_sigma_includes_the_parameters_share(rough_mismatch_run):
 
 def test_smoothed_pass_with_p_known_is_the_kinetic_smoother(rough_mismatch_run, rough_log):
     """With p known (its prior σ 10⁻⁹, at p̂) the smoothed pass is the RTS smoother of the kinetic IEKF
-    at λ(p̂): `kinetic-smoother` (estimator/smoother.py, one pass) replayed on the log with that vehicle
+    at λ(p̂): `kinetic-smoother` (estimator/camera/smoother.py, one pass) replayed on the log with that vehicle
     gives the same states (to 10⁻⁴ σ: the IEKF's tolerance) and σ."""
-    from ridelog.estimator.smoother import KineticSmoother
+    from ridelog.estimator.camera.smoother import KineticSmoother
 
     df, estimators = rough_mismatch_run
     e = estimators["kinetic-adaptive M_B"]
@@ -182,8 +182,8 @@ def test_wheel_state_noise_of_a_run_is_the_bounds_sample_by_sample_model():
     """`_wheel_state_noise` over N samples against the wheel-state bound's model stepped sample by
     sample (studies/generating_bound.py): y = (x, ε), y[j+1] = [[Φ, −Γ0], [0, 0]] y[j] + [−Γ1; I] ε[j+1],
     its transition's x ← ε block and noise, with two parameters between x and ε (their rows zero)."""
-    from ridelog.estimator.consider import _wheel_state_noise
-    from ridelog.estimator.plant import LinearPlant
+    from ridelog.estimator.calibration.consider import _wheel_state_noise
+    from ridelog.estimator.core.plant import LinearPlant
 
     A, B = HalfCarModel(TRUTH).body_matrices
     plant, dt = LinearPlant(A, B, np.zeros((5, 5))), 1e-3
@@ -246,7 +246,7 @@ def test_whole_log_pass_with_the_filters_noise_is_unchanged_by_the_new_keys(roug
 def test_rts_gain_ignores_components_known_exactly():
     """A predicted covariance with a zero row (a wheel-state error of a sample at x̃_w = 0): the gain is
     P Fᵀ P̄⁺ (the pseudo-inverse), and without the zero row the equilibrated solve."""
-    from ridelog.estimator.consider import _gain
+    from ridelog.estimator.calibration.consider import _gain
 
     rng = np.random.default_rng(5)
     L = rng.normal(size=(6, 6))
@@ -392,7 +392,7 @@ def test_calibrates_only_the_parameters_the_settings_select(rough_log, tmp_path)
     assert df["param_M_B"].iloc[0] == 0.5 * TRUTH.M_B and len(e.history) == 5
 
 
-# -- the compiled calibration runs (estimator/calibration_kernels.py) -------------------------------
+# -- the compiled calibration runs (estimator/calibration/kernels.py) -------------------------------
 
 @pytest.fixture(scope="module")
 def late_log(tmp_path_factory) -> Path:
@@ -414,7 +414,7 @@ def _buffered(log: Path, settings) -> KineticAdaptive:
 @pytest.mark.parametrize("case", ["rough", "rough accelerometers", "bump", pytest.param("late arrival", marks=pytest.mark.slow)])
 def test_compiled_calibration_runs_equal_the_python_path(case, request):
     """The calibration's filter runs in one compiled call (`compiled_residuals`) give the whitened
-    innovations of the Python pass (`_run`, `estimator/consider.py`) to 1e-9 (measured: ~1e-12), at the nominal values, at grid
+    innovations of the Python pass (`_run`, `estimator/calibration/consider.py`) to 1e-9 (measured: ~1e-12), at the nominal values, at grid
     points and far off, on windows of 10, 30 frames and the whole log; and they fail where it fails."""
     log = request.getfixturevalue({"rough": "rough_log", "rough accelerometers": "rough_log", "bump": "bump_log",
                                    "late arrival": "late_log"}[case])
@@ -425,7 +425,7 @@ def test_compiled_calibration_runs_equal_the_python_path(case, request):
     e = _buffered(log, settings)
     plan = e._plan()
     if case == "late arrival":  # frames between samples, and runs of unequal steps: every operation is used
-        from ridelog.estimator.calibration_kernels import HELD_STEP
+        from ridelog.estimator.calibration.kernels import HELD_STEP
         assert (plan.ops.kind == HELD_STEP).sum() > 10 and len(plan.step_ns) > 10
     lower, upper = e._bounds()
     points = [np.zeros(3), np.array([0.5, -0.5, 0.5]), np.array([-0.5, 0.5, -0.5]), np.array([0.6, 0.0, -0.3]),
@@ -490,8 +490,8 @@ def test_stationary_body_law_is_the_generating_models_after_a_long_run_in():
     reaches after a long run-in (studies/generating_bound.py: the recorder's sampled road and exact
     delay register, propagated from the car at rest), to 2 % on each σ and 3 % of the largest entry;
     after the scenario's 2 s run-in it is still ≤ 7 % larger on each σ (measured 1.4-6.5 %)."""
-    from ridelog.estimator.full_model import stationary_body_covariance
-    from ridelog.estimator.road_prior import RoadPrior
+    from ridelog.estimator.full.model import stationary_body_covariance
+    from ridelog.estimator.road.prior import RoadPrior
     from ridelog.recorder.scenario import load_scenario
     from ridelog.studies.generating_bound import body_prior
 
@@ -508,7 +508,7 @@ def test_stationary_prior_is_the_calibrations_and_the_whole_log_passs(rough_mism
     the stationary law at λ(p) and the online pass's speed, v as `[kinetic]`; the whole-log pass's at
     λ(p̂) and the last frame's speed (the online pass: the filter with M_B −50 %), within 0.1 m/s of the
     log's 13.45."""
-    from ridelog.estimator.full_model import stationary_body_covariance
+    from ridelog.estimator.full.model import stationary_body_covariance
 
     e = rough_mismatch_run[1]["kinetic-adaptive M_B"]
     assert e.calibration.initial_law == "stationary"

@@ -23,7 +23,7 @@ def _cli(*args, cwd):
 def test_record_and_replay_give_the_cli_digest_and_table(tmp_path):
     log = ridelog.record("bump", tmp_path / "bump.mcap", seed=3, duration=2.0, overrides={"camera.rate_hz": 20})
     assert log == tmp_path / "bump.mcap" and log.is_file()
-    run = ridelog.replay(log)
+    run = ridelog.replay_log(log)
     assert run.estimators == ("kinetic", "kinematic", "direct") and run.complete
     assert run.summary.channels["/camera/landmarks"].count == 40
     assert run.settings_path == settings_path_for("bump") and run.settings == load_settings(ESTIMATOR_DIR / "bump.toml")
@@ -36,22 +36,22 @@ def test_record_and_replay_give_the_cli_digest_and_table(tmp_path):
 
 def test_settings_from_the_log_or_given(tmp_path, rough_log):
     other = ridelog.record("iso-c", tmp_path / "iso.mcap", duration=1.0)
-    assert ridelog.replay(other, "kinetic").settings_path == ESTIMATOR_DIR / "default.toml"  # no iso-c.toml
-    by_file = ridelog.replay(rough_log, ["kinetic"], settings=ESTIMATOR_DIR / "accelerometer.toml")
+    assert ridelog.replay_log(other, "kinetic").settings_path == ESTIMATOR_DIR / "default.toml"  # no iso-c.toml
+    by_file = ridelog.replay_log(rough_log, ["kinetic"], settings=ESTIMATOR_DIR / "accelerometer.toml")
     assert by_file.settings.wheel_motion.source == "accelerometer"
     settings = load_settings(ESTIMATOR_DIR / "accelerometer.toml")
-    by_object = ridelog.replay(rough_log, [ridelog.estimator.KineticIEKF], settings=settings)
+    by_object = ridelog.replay_log(rough_log, [ridelog.estimator.KineticIEKF], settings=settings)
     assert by_object.settings_path is None and by_object.digest == by_file.digest
-    wheel = ridelog.replay(rough_log, ["kinetic"], settings=settings, wheel_input="wheel-state")
+    wheel = ridelog.replay_log(rough_log, ["kinetic"], settings=settings, wheel_input="wheel-state")
     assert wheel.settings.wheel_motion.source == "wheel-state" and wheel.digest != by_file.digest
 
 
 def test_replay_writes_a_rerun_recording(tmp_path, rough_log):
     rrd = tmp_path / "out" / "r.rrd"
-    run = ridelog.replay(rough_log, "kinetic", rrd=rrd)
+    run = ridelog.replay_log(rough_log, "kinetic", rrd=rrd)
     assert run.rrd == rrd and rrd.stat().st_size > 0 and not list(rrd.parent.glob("*.part"))
     with pytest.raises(ridelog.RidelogError, match="must end in .rrd"):
-        ridelog.replay(rough_log, "kinetic", rrd=tmp_path / "r.txt")
+        ridelog.replay_log(rough_log, "kinetic", rrd=tmp_path / "r.txt")
 
 
 def test_the_interface_and_every_built_in_estimator_import():

@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
+from ridelog.estimator.camera.iekf import CameraFilter
 from ridelog.estimator.config import load_settings, settings_path_for
-from ridelog.estimator.iekf import CameraFilter
 from ridelog.estimator.registry import make_estimator
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario

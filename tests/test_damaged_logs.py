@@ -269,8 +269,8 @@ def test_a_bit_flip_in_a_metadata_record_is_an_error_not_other_settings(intact, 
     flipped[bit // 8] ^= 1 << (bit % 8)
     damaged_path.write_bytes(bytes(flipped))
     try:
-        run = ridelog.api.replay(damaged_path)
+        run = ridelog.api.replay_log(damaged_path)
     except LogError as exc:
         assert "\n" not in str(exc) and str(damaged_path) in str(exc)
         return
-    assert run.digest == ridelog.api.replay(intact.path).digest  # a flip the reader could not see changed nothing
+    assert run.digest == ridelog.api.replay_log(intact.path).digest  # a flip the reader could not see changed nothing

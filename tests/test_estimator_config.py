@@ -8,7 +8,7 @@ import dataclasses
 import pytest
 
 from ridelog.errors import ConfigError
-from ridelog.estimator.adaptive import KineticAdaptive
+from ridelog.estimator.calibration.adaptive import KineticAdaptive
 from ridelog.estimator.config import CalibrationSettings, load_settings
 from ridelog.estimator.registry import make_estimator
 from ridelog.paths import ESTIMATOR_DIR

@@ -8,10 +8,10 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
+from ridelog.estimator.camera.iekf import KineticIEKF, kinematic_matrix
 from ridelog.estimator.config import FilterConfig
-from ridelog.estimator.iekf import KineticIEKF, kinematic_matrix
-from ridelog.estimator.measurement import landmark_measurement
-from ridelog.estimator.plant import LinearPlant, van_loan_noise
+from ridelog.estimator.core.measurement import landmark_measurement
+from ridelog.estimator.core.plant import LinearPlant, van_loan_noise
 from ridelog.vehicle import CameraGeometry, HalfCarModel, VehicleParameters
 from ridelog.vehicle.camera import project_landmarks
 from tests.oracles import iterated_update, reference_measurement
@@ -148,7 +148,7 @@ def test_iterations_converge_to_the_map_estimate():
     assert np.linalg.norm(gradient) < 1e-6 * np.linalg.norm(np.linalg.solve(P_prior, x - x_prior))
 
 
-# -- the compiled kernels (estimator/kernels.py) against the plain-Python references (tests/oracles.py)
+# -- the compiled kernels (estimator/core/kernels.py) against the plain-Python references (tests/oracles.py)
 def _rows(landmarks: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(landmarks - np.array([CAMERA.cg_height, 0.0, 0.0]))
 
@@ -158,7 +158,7 @@ def _rows(landmarks: np.ndarray) -> np.ndarray:
     (np.array([-0.03, -0.2, -0.02, 0.3, 10.0]), 2.1),
 ])
 def test_compiled_measurement_equals_reference(x, t):
-    from ridelog.estimator.kernels import camera_measurement
+    from ridelog.estimator.core.kernels import camera_measurement
 
     landmarks = TABLE2[:, 1:]
     h_ref, H_ref = reference_measurement(landmarks, CAMERA, t, x)
@@ -171,7 +171,7 @@ def test_compiled_measurement_equals_reference(x, t):
 
 @pytest.mark.parametrize("max_iterations", [1, 2, 50])
 def test_compiled_iterated_update_equals_reference(max_iterations):
-    from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update
+    from ridelog.estimator.core.kernels import CameraArgs, IterationSettings, camera_iterated_update
 
     _, landmarks, frames, _, _ = _setup()
     frame = frames[-1]
@@ -199,7 +199,7 @@ def test_lifted_marginal_update_equals_the_update_of_the_whole_state(max_iterati
     """The iterated update on the body marginal, lifted through the cross-covariance
     (`lift_marginal_update`), against the generic update of the whole state with h̃(x) = h(x_b),
     H̃ = [H 0] (the body scattered through a 9-state, correlated with the rest)."""
-    from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
+    from ridelog.estimator.core.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
 
     _, landmarks, frames, _, _ = _setup()
     frame = frames[-1]
@@ -238,7 +238,7 @@ def test_lifted_marginal_update_equals_the_update_of_the_whole_state(max_iterati
     (np.array([[np.inf, 0.0], [0.0, 1.0]]), False),
 ])
 def test_positive_definite_check_agrees_with_cholesky(P, expected):
-    from ridelog.estimator.kernels import is_positive_definite
+    from ridelog.estimator.core.kernels import is_positive_definite
 
     assert is_positive_definite(P) is expected
     if np.all(np.isfinite(P)):
@@ -251,7 +251,7 @@ def test_positive_definite_check_agrees_with_cholesky(P, expected):
 
 
 def test_positive_definite_check_on_random_covariances():
-    from ridelog.estimator.kernels import is_positive_definite
+    from ridelog.estimator.core.kernels import is_positive_definite
 
     rng = np.random.default_rng(7)
     for _ in range(50):
@@ -264,7 +264,7 @@ def test_positive_definite_check_on_random_covariances():
 
 
 def test_schedule_splits_runs_where_the_step_changes():
-    from ridelog.estimator.schedule import StepRun, sample_schedule, segment_steps
+    from ridelog.estimator.core.schedule import StepRun, sample_schedule, segment_steps
 
     times = np.concatenate((0.001 * np.arange(1, 6), 0.005 + 0.002 * np.arange(1, 4), [0.0115]))
     # steps: 0.001 x5 (the first from t0 = 0), then 0.002 x3, then 0.0005
@@ -281,7 +281,7 @@ def test_schedule_equals_the_plain_python_reference():
     """`frame_schedule` (compiled) against the rule written out in Python (tests/oracles.py), on
     random sample times with repeated stamps, samples at the state time, uneven steps and frames
     between samples, from a started and an unstarted filter."""
-    from ridelog.estimator.schedule import frame_schedule, segment_steps
+    from ridelog.estimator.core.schedule import frame_schedule, segment_steps
     from tests.oracles import reference_schedule
 
     rng = np.random.default_rng(11)
@@ -317,7 +317,7 @@ def test_propagation_through_uneven_samples_equals_step_by_step():
 
 
 def test_normalized_squared_error_equals_solve():
-    from ridelog.estimator.kernels import normalized_squared_error
+    from ridelog.estimator.core.kernels import normalized_squared_error
 
     rng = np.random.default_rng(11)
     for _ in range(20):
@@ -328,7 +328,7 @@ def test_normalized_squared_error_equals_solve():
 
 
 def test_spd_inverse_equals_numpy_and_refuses_indefinite():
-    from ridelog.estimator.kernels import spd_inverse
+    from ridelog.estimator.core.kernels import spd_inverse
 
     rng = np.random.default_rng(5)
     for n in (1, 3, 5, 7):
@@ -339,10 +339,11 @@ def test_spd_inverse_equals_numpy_and_refuses_indefinite():
         spd_inverse(np.array([[1.0, 2.0], [2.0, 1.0]]))
 
 
-def test_divergence_threshold_is_the_chi2_quantile_bit_for_bit():
+def test_divergence_needs_three_consecutive_frames_over_the_quantile():
     from scipy.stats import chi2
 
-    from ridelog.estimator.divergence import DIVERGENCE_QUANTILE, divergence_threshold
+    from ridelog.estimator.core.divergence import DIVERGENCE_QUANTILE, NisWatch, divergence_threshold
 
-    for dof in range(1, 401):
-        assert divergence_threshold(dof) == float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
+    assert chi2.sf(divergence_threshold(8), 8) == pytest.approx(1 - DIVERGENCE_QUANTILE, rel=1e-6)
+    watch, over, under = NisWatch(), divergence_threshold(8) * 1.01, divergence_threshold(8) * 0.99
+    assert [watch.exceeded(nis, 8) for nis in (over, over, under, over, over, over)] == [False, False, False, False, False, True]

@@ -1,5 +1,5 @@
 """kinetic-full-adaptive: the filter-error calibration of W_A, M_B, I_yy on kinetic-full, from an
-accelerometer-only log (estimator/full_adaptive.py, docs/kinetic-full.md "Self-calibration")."""
+accelerometer-only log (estimator/calibration/full_adaptive.py, docs/kinetic-full.md "Self-calibration")."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ridelog.estimator.calibration.full_adaptive import KineticFullAdaptive
 from ridelog.estimator.config import load_settings
-from ridelog.estimator.full_adaptive import KineticFullAdaptive
-from ridelog.estimator.kinetic_full import KineticFull
+from ridelog.estimator.full.kinetic_full import KineticFull
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import replay_log
@@ -89,7 +89,7 @@ def test_smoothing_by_copies_is_the_rts_smoother_on_the_register_model():
     `register_pass` to the end) against a dense Rauch-Tung-Striebel smoother on the same periodic model
     (`PhaseSet.dense`): accelerometer samples only (a linear-Gaussian model), copies after samples 30 and 70
     of 110, a missing channel between them."""
-    from ridelog.estimator.full_adaptive import _WhitenedRun
+    from ridelog.estimator.calibration.full_adaptive import _WhitenedRun
     from tests.test_kinetic_full import DT, _camera, _landmarks, _register
 
     run = _WhitenedRun(_register(3, min_speed=12.0, register_speed_scale=0.0), smoothing=True)

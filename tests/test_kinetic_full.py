@@ -15,11 +15,11 @@ from scipy.stats import chi2
 
 from ridelog.estimator.base import CameraModel, LandmarkMap, Observation
 from ridelog.estimator.config import load_settings
-from ridelog.estimator.full_config import KineticFullConfig
-from ridelog.estimator.kernels import camera_measurement
-from ridelog.estimator.kinetic_full import REPORTED, KineticFull
-from ridelog.estimator.rational_delay import PadeDelay, pade_coefficients
-from ridelog.estimator.road_prior import RoadPrior
+from ridelog.estimator.core.kernels import camera_measurement
+from ridelog.estimator.full.config import KineticFullConfig
+from ridelog.estimator.full.kinetic_full import REPORTED, KineticFull
+from ridelog.estimator.road.delay import PadeDelay, pade_coefficients
+from ridelog.estimator.road.prior import RoadPrior
 from ridelog.paths import ESTIMATOR_DIR
 from ridelog.recorder.roads import MarkovRoadGenerator, iso8608_markov_parameters
 from ridelog.vehicle.camera import CameraGeometry
@@ -29,7 +29,7 @@ from ridelog.vehicle.parameters import VehicleParameters
 
 V = 13.45
 DT = 1e-3
-CORE_STATES = 13  # estimator.road_register.CORE
+CORE_STATES = 13  # estimator.full.register.CORE
 
 
 @pytest.fixture(scope="module")
@@ -504,7 +504,7 @@ def _register(m=1, v=V, min_speed=8.0, **kw):
 def test_register_with_every_sample_is_the_generating_model():
     """m = 1, the speed known: the transition, the road noise and the accelerometer rows are the generating
     model's (`studies.generating_bound.AccelerometerModel`: dense() and H), its states picked out of ours."""
-    from ridelog.estimator.road_register import CORE
+    from ridelog.estimator.full.register import CORE
     from ridelog.recorder.scenario import load_scenario
     from ridelog.studies.generating_bound import BIAS_IN_Y, DENSE, S_IN_Y, V_IN_Y, AccelerometerModel
 
@@ -535,7 +535,7 @@ def test_register_with_every_sample_is_the_generating_model():
 def test_register_knots_against_the_recorders_delay_line(m):
     """The interpolation between knots of a generated road against `DelayLine`: its error RMS is the bridge σ
     (the phase-averaged q (m² − 1)/(6 m)) within 15 %, and exact at m = 1."""
-    from ridelog.estimator.road_register import interpolation
+    from ridelog.estimator.full.register import interpolation
     from ridelog.recorder.roads import DelayLine
 
     model = _register(m).model()
@@ -648,7 +648,7 @@ def test_register_speed_jacobian_is_the_extended_kalman_filter_in_v(m):
     delta = model.delay_sigma(phases.speed, DT, est._speed_sigma())
     _, q = model.road_sample_law(phases.speed, DT)
     assert phases.carries_speed and 0.0 < delta < 1.0
-    from ridelog.estimator.road_register import secant_residual
+    from ridelog.estimator.full.register import secant_residual
 
     residual = secant_residual(model.secant_width)
     assert phases.bridge_variance == pytest.approx(q * ((m * m - 1) / (6.0 * m) + residual * delta**2), rel=1e-12)
@@ -705,7 +705,7 @@ def test_register_speed_jacobian_rows_are_the_rows_derivative_in_v():
     kink (the interpolation's weights are linear in D inside a segment)."""
     from unittest import mock
 
-    from ridelog.estimator.road_register import RegisterModel
+    from ridelog.estimator.full.register import RegisterModel
 
     model = _register(2, min_speed=12.0, register_speed_jacobian=1.0).model()
     v, h = 13.3, 1e-6
@@ -734,7 +734,7 @@ def test_register_speed_jacobian_rows_are_the_rows_derivative_in_v():
 def test_register_report_is_the_quadratic_form_on_the_whole_state():
     """The reported σ of the register path (the rows' variances on the columns they read) are diag(R P Rᵀ)
     of the whole state, the rear road's row reading the core and two knots of the ring."""
-    from ridelog.estimator.road_register import CORE
+    from ridelog.estimator.full.register import CORE
 
     est = KineticFull(_register(2, min_speed=12.0))
     est.start(_landmarks(), _camera(), 0.0)

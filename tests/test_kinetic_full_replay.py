@@ -15,7 +15,7 @@ import pytest
 import ridelog
 from ridelog.estimator.base import ACCELERATIONS, WHEEL_MOTION
 from ridelog.estimator.config import load_settings
-from ridelog.estimator.kinetic_full import REPORTED, KineticFull
+from ridelog.estimator.full.kinetic_full import REPORTED, KineticFull
 from ridelog.estimator.registry import ESTIMATORS, make_estimator
 from ridelog.logformat import topics as T
 from ridelog.paths import ESTIMATOR_DIR
@@ -111,7 +111,7 @@ def test_cli_replay(short_log, tmp_path):
 
 
 def test_api_replay(short_log):
-    result = ridelog.replay(short_log, ["kinetic-full", "kinematic"], settings=ACCEL_SETTINGS)
+    result = ridelog.replay_log(short_log, ["kinetic-full", "kinematic"], settings=ACCEL_SETTINGS)
     assert result.estimators == ("kinetic-full", "kinematic")
     assert ("kinetic-full", "steady") in result.comparison.index
     df = result.results

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
-from scipy.stats import chi2
 
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, FrameReports, LandmarkMap, Observation
 from ridelog.logformat import topics as T
@@ -534,6 +533,8 @@ class RerunRecording:
 @lru_cache(maxsize=64)
 def nis_band(dof: int) -> tuple[float, float]:
     """The 95 % band of a χ²(dof) NIS."""
+    from scipy.stats import chi2
+
     return float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof))
 
 

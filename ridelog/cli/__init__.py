@@ -12,7 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from ridelog import __version__, startup
+from ridelog import __version__
+from ridelog.cli.blas import pin_kernels
 from ridelog.cli.studies import add_parsers as add_study_parsers
 from ridelog.errors import LogError, RidelogError, RidelogFailure, UsageError
 from ridelog.outputs import check_output_file
@@ -71,20 +72,15 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     out = check_output_file(args.output or log.with_suffix(".results.parquet"), "-o" if args.output else "", (".parquet", ".csv"))
     if args.rrd:
         check_output_file(args.rrd, "--rrd", (".rrd",))
-    startup.pause()  # the collector is off during the imports; the engine turns it back on (ridelog.startup)
-    startup.preload_blas()  # numba's BLAS without the rest of scipy.linalg
-    try:
-        from ridelog.api import DEFAULT_ESTIMATORS, IncompleteLog, replay
+    from ridelog.api import DEFAULT_ESTIMATORS, IncompleteLog, replay_log
 
-        try:  # the results streamed to the file as they come, never held (docs/replay.md)
-            run = replay(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
+    try:  # the results streamed to the file as they come, never held (docs/replay.md)
+        run = replay_log(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
                          output=out, results=False, strict=args.strict, rrd=args.rrd, spawn=args.spawn,
                          connect=args.connect, progress=_progress(args))
-        except IncompleteLog as exc:
-            _incomplete_warning(log, exc.outcome)
-            raise LogError(f"{log}: incomplete log (--strict)") from None
-    finally:
-        startup.resume()
+    except IncompleteLog as exc:
+        _incomplete_warning(log, exc.outcome)
+        raise LogError(f"{log}: incomplete log (--strict)") from None
     from ridelog.replay.results import format_comparison
 
     outcome, totals = run.outcome, run.totals
@@ -127,20 +123,9 @@ def _cmd_view(args: argparse.Namespace) -> int:
         raise RidelogFailure(f"cannot start the Rerun viewer: {exc}") from None
 
 
-def _cmd_build_kernels(args: argparse.Namespace) -> int:
-    from ridelog import compiled
-    from ridelog.compiled_build import build, captured_as_now
-
-    directory = compiled.install_dir()
-    current = None if args.force else compiled.load(directory)
-    if current is not None and not current.stale and captured_as_now(directory):
-        if not args.quiet:
-            print(f"{directory}: the compiled kernels match the sources and the capture runs (--force to rebuild)")
-        return 0
-    path, done, left = build(directory)
-    if not args.quiet:
-        print(f"wrote {path}: {len(done)} kernels compiled ahead of time" + (f", {len(left)} left to the JIT" if left else ""))
-    return 0
+def _quiet_option(parser: argparse.ArgumentParser, default=False) -> None:
+    parser.add_argument("-q", "--quiet", action="store_true", default=default,
+                        help="no progress bars and no 'wrote ...' notes: only results, warnings and errors")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -148,11 +133,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"ridelog: error: {message} (see: {self.prog} --help)\n")
-
-
-def _quiet_option(parser: argparse.ArgumentParser, default=False) -> None:
-    parser.add_argument("-q", "--quiet", action="store_true", default=default,
-                        help="no progress bars and no 'wrote ...' notes: only results, warnings and errors")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -198,11 +178,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_study_parsers(sub)
 
-    kernels = sub.add_parser("build-kernels", help="compile the kernels ahead of time, so that a replay starts without numba "
-                                                   "(needs a C compiler and the Python headers; see docs/install.md)")
-    kernels.add_argument("--force", action="store_true", help="rebuild even if the compiled kernels match the sources")
-    kernels.set_defaults(func=_cmd_build_kernels)
-
     info = sub.add_parser("info", help="describe a log (topics, counts, rates, scenario, modes) or a scenario")
     info.add_argument("target", help="an .mcap log, or a scenario name / .toml")
     info.set_defaults(func=_cmd_info)
@@ -225,6 +200,7 @@ def _subparsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser
 
 
 def main(argv: list[str] | None = None) -> int:
+    pin_kernels()  # before numpy loads: the same results on every x86-64 machine (ridelog.cli.blas)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -8,8 +8,8 @@ finds it through the `ridelog.estimators` entry point; or name it without instal
 import numpy as np
 
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
-from ridelog.estimator.measurement import measurement_function
-from ridelog.estimator.plant import LinearPlant
+from ridelog.estimator.core.measurement import measurement_function
+from ridelog.estimator.core.plant import LinearPlant
 from ridelog.vehicle import HalfCarModel
 
 

@@ -49,13 +49,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ridelog.errors import ConfigError
-from ridelog.estimator.plant import van_loan_noise
+from ridelog.estimator.core.plant import van_loan_noise
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import FULL_STATE, HalfCarModel
 from ridelog.vehicle.parameters import VehicleParameters
 
 if TYPE_CHECKING:  # the road prior's module imports the recorder's roads (scipy.signal): not for the settings' check
-    from ridelog.estimator.road_prior import RoadPrior
+    from ridelog.estimator.road.prior import RoadPrior
 
 #: The dense core's size: the half-car's eight states, v, two biases, x01, the bridge b.
 CORE = 13

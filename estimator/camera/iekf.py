@@ -11,14 +11,14 @@ import numpy as np
 from numpy.linalg import LinAlgError
 
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, FrameReports, LandmarkMap, Observation
+from ridelog.estimator.camera.frame_batch import FrameBatch, PlantTables, TrackOutputs, covered_until, frame_batch, track_frames
 from ridelog.estimator.config import FilterConfig
-from ridelog.estimator.divergence import DIVERGENCE_FRAMES, DIVERGENCE_QUANTILE, NisWatch, divergence_threshold
-from ridelog.estimator.frame_batch import FrameBatch, PlantTables, TrackOutputs, covered_until, frame_batch, track_frames
-from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, is_positive_definite
-from ridelog.estimator.measurement import measurement_function
-from ridelog.estimator.observations import LandmarkSelector, UsableObservations
-from ridelog.estimator.plant import LinearPlant
-from ridelog.estimator.schedule import CARRIED, TIME_TOLERANCE, HeldStep, sample_schedule, segment_steps
+from ridelog.estimator.core.divergence import DIVERGENCE_FRAMES, DIVERGENCE_QUANTILE, NisWatch, divergence_threshold
+from ridelog.estimator.core.kernels import CameraArgs, IterationSettings, camera_iterated_update, is_positive_definite
+from ridelog.estimator.core.measurement import measurement_function
+from ridelog.estimator.core.observations import LandmarkSelector, UsableObservations
+from ridelog.estimator.core.plant import LinearPlant
+from ridelog.estimator.core.schedule import CARRIED, TIME_TOLERANCE, HeldStep, sample_schedule, segment_steps
 from ridelog.vehicle.halfcar import HalfCarModel
 
 _ZERO_INPUT = np.zeros(4)
@@ -146,7 +146,7 @@ class CameraFilter(Estimator):
 
     def propagate(self, times: np.ndarray, x_w: np.ndarray) -> None:
         """Through every wheel sample (not only frame times), in time order, as the propagation
-        schedule lays them out (`estimator/schedule.py`): runs of equal steps in one batch each."""
+        schedule lays them out (`estimator/core/schedule.py`): runs of equal steps in one batch each."""
         times = np.asarray(times, dtype=float)
         if times.size == 0:
             return

@@ -21,8 +21,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-
-from ridelog.compiled import njit
+from numba import njit
 
 #: Times closer than this [s] are one time.
 TIME_TOLERANCE = 1e-12

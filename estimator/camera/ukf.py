@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ridelog.estimator.iekf import KineticIEKF, MeasurementUpdate
+from ridelog.estimator.camera.iekf import KineticIEKF, MeasurementUpdate
 
 
 def sigma_points(x: np.ndarray, P: np.ndarray, alpha: float, beta: float, kappa: float):

@@ -1,5 +1,5 @@
 """The camera measurement of eq (28) as a function of the body state, with its analytic Jacobian
-(the compiled `estimator.kernels.camera_measurement`, for estimators written in Python)."""
+(the compiled `estimator.core.kernels.camera_measurement`, for estimators written in Python)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ridelog.estimator.base import CameraModel
-from ridelog.estimator.kernels import camera_measurement
+from ridelog.estimator.core.kernels import camera_measurement
 
 
 def measurement_function(

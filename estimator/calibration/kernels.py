@@ -3,12 +3,12 @@ log at one parameter vector, giving the whitened innovations the filter-error co
 
 A calibration evaluates the filter at 150-500 parameter vectors, each over up to `calibration_frames`
 frames; frame by frame in Python that is most of the adaptive replay's time. The run's structure (the
-propagation schedule, `estimator/schedule.py`, and which frames have landmarks) does not depend on the
-parameters, so it is laid out once as a plan (`estimator/calibration_plan.py`); for each parameter
+propagation schedule, `estimator/core/schedule.py`, and which frames have landmarks) does not depend on the
+parameters, so it is laid out once as a plan (`estimator/calibration/plan.py`); for each parameter
 vector only the plant's tables at λ(p) change, and the whole run is one call of
-`calibration_residuals`, built from the camera filters' own kernels (`estimator/kernels.py`:
+`calibration_residuals`, built from the camera filters' own kernels (`estimator/core/kernels.py`:
 `propagate_linear`, `camera_measurement`, `cholesky_into`, `camera_iterated_update`), i.e. the same
-arithmetic as the Python pass (`estimator/consider.py`; a test compares the residuals to 1e-9).
+arithmetic as the Python pass (`estimator/calibration/consider.py`; a test compares the residuals to 1e-9).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from ridelog.compiled import njit
-from ridelog.estimator.kernels import camera_iterated_update, camera_measurement, cholesky_into, propagate_linear
-from ridelog.estimator.schedule import HELD_STEP, STEP_RUN
+from ridelog.estimator.core.kernels import camera_iterated_update, camera_measurement, cholesky_into, propagate_linear
+from ridelog.estimator.core.schedule import HELD_STEP, STEP_RUN
 
 #: Plan operations (`PlanOps.kind`): n equal steps with a first-order-hold input (eq 21 discretised
 #: exactly), one step with the input held (the schedule's kinds), a camera frame's update (eq 28).

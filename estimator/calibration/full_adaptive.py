@@ -36,10 +36,10 @@ from scipy.optimize import OptimizeResult, least_squares
 from ridelog.errors import ConfigError
 from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
 from ridelog.estimator.config import CalibrationSettings, EstimatorSettings
-from ridelog.estimator.full_config import KineticFullConfig
-from ridelog.estimator.kernels import camera_measurement
-from ridelog.estimator.kinetic_full import KineticFull
-from ridelog.estimator.road_register import CORE
+from ridelog.estimator.core.kernels import camera_measurement
+from ridelog.estimator.full.config import KineticFullConfig
+from ridelog.estimator.full.kinetic_full import KineticFull
+from ridelog.estimator.full.register import CORE
 from ridelog.vehicle.parameters import VehicleParameters
 
 #: The whitened residual of a run that fails (a model so wrong that S is not positive definite).

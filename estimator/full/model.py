@@ -24,9 +24,9 @@ from functools import cached_property
 import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov, solve_discrete_lyapunov
 
-from ridelog.estimator.plant import van_loan_noise
-from ridelog.estimator.rational_delay import PadeDelay
-from ridelog.estimator.road_prior import RoadPrior
+from ridelog.estimator.core.plant import van_loan_noise
+from ridelog.estimator.road.delay import PadeDelay
+from ridelog.estimator.road.prior import RoadPrior
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import FULL_STATE, HalfCarModel
 from ridelog.vehicle.parameters import VehicleParameters

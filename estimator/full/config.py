@@ -17,9 +17,9 @@ from pydantic.dataclasses import dataclass
 from ridelog.vehicle.parameters import VehicleParameters
 
 if TYPE_CHECKING:
-    from ridelog.estimator.full_model import FullModel
-    from ridelog.estimator.road_prior import RoadPrior
-    from ridelog.estimator.road_register import RegisterModel
+    from ridelog.estimator.full.model import FullModel
+    from ridelog.estimator.full.register import RegisterModel
+    from ridelog.estimator.road.prior import RoadPrior
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 Vector4 = tuple[float, float, float, float]
@@ -35,7 +35,7 @@ class MarkovRoadPrior:
     a: float = Field(0.40, gt=0.0, description="a [1/m]")
 
     def prior(self) -> RoadPrior:
-        from ridelog.estimator.road_prior import RoadPrior
+        from ridelog.estimator.road.prior import RoadPrior
 
         return RoadPrior(self.sigma, self.a)
 
@@ -49,7 +49,7 @@ class Iso8608RoadPrior:
     cutoff: float = Field(0.011, gt=0.0, description="n_c [cycles/m]")
 
     def prior(self) -> RoadPrior:
-        from ridelog.estimator.road_prior import RoadPrior
+        from ridelog.estimator.road.prior import RoadPrior
 
         return RoadPrior.iso8608(self.iso_class, self.cutoff)
 
@@ -109,7 +109,7 @@ class KineticFullConfig:
         if any(c <= 0 for c in self.wheel_state_variance_ratio):
             raise ValueError("wheel_state_variance_ratio values must be > 0")
         if self.delay == "register":
-            from ridelog.estimator.road_register import MAX_KNOTS, knot_count
+            from ridelog.estimator.full.register import MAX_KNOTS, knot_count
 
             if self.wheel_state:
                 raise ValueError("wheel_state needs delay = pade or none (the register path takes the accelerometers alone)")
@@ -120,13 +120,13 @@ class KineticFullConfig:
         return check_tuning_signs(self)
 
     def model(self) -> FullModel | RegisterModel:
-        """The filter's whole model (`estimator.full_model`; `estimator.road_register` for delay = register)."""
-        from ridelog.estimator.full_model import FullModel, NoiseSettings
-        from ridelog.estimator.rational_delay import PadeDelay
+        """The filter's whole model (`estimator.full.model`; `estimator.full.register` for delay = register)."""
+        from ridelog.estimator.full.model import FullModel, NoiseSettings
+        from ridelog.estimator.road.delay import PadeDelay
 
         noise = NoiseSettings(self.accel_noise_density, tuple(self.process_noise), self.speed_noise, self.bias_drift)
         if self.delay == "register":
-            from ridelog.estimator.road_register import RegisterModel
+            from ridelog.estimator.full.register import RegisterModel
 
             return RegisterModel(self.vehicle, self.road.prior(), noise, self.register_knot_samples, self.register_min_speed,
                                  self.register_bridge_scale, self.register_speed_scale, self.register_bridge_rate,

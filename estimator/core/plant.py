@@ -8,23 +8,16 @@ Q_c) adds Q_d = ∫ e^{Aσ} Q_c e^{Aᵀσ} dσ (Van Loan). Over n equal steps
     x[n] = Φⁿ x[0] + Σ_j Φ^(n-j) (Γ0 u[j-1] + Γ1 u[j]),    P[n] = Φⁿ P[0] Φⁿᵀ + Σ_i Φⁱ Q_d Φⁱᵀ
 
 with the powers of Φ and the noise sums cached: the mean is stepped through every sample and the
-covariance jumps over the whole frame interval in one compiled call (estimator/kernels.py).
-
-The matrix exponentials (scipy.linalg.expm; importing scipy.linalg costs more than a short replay's
-work) are kept on disk beside the compiled kernels, in ``__pycache__/plant/`` (`DiscretizationCache`):
-a replay with matrices seen before loads the exponentials' values, bit for bit, without scipy.
+covariance jumps over the whole frame interval in one compiled call (estimator/core/kernels.py).
 """
 
 from __future__ import annotations
 
-import hashlib
-import os
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
-from ridelog.estimator.kernels import propagate_linear
+from ridelog.estimator.core.kernels import propagate_linear
 
 
 def van_loan_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:
@@ -34,7 +27,7 @@ def van_loan_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:
     M[:n, :n] = -A
     M[:n, n:] = Qc
     M[n:, n:] = A.T
-    from scipy.linalg import expm  # when the step is not in DiscretizationCache
+    from scipy.linalg import expm
 
     E = expm(M * dt)
     Phi_T = E[n:, n:]
@@ -42,75 +35,17 @@ def van_loan_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:
     return 0.5 * (Qd + Qd.T)
 
 
-class DiscretizationCache:
-    """(Φ, Γ0, Γ1, Q_d) of `_discretized` kept as files, one per (A, B, Q_c, dt) and versions of numpy
-    and scipy, written once (to a temporary name, then renamed) and read with numpy alone; at most
-    `LIMIT` files, those used least recently removed (a study over many vehicles makes many). A folder
-    that cannot be written means no cache."""
-
-    LIMIT = 1024
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = folder
-
-    @staticmethod
-    def key(A: bytes, B: bytes, Qc: bytes, a_shape, b_shape, dt_ns: int) -> str:
-        from importlib.metadata import version
-
-        h = hashlib.sha256(f"{a_shape}{b_shape}{dt_ns} numpy {np.__version__} scipy {version('scipy')}".encode())
-        for part in (A, B, Qc):
-            h.update(part)
-        return h.hexdigest()[:32]
-
-    def load(self, key: str, a_shape, b_shape) -> tuple[np.ndarray, ...] | None:
-        path = self.folder / f"{key}.npy"
-        try:
-            flat = np.load(path, allow_pickle=False)
-            os.utime(path)  # used now: kept the longest
-        except (OSError, ValueError):
-            return None
-        (n, _), (_, m) = a_shape, b_shape
-        if flat.shape != (2 * n * n + 2 * n * m,) or flat.dtype != np.float64:
-            return None
-        sizes = np.cumsum([n * n, n * m, n * m])
-        Phi, G0, G1, Qd = np.split(flat, sizes)
-        return tuple(np.ascontiguousarray(v) for v in (Phi.reshape(n, n), G0.reshape(n, m), G1.reshape(n, m), Qd.reshape(n, n)))
-
-    def store(self, key: str, values: tuple[np.ndarray, ...]) -> None:
-        try:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            part = self.folder / f".{key}.{os.getpid()}.npy"
-            np.save(part, np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in values]), allow_pickle=False)
-            part.replace(self.folder / f"{key}.npy")
-            files = sorted(self.folder.glob("*.npy"), key=lambda f: f.stat().st_mtime)
-            for old in files[: max(0, len(files) - self.LIMIT)]:
-                old.unlink(missing_ok=True)
-        except OSError:
-            pass
-
-
-#: The cache beside this module's compiled kernels (numba's cache=True writes to __pycache__ too).
-DISCRETIZATIONS = DiscretizationCache(Path(__file__).resolve().parent / "__pycache__" / "plant")
-
-
 @lru_cache(maxsize=64)
 def _discretized(A: bytes, B: bytes, Qc: bytes, a_shape, b_shape, dt_ns: int):
     """Discretisation shared by every plant with the same matrices (a study replays many logs
-    through the same models: the matrix exponentials are computed once per process, and once per
-    install by `DISCRETIZATIONS`)."""
-    key = DiscretizationCache.key(A, B, Qc, a_shape, b_shape, dt_ns)
-    cached = DISCRETIZATIONS.load(key, a_shape, b_shape)
-    if cached is not None:
-        return cached
+    through the same models: the matrix exponentials are computed once per process)."""
     from ridelog.vehicle.discretize import foh_discretize
 
     A_, B_ = np.frombuffer(A).reshape(a_shape), np.frombuffer(B).reshape(b_shape)
     Qc_ = np.frombuffer(Qc).reshape(a_shape)
     dt = dt_ns / 1e9
     Phi, G0, G1 = foh_discretize(A_, B_, dt)
-    values = tuple(np.ascontiguousarray(v) for v in (Phi, G0, G1, van_loan_noise(A_, Qc_, dt)))  # as loaded
-    DISCRETIZATIONS.store(key, values)
-    return values
+    return tuple(np.ascontiguousarray(v) for v in (Phi, G0, G1, van_loan_noise(A_, Qc_, dt)))
 
 
 #: (A, B, Q_c, dt in ns) -> stacked powers of Φ and noise sums (LinearPlant.stacked_tables)

@@ -1,4 +1,5 @@
-"""The same results on every x86-64 machine: OpenBLAS's kernels pinned before numpy loads.
+"""The same results on every x86-64 machine: OpenBLAS's kernels pinned before numpy loads, in the processes
+ridelog owns (the `ridelog` command, the test suite's configuration), never on import of the library.
 
 numpy and scipy ship OpenBLAS built for many CPUs and pick the kernels at load time: on a CPU with
 AVX-512 the SkylakeX kernels, on other AVX2 CPUs (and AMD's Zen) the Haswell ones. Their sums are
@@ -6,7 +7,8 @@ rounded differently, so the same log replayed on two machines gave results that 
 bits (and different digests). `pin_kernels` sets ``OPENBLAS_CORETYPE=Haswell`` where the CPU has
 AVX2 and FMA, which every such CPU runs; it leaves a value the user set, and does nothing once numpy
 is loaded (OpenBLAS reads the variable when it loads) or on another architecture (docs/install.md,
-"Bit for bit across machines").
+"Bit for bit across machines"). The variable is inherited by the processes the command starts (a study's
+workers). A program that uses ridelog as a library and wants the same digests sets the variable itself.
 """
 
 from __future__ import annotations

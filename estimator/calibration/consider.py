@@ -8,7 +8,7 @@ parameters' share of the uncertainty) but not p: the iterated update of eq (28) 
 (`camera_iterated_update`, its stopping rule on the body's steps), lifted to [x; p] through the
 cross-covariance (`lift_marginal_update`), then p and P_pp reset to (p, Σ_p). The pass also gives
 the whitened innovations, the reference for the compiled calibration runs
-(`estimator/calibration_plan.py`).
+(`estimator/calibration/plan.py`).
 
 `smoothed_pass`: the states from the whole log. The model linearised in p at p̂ (x[k+1] = Φⁿ x[k] +
 Γ u + ∂x/∂p (p − p̂), the same transition), p estimated with its prior N(p_prior, Σ_prior) instead
@@ -36,12 +36,12 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from ridelog.estimator.base import CameraModel, FrameReport
-from ridelog.estimator.buffered_log import BufferedLog
-from ridelog.estimator.divergence import NisWatch
-from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
-from ridelog.estimator.measurement import measurement_function
-from ridelog.estimator.plant import LinearPlant
-from ridelog.estimator.schedule import CARRIED, HeldStep, segment_steps
+from ridelog.estimator.calibration.buffered_log import BufferedLog
+from ridelog.estimator.core.divergence import NisWatch
+from ridelog.estimator.core.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
+from ridelog.estimator.core.measurement import measurement_function
+from ridelog.estimator.core.plant import LinearPlant
+from ridelog.estimator.core.schedule import CARRIED, HeldStep, segment_steps
 
 _ZERO_INPUT = np.zeros(4)
 

@@ -1,5 +1,5 @@
 """The log as `kinetic-adaptive` buffers it: each camera frame with the wheel samples before it and its
-usable measurements, and the propagation schedule through them all (`estimator/schedule.py`), which
+usable measurements, and the propagation schedule through them all (`estimator/core/schedule.py`), which
 the calibration plan and the final pass both take."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ridelog.estimator.schedule import FrameSchedule, frame_schedule
+from ridelog.estimator.core.schedule import FrameSchedule, frame_schedule
 
 
 @dataclass(frozen=True)

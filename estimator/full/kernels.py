@@ -10,9 +10,9 @@ Compiled on first use and cached on disk (`cache=True`).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from ridelog.compiled import njit
-from ridelog.estimator.kernels import spd_inverse
+from ridelog.estimator.core.kernels import spd_inverse
 
 
 @njit(cache=True)

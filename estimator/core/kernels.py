@@ -2,7 +2,7 @@
 with its analytic Jacobian, the iterated EKF update on it, and the plant's batched propagation.
 
 These are the per-frame hot path of every replay and study. Written in numpy/numba they do the
-same arithmetic as `estimator.measurement.measurement_function` and the generic-h iterated update of
+same arithmetic as `estimator.core.measurement.measurement_function` and the generic-h iterated update of
 `tests/oracles.py` (which the tests compare them with), without numpy's per-call overhead on 5 × 5
 matrices: one frame update with 2-3 Gauss-Newton iterations costs a few microseconds instead of ~100.
 
@@ -19,8 +19,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-
-from ridelog.compiled import njit
+from numba import njit
 
 
 class CameraArgs(NamedTuple):

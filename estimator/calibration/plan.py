@@ -1,5 +1,5 @@
 """`kinetic-adaptive`'s calibration plan: the buffered log's propagation schedule and measurements laid
-out once as the operations of `calibration_residuals` (estimator/calibration_kernels.py), and one
+out once as the operations of `calibration_residuals` (estimator/calibration/kernels.py), and one
 calibration run through it at the plant of λ(p) (docs/estimators.md, "Compiled calibration runs")."""
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ridelog.estimator.buffered_log import BufferedLog
-from ridelog.estimator.calibration_kernels import CAMERA_UPDATE, FOH_RUN, HELD_STEP, PlanOps, PlantSteps, calibration_residuals
-from ridelog.estimator.frame_batch import FrameMeasurements
-from ridelog.estimator.kernels import CameraArgs, IterationSettings
-from ridelog.estimator.plant import LinearPlant
-from ridelog.estimator.schedule import STEP_RUN
+from ridelog.estimator.calibration.buffered_log import BufferedLog
+from ridelog.estimator.calibration.kernels import CAMERA_UPDATE, FOH_RUN, HELD_STEP, PlanOps, PlantSteps, calibration_residuals
+from ridelog.estimator.camera.frame_batch import FrameMeasurements
+from ridelog.estimator.core.kernels import CameraArgs, IterationSettings
+from ridelog.estimator.core.plant import LinearPlant
+from ridelog.estimator.core.schedule import STEP_RUN
 
 
 @dataclass(frozen=True)

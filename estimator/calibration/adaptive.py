@@ -37,11 +37,11 @@ the previous checkpoint's p̂ (the first from the grid), with its own Gauss-Newt
 the latest checkpoint at or before it, what the data up to then say (before the first: the prior);
 the last checkpoint is the whole-log calibration, which the states use.
 
-The parts, one module each: the buffered log and its propagation schedule (`estimator/buffered_log.py`),
-the calibration plan and its compiled runs (`estimator/calibration_plan.py`,
-`estimator/calibration_kernels.py`), the checkpoints (`estimator/checkpoints.py`), the Python filter
+The parts, one module each: the buffered log and its propagation schedule (`estimator/calibration/buffered_log.py`),
+the calibration plan and its compiled runs (`estimator/calibration/plan.py`,
+`estimator/calibration/kernels.py`), the checkpoints (`estimator/calibration/checkpoints.py`), the Python filter
 pass, the final consider pass and the compiled runs' reference (the same residuals to ~1e-12;
-`estimator/consider.py`); this module is the estimator that drives them.
+`estimator/calibration/consider.py`); this module is the estimator that drives them.
 
 The online pass (what `update` reports while the log is read) is the kinetic IEKF at the nominal
 parameters; the engine replaces those rows with `finish()`'s (an `offline` estimator).
@@ -57,17 +57,17 @@ from scipy.optimize import OptimizeResult, least_squares
 
 from ridelog.errors import ConfigError
 from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
-from ridelog.estimator.buffered_log import BufferedFrame, BufferedLog
-from ridelog.estimator.calibration_plan import CalibrationPlan, calibration_plan, plan_residuals
-from ridelog.estimator.checkpoints import Checkpoint, checkpoint_schedule
+from ridelog.estimator.calibration.buffered_log import BufferedFrame, BufferedLog
+from ridelog.estimator.calibration.checkpoints import Checkpoint, checkpoint_schedule
+from ridelog.estimator.calibration.consider import ConsiderParameters, EstimatedParameters, FilterPass, filter_pass, smoothed_pass
+from ridelog.estimator.calibration.plan import CalibrationPlan, calibration_plan, plan_residuals
+from ridelog.estimator.camera.iekf import KineticIEKF
 from ridelog.estimator.config import CalibrationSettings, EstimatorSettings, FilterConfig
-from ridelog.estimator.consider import ConsiderParameters, EstimatedParameters, FilterPass, filter_pass, smoothed_pass
-from ridelog.estimator.full_config import MarkovRoadPrior
-from ridelog.estimator.full_model import stationary_body_covariance
-from ridelog.estimator.iekf import KineticIEKF
-from ridelog.estimator.kernels import IterationSettings
-from ridelog.estimator.plant import LinearPlant
-from ridelog.estimator.road_prior import RoadPrior
+from ridelog.estimator.core.kernels import IterationSettings
+from ridelog.estimator.core.plant import LinearPlant
+from ridelog.estimator.full.config import MarkovRoadPrior
+from ridelog.estimator.full.model import stationary_body_covariance
+from ridelog.estimator.road.prior import RoadPrior
 from ridelog.vehicle.derivatives import sensitivity_system
 from ridelog.vehicle.halfcar import HalfCarModel
 from ridelog.vehicle.parameters import VehicleParameters

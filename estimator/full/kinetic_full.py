@@ -1,4 +1,4 @@
-"""`kinetic-full`: the kinetic IEKF on the whole model (`estimator.full_model`): the half-car's eight
+"""`kinetic-full`: the kinetic IEKF on the whole model (`estimator.full.model`): the half-car's eight
 states, v, the accelerometer biases and the road under each wheel in the state, the wheel
 accelerometers as 1 kHz measurements of eq (17) and the camera of eq (28) as the iterated update at
 each frame.
@@ -34,14 +34,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameReport, LandmarkMap, Observation
-from ridelog.estimator.divergence import NisWatch
-from ridelog.estimator.full_config import KineticFullConfig
-from ridelog.estimator.full_kernels import combine_interval, interval_pass, register_pass, sample_pass
-from ridelog.estimator.full_model import FullModel
-from ridelog.estimator.full_tables import IntervalTable, interval_table
-from ridelog.estimator.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
-from ridelog.estimator.observations import LandmarkSelector
-from ridelog.estimator.road_register import CORE, PhaseSet, RegisterModel
+from ridelog.estimator.core.divergence import NisWatch
+from ridelog.estimator.core.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
+from ridelog.estimator.core.observations import LandmarkSelector
+from ridelog.estimator.full.config import KineticFullConfig
+from ridelog.estimator.full.kernels import combine_interval, interval_pass, register_pass, sample_pass
+from ridelog.estimator.full.model import FullModel
+from ridelog.estimator.full.register import CORE, PhaseSet, RegisterModel
+from ridelog.estimator.full.tables import IntervalTable, interval_table
 
 #: The states reported beside the body, by name.
 REPORTED = ("x1", "x1_dot", "x2", "x2_dot", "bias_front", "bias_rear", "road_front", "road_rear")

@@ -12,13 +12,10 @@ DIVERGENCE_FRAMES = 3
 
 @lru_cache(maxsize=256)
 def divergence_threshold(dof: int) -> float:
-    """NIS above which a frame counts towards divergence (a χ²(dof) quantile).
+    """NIS above which a frame counts towards divergence: the `DIVERGENCE_QUANTILE` quantile of χ²(dof)."""
+    from scipy.stats import chi2
 
-    ``scipy.stats.chi2.ppf(q, dof)`` is ``2 * gammaincinv(dof / 2, q)``; scipy.special alone is a
-    fraction of the import cost of scipy.stats (tests/test_estimator_math.py checks they are equal)."""
-    from ridelog.estimator.chi2_quantiles import gammaincinv  # scipy.special's values, tabulated
-
-    return float(2 * gammaincinv(dof / 2, DIVERGENCE_QUANTILE))
+    return float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
 
 
 class NisWatch:

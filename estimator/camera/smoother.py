@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ridelog.estimator.base import FrameReport, Observation
-from ridelog.estimator.iekf import KineticIEKF
-from ridelog.estimator.measurement import measurement_function
+from ridelog.estimator.camera.iekf import KineticIEKF
+from ridelog.estimator.core.measurement import measurement_function
 
 
 @dataclass

@@ -15,12 +15,12 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from ridelog.compiled import njit
 from ridelog.estimator.base import Observation
-from ridelog.estimator.kernels import camera_iterated_update, propagate_linear
-from ridelog.estimator.observations import UsableObservations
-from ridelog.estimator.schedule import CARRIED, STEP_RUN, FrameSchedule, frame_schedule
+from ridelog.estimator.core.kernels import camera_iterated_update, propagate_linear
+from ridelog.estimator.core.observations import UsableObservations
+from ridelog.estimator.core.schedule import CARRIED, STEP_RUN, FrameSchedule, frame_schedule
 
 
 class FrameMeasurements(NamedTuple):
