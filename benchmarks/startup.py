@@ -8,14 +8,14 @@ subprocesses, best of N (default 5) each, all in the same run so that they share
 * `python -c pass`: the interpreter alone, the floor;
 * `ridelog --version` and `ridelog replay LOG --estimator nope` (an error found before the heavy imports);
 * `ridelog replay LOG -o OUT.parquet --no-progress` (the default estimators, wheel-state input) and the
-  same with `--config data/estimators/accelerometer.toml` (accelerometer input), through the compiled
-  kernels if `ridelog build-kernels` installed them (the table says which), and the first again with
-  `RIDELOG_KERNELS=jit` (numba's JIT, its cache warm);
+  same with `--config data/estimators/accelerometer.toml` (accelerometer input), numba's cache warm;
+* the first replay after a fresh install: the same command with `NUMBA_CACHE_DIR` an empty directory
+  (numba compiles every kernel the replay calls; one run, a cold cache cannot be repeated);
 * `python -X importtime -c "import ridelog.cli; import ridelog.replay.engine"`: the import time of
   the replay path, the sum of the modules' own times (less sensitive to the load than the wall time).
 
 Wall time, CPU time (user + system) and peak RSS come from the child's rusage (`os.wait4`). The goals
-for the replay are ≤ 0.6 s wall and ≤ 200 MiB (docs/benchmarks.md, "Start-up").
+for the replay with a warm cache are ≤ 1.2 s wall and ≤ 250 MiB (docs/benchmarks.md, "Start-up").
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from tables import format_table  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
 RIDELOG = str(Path(PYTHON).with_name("ridelog"))
-GOAL_WALL_S, GOAL_RSS_MIB = 0.6, 200.0
+GOAL_WALL_S, GOAL_RSS_MIB = 1.2, 250.0
 
 
 def run_once(argv: list[str], env: dict | None = None) -> tuple[float, float, float, int]:
@@ -55,14 +55,6 @@ def best_of(argv: list[str], repeat: int, env: dict | None = None) -> dict:
             "status": runs[-1][3]}
 
 
-def compiled_kernels() -> str | None:
-    """The compiled kernels a replay would use (`ridelog build-kernels`), asked in a subprocess (an import
-    here would count in the children's peak RSS, which rusage carries over from the fork)."""
-    code = ("from ridelog.compiled import compiled_kernels as c\nk = c()\n"
-            "print(f'{k.directory}, {len(k.kernels)} kernels' if k else '')")
-    return subprocess.run([PYTHON, "-c", code], capture_output=True, text=True, check=True).stdout.strip() or None
-
-
 def import_time(repeat: int) -> float:
     """Best cumulative import time [s] of the replay path (-X importtime: the modules' own times summed)."""
     best = float("inf")
@@ -79,7 +71,6 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=5, help="runs of each command; the best is kept")
     parser.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = parser.parse_args()
-    kernels = compiled_kernels()
     with tempfile.TemporaryDirectory() as tmp:
         log, out = Path(tmp) / "rough.mcap", Path(tmp) / "r.parquet"
         subprocess.run([RIDELOG, "record", "rough-road", "-o", str(log), "--no-progress", "-q"], check=True)
@@ -91,19 +82,17 @@ def main() -> int:
             "ridelog replay (accelerometer)": [RIDELOG, "replay", str(log), "-o", str(out), "--no-progress",
                                                "--config", str(ROOT / "data" / "estimators" / "accelerometer.toml")],
         }
-        commands["ridelog replay (JIT)"] = commands["ridelog replay"]
-        env = {"ridelog replay (JIT)": {"RIDELOG_KERNELS": "jit"}}
-        for argv in commands.values():  # the kernels' caches (numba's, the compiled module's pages) warm
+        cold_cache = Path(tmp) / "numba-cache"
+        cold = best_of(commands["ridelog replay"], 1, {"NUMBA_CACHE_DIR": str(cold_cache)})
+        for argv in commands.values():  # numba's cache warm
             run_once(argv)
-        figures = {name: best_of(argv, args.repeat, env.get(name)) for name, argv in commands.items()}
+        figures = {name: best_of(argv, args.repeat) for name, argv in commands.items()}
+        figures["ridelog replay (cold cache, first run)"] = cold
         imports = import_time(args.repeat)
     rows = [[name, f"{f['wall_s']:.3f}", f"{f['cpu_s']:.3f}", f"{f['rss_mib']:.0f}", str(f["status"])]
             for name, f in figures.items()]
     print(f"start-up, 2.5 s rough-road log, best of {args.repeat} (goal for `ridelog replay`: "
-          f"<= {GOAL_WALL_S} s wall, <= {GOAL_RSS_MIB:.0f} MiB); kernels: "
-          + (f"compiled ({kernels})" if kernels else "JIT (no compiled module: ridelog build-kernels)"))
-    if compiled_kernels() != kernels:
-        print("note: kernel sources changed during the run; some runs may have used the JIT")
+          f"<= {GOAL_WALL_S} s wall, <= {GOAL_RSS_MIB:.0f} MiB with numba's cache warm)")
     print(format_table(["command", "wall s", "cpu s", "peak RSS MiB", "exit"], rows))
     print(f"import time of ridelog.cli + ridelog.replay.engine (-X importtime, own times summed): {imports:.3f} s")
     replay = figures["ridelog replay"]
@@ -111,7 +100,7 @@ def main() -> int:
     print(f"replay wall <= {GOAL_WALL_S} s: {'PASS' if replay['wall_s'] <= GOAL_WALL_S else 'FAIL'}")
     print(f"replay peak RSS <= {GOAL_RSS_MIB:.0f} MiB: {'PASS' if replay['rss_mib'] <= GOAL_RSS_MIB else 'FAIL'}")
     if args.json:
-        args.json.write_text(json.dumps({"commands": figures, "import_time_s": imports, "compiled_kernels": kernels},
+        args.json.write_text(json.dumps({"commands": figures, "import_time_s": imports},
                                         indent=2) + "\n")
     return 0
 

@@ -34,14 +34,16 @@ def main() -> None:
     log = ridelog.record("bump", out / "bump.mcap", duration=4.0)
     run = ridelog.replay_log(log, ["kinetic", "kinematic"], rrd=out / "replay.rrd", spawn=args.spawn)
 
+    results = run.results  # held in memory (the default, results=True)
+    assert results is not None
     fig, axes = plt.subplots(len(STATES), 1, figsize=(7, 8), sharex=True)
     for ax, state in zip(axes, STATES):
-        for name, rows in run.results.groupby("estimator", sort=False):
+        for name, rows in results.groupby("estimator", sort=False):
             ax.plot(rows["t"], rows[state] - rows[f"true_{state}"], label=name, lw=1.2)
         ax.set_ylabel(f"{state} error", fontsize=8)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    axes[0].set_title(f"{log.name}: estimate minus truth (settings {run.settings_path.name})", fontsize=10)
+    axes[0].set_title(f"{log.name}: estimate minus truth (settings {run.settings_path.name if run.settings_path else "given"})", fontsize=10)
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     fig.savefig(out / "errors.png", dpi=100)

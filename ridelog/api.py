@@ -11,7 +11,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from ridelog.errors import LogError, RidelogFailure, UsageError
 from ridelog.outputs import check_output_file, write_reason
@@ -25,6 +25,9 @@ if TYPE_CHECKING:
     from ridelog.replay.logfile import LogSummary
     from ridelog.replay.results import ComparisonFigures
     from ridelog.replay.results_sink import ResultsTotals
+
+#: Where the wheel motion x_w comes from (`--wheel-input`): the accelerometers or the paper's wheel states.
+WheelInput = Literal["accelerometer", "wheel-state"]
 
 #: The estimators `replay_log` runs when none are named (those of `ridelog.estimator.registry`).
 DEFAULT_ESTIMATORS = ("kinetic", "kinematic", "direct")
@@ -121,7 +124,7 @@ class IncompleteLog(LogError):
 
 def replay_log(
     log: str | Path, estimators: str | Iterable[str | type[Estimator] | Estimator] = DEFAULT_ESTIMATORS, *,
-    settings: str | Path | EstimatorSettings | None = None, wheel_input: str | None = None,
+    settings: str | Path | EstimatorSettings | None = None, wheel_input: WheelInput | None = None,
     output: str | Path | None = None, results: bool = True, strict: bool = False, batch_frames: int | None = None,
     rrd: str | Path | None = None, spawn: bool = False, connect: str | None = None, progress: bool | None = False,
 ) -> Replay:
@@ -142,6 +145,8 @@ def replay_log(
         output = check_output_file(output, "", (".parquet", ".csv"))
     settings, settings_path = choose_settings(log, settings)
     if wheel_input:
+        if wheel_input not in get_args(WheelInput):
+            raise UsageError(f"wheel_input: expected one of {', '.join(get_args(WheelInput))}, got {wheel_input!r}")
         settings = dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=wheel_input))
     built = build_estimators(estimators, settings)
     # The engine and the results (numba; pandas for a table held) once the log, settings and estimators are known good.
@@ -153,7 +158,7 @@ def replay_log(
     sinks = (viewer.sink,) if viewer else ()
     if results:
         outcome = replay_log(log, built, settings, progress=progress, sinks=sinks)
-        table = results_frame(outcome.rows)
+        table = results_frame(list(outcome.rows))
         figures, digest_, totals = table_figures(table), digest(table), ResultsTotals.of(table)
         if viewer:
             viewer.close(figures.frame())
@@ -256,7 +261,7 @@ class _RerunOutput:
         self.sink.finish(comparison_markdown(comparison))
         self.stream.flush()
         self.stream.disconnect()
-        if self.partial is not None:
+        if self.partial is not None and self.rrd is not None:
             try:
                 self.partial.replace(self.rrd)
             except OSError as exc:
@@ -265,4 +270,4 @@ class _RerunOutput:
                 raise RidelogFailure(f"{self.rrd}: cannot write: {write_reason(exc, self.partial, self.rrd)}") from None
 
 
-__all__ = ["DEFAULT_ESTIMATORS", "IncompleteLog", "Replay", "record", "replay_log"]
+__all__ = ["DEFAULT_ESTIMATORS", "IncompleteLog", "Replay", "WheelInput", "record", "replay_log"]

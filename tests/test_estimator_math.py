@@ -342,8 +342,11 @@ def test_spd_inverse_equals_numpy_and_refuses_indefinite():
 def test_divergence_needs_three_consecutive_frames_over_the_quantile():
     from scipy.stats import chi2
 
-    from ridelog.estimator.core.divergence import DIVERGENCE_QUANTILE, NisWatch, divergence_threshold
+    from ridelog.estimator.core.divergence import DIVERGENCE_QUANTILE, NisWatch, chi2_quantile, divergence_threshold
 
     assert chi2.sf(divergence_threshold(8), 8) == pytest.approx(1 - DIVERGENCE_QUANTILE, rel=1e-6)
+    for dof in (1, 2, 7, 40, 400):  # scipy.stats' quantile, computed the other way round
+        for q in (0.025, 0.975, DIVERGENCE_QUANTILE):
+            assert chi2_quantile(q, dof) == pytest.approx(chi2.ppf(q, dof), rel=1e-12)
     watch, over, under = NisWatch(), divergence_threshold(8) * 1.01, divergence_threshold(8) * 0.99
     assert [watch.exceeded(nis, 8) for nis in (over, over, under, over, over, over)] == [False, False, False, False, False, True]

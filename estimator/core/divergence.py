@@ -10,12 +10,18 @@ DIVERGENCE_QUANTILE = 1.0 - 1e-9
 DIVERGENCE_FRAMES = 3
 
 
+def chi2_quantile(q: float, dof: int) -> float:
+    """The q quantile of χ²(dof): 2 P⁻¹(dof/2, q), P the regularised lower incomplete gamma function (what
+    ``scipy.stats.chi2.ppf`` computes, through scipy.special alone, a fraction of scipy.stats' import)."""
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(dof / 2.0, q))
+
+
 @lru_cache(maxsize=256)
 def divergence_threshold(dof: int) -> float:
     """NIS above which a frame counts towards divergence: the `DIVERGENCE_QUANTILE` quantile of χ²(dof)."""
-    from scipy.stats import chi2
-
-    return float(chi2.ppf(DIVERGENCE_QUANTILE, dof))
+    return chi2_quantile(DIVERGENCE_QUANTILE, dof)
 
 
 class NisWatch:
@@ -30,4 +36,4 @@ class NisWatch:
         return self.over >= DIVERGENCE_FRAMES
 
 
-__all__ = ["DIVERGENCE_FRAMES", "DIVERGENCE_QUANTILE", "NisWatch", "divergence_threshold"]
+__all__ = ["DIVERGENCE_FRAMES", "DIVERGENCE_QUANTILE", "NisWatch", "chi2_quantile", "divergence_threshold"]
