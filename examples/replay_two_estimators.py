@@ -43,7 +43,8 @@ def main() -> None:
         ax.set_ylabel(f"{state} error", fontsize=8)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    axes[0].set_title(f"{log.name}: estimate minus truth (settings {run.settings_path.name if run.settings_path else 'given'})", fontsize=10)
+    settings_name = run.settings_path.name if run.settings_path else "given as an object"
+    axes[0].set_title(f"{log.name}: estimate minus truth (settings {settings_name})", fontsize=10)
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     fig.savefig(out / "errors.png", dpi=100)
