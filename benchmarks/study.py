@@ -7,7 +7,7 @@ The study is the 50-frame `rough-road` scenario (2.5 s at 20 Hz) with the three 
 runs (default 40, `--quick`: 8), seeds from `ridelog.studies.montecarlo.spawn_seeds(ROOT_SEED, N)`. Side
 by side in one run, best of 3 repetitions each (1 and 2 jobs interleaved), it times:
 
-1. `ridelog.studies.montecarlo.run_montecarlo(..., jobs=1, cache_dir=None)`: every run records its log and
+1. `ridelog.studies.montecarlo_study(..., options=StudyOptions(jobs=1))` (no cache): every run records its log and
    replays it (studies/runs.py), then the study is summarised (curves, consistency, PCRLB);
 2. the same with `jobs=2` (same seeds; the cache is off, so every run is computed again);
 3. the study's replay alone: the same N logs, recorded once beforehand with the study's seeds
@@ -106,10 +106,10 @@ def settings_path() -> str:
 
 # -- 1, 2: the study ------------------------------------------------------------------------------
 def study(runs: int, jobs: int) -> Any:
-    from ridelog.studies.montecarlo import run_montecarlo
+    from ridelog.studies import StudyOptions, montecarlo_study
 
-    return run_montecarlo(SCENARIO, runs, ESTIMATOR_NAMES, settings_path(), root_seed=ROOT_SEED, jobs=jobs,
-                          cache_dir=None, progress=False)
+    return montecarlo_study(SCENARIO, runs, ESTIMATOR_NAMES,
+                            options=StudyOptions(settings=settings_path(), seed=ROOT_SEED, jobs=jobs, cache=None, progress=False))
 
 
 def _worker_ready() -> int:
@@ -349,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
 
         rate = lambda wall: n / wall  # noqa: E731
         rows = [
-            Row("study, 1 job", n, one_s, rate(one_s), one_cpu, "run_montecarlo: record + replay each run, summary"),
+            Row("study, 1 job", n, one_s, rate(one_s), one_cpu, "montecarlo_study: record + replay each run, summary"),
             Row("study, 2 jobs", n, two_s, rate(two_s), two_cpu, f"same, studies.parallel pool of 2 ({cpus} cores here)"),
             Row("study replay only", n, replay_s, rate(replay_s), replay_cpu,
                 "replay_log, 3 estimators in one pass per log"),

@@ -14,7 +14,7 @@ states, and the rough road with data/estimators/accelerometer.toml), over the ru
 p the log scale factors of W_A, M_B, I_yy (jointly and each alone) with the kinetic-adaptive prior
 N(0, σ_p²) (the settings' `[calibration] prior_sigma`), and the bound's σ of p at the last frame.
 
-The bounds (studies/pcrlb.py): per run, along that run's truth (the true body state at each frame,
+The bounds (studies/bounds/pcrlb.py): per run, along that run's truth (the true body state at each frame,
 the camera information E[HᵀR⁻¹H] there, ∂x/∂p over each frame interval by eq (38) from the true
 state through the wheel motion the filter was fed), the kinetic filter's own plant, Q, R and P0;
 the run's bound covariances are averaged over the runs (as the squared errors are for the RMSE),
@@ -61,10 +61,11 @@ from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import FrameRun, replay_log
 from ridelog.replay.results import results_frame
+from ridelog.studies.bounds.common import camera_information
+from ridelog.studies.bounds.pcrlb import ParameterBoundOptions, ParameterSensitivity, pcrlb, pcrlb_with_parameters
 from ridelog.studies.consistency import steady_window
 from ridelog.studies.matched import scenario_geometry
 from ridelog.studies.montecarlo import spawn_seeds
-from ridelog.studies.pcrlb import ParameterSensitivity, camera_information, pcrlb, pcrlb_with_parameters
 from ridelog.studies.runs import RunSpec, default_settings_path, settings_for
 from ridelog.vehicle.halfcar import BODY_STATE, WHEEL_INPUT
 
@@ -156,7 +157,7 @@ def run_bounds(spec: RunSpec, directory: Path, noise: str = "filter") -> RunBoun
         raise SystemExit(f"{log.name}: the first frame is at {times[0]:g} s, not at the start of the log")
     wheel_t, x_w = np.concatenate(capture.wheel_t), np.concatenate(capture.x_w)
     wheel_rate = (scenario.wheel_state.rate_hz if settings.wheel_motion.source == "wheel-state"
-                  else scenario.accelerometer.rate_hz)  # as studies.montecarlo.kinetic_bounds
+                  else scenario.accelerometer.rate_hz)  # as studies.montecarlo.filter_model_pcrlb
     dt = 1.0 / wheel_rate
     landmarks, camera = scenario_geometry(scenario)
     px, py = camera.geometry.pixel_pitch
@@ -178,7 +179,7 @@ def run_bounds(spec: RunSpec, directory: Path, noise: str = "filter") -> RunBoun
                       for k in range(1, len(times))]
         noise_of = lambda k: Q[k]  # noqa: E731
         known = pcrlb_with_parameters(times, P0, plant, dt, lambda k: info[k], lambda k: np.zeros((5, 1)),
-                                      np.zeros((1, 1)), process_noise=noise_of).x
+                                      np.zeros((1, 1)), ParameterBoundOptions(process_noise=noise_of)).x
     else:
         noise_of = None
         known = pcrlb(times, P0, plant, dt, lambda k: info[k])
@@ -188,10 +189,10 @@ def run_bounds(spec: RunSpec, directory: Path, noise: str = "filter") -> RunBoun
         cols = [NAMES.index(n) for n in names]
         prior = np.eye(len(names)) * sigma_p**2
         b = pcrlb_with_parameters(times, P0, plant, dt, lambda k: info[k], lambda k: S[k][:, cols], prior,
-                                  smoothed=True, process_noise=noise_of)
+                                  ParameterBoundOptions(smoothed=True, process_noise=noise_of))
         causal[names], offline[names] = (b.x, b.p), b.smoothed_x
         handed[names] = pcrlb_with_parameters(times, P0, plant, dt, lambda k: info[k], lambda k: S[k][:, cols], b.p[-1],
-                                              process_noise=noise_of).x
+                                              ParameterBoundOptions(process_noise=noise_of)).x
     return RunBounds(times, known, causal, offline, handed, sq_err)
 
 

@@ -1,4 +1,4 @@
-"""The latency study (`ridelog.studies.latency(...)`, `ridelog study latency`): camera latency handled
+"""The latency study (`ridelog.studies.latency_study(...)`, `ridelog study latency`): camera latency handled
 (frames at their exposure time) or ignored (frames at their arrival time), swept over latencies, same
 seeds for every row."""
 
@@ -9,48 +9,38 @@ from pathlib import Path
 
 import pandas as pd
 
-from ridelog.callable_module import make_callable
 from ridelog.errors import ConfigError
 from ridelog.estimator.registry import resolve
 from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
 from ridelog.studies.montecarlo import spawn_seeds
+from ridelog.studies.options import DEFAULT_OPTIONS, StudyOptions
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.report import markdown_table, write_tables
 from ridelog.studies.runs import RunSpec, cached_run, check_counts, settings_file
 
 
-def study(
+def latency_study(
     scenario: str, runs: int = 10, latencies: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1), *, estimator: str = "kinetic",
-    settings: str | Path | None = None, seed: int = 0, jobs: int = 1, scheduler: str | None = None,
-    cache: str | Path | None = None, progress: bool | None = False,
+    options: StudyOptions = DEFAULT_OPTIONS,
 ) -> pd.DataFrame:
-    """The latency table: steady-window RMSE of one estimator per (camera latency [s], frame time) and
-    state, over `runs` runs; the other arguments as for `ridelog.studies.montecarlo`."""
-    check_counts(runs, jobs)
+    """The latency study: steady-window RMSE of one estimator per (camera latency [s], frame time: "exposure",
+    latency handled, or "arrival", ignored) and state, over `runs` runs, the same seeds for every row;
+    `options` as for `montecarlo_study` (`StudyOptions`)."""
+    check_counts(runs, options.jobs)
     resolve(estimator)
     if any(lat < 0 for lat in latencies):
         raise ConfigError("latencies must be >= 0")
-    return run_latency(
-        scenario, runs, settings_file(settings, scenario), tuple(latencies), estimator=estimator, root_seed=seed,
-        jobs=jobs, scheduler=scheduler, cache_dir=None if cache is None else str(cache), progress=progress,
-    )
-
-
-def run_latency(
-    scenario: str, runs: int, settings_path: str, latencies: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1),
-    estimator: str = "kinetic", root_seed: int = 0, jobs: int = 1, scheduler: str | None = None,
-    cache_dir: str | None = None, progress: bool | None = None,
-) -> pd.DataFrame:
-    """Steady-window RMSE per (latency, frame time) and state."""
-    seeds = spawn_seeds(root_seed, runs)
+    settings_path = settings_file(options.settings, scenario)
+    seeds = spawn_seeds(options.seed, runs)
     cases = [(lat, ft) for lat in latencies for ft in ("exposure", "arrival")]
     specs = [
         RunSpec(scenario=scenario, seed=seed, estimators=(estimator,), settings_path=settings_path,
                 overrides=(f"camera.latency={lat!r}",), frame_time=ft)
         for lat, ft in cases for seed in seeds
     ]
-    with executor(jobs, scheduler) as pool:
-        frames = map_ordered(functools.partial(cached_run, cache_dir=cache_dir), specs, pool, desc=f"latency {scenario}", progress=progress)
+    with executor(options.jobs, options.scheduler) as pool:
+        frames = map_ordered(functools.partial(cached_run, cache_dir=options.cache_dir), specs, pool,
+                             desc=f"latency {scenario}", progress=options.progress)
     rows = []
     for i, (lat, ft) in enumerate(cases):
         df = pd.concat(frames[i * runs : (i + 1) * runs], ignore_index=True)
@@ -69,4 +59,4 @@ def write_latency_report(table: pd.DataFrame, directory: Path, runs: int, scenar
     return path
 
 
-make_callable(__name__, f"{__name__}:study")
+__all__ = ["latency_study", "write_latency_report"]

@@ -1,4 +1,4 @@
-"""The mismatch study (`ridelog.studies.mismatch(...)`, `ridelog study mismatch`): the paper's Tables 3-5,
+"""The mismatch study (`ridelog.studies.mismatch_study(...)`, `ridelog study mismatch`): the paper's Tables 3-5,
 filter parameters mismatched, truth nominal.
 
 Every run records one log (nominal vehicle) and replays it once through the nominal kinetic filter
@@ -9,7 +9,7 @@ For an estimator that calibrates parameters from the log (`kinetic-adaptive`, an
 on accelerometer logs) the table also holds
 RMSE / √bound per state, the bound that of the model that generated the logs with the calibrated
 parameters unknown (their prior the estimator's), from the whole log
-(`generating_bound.generating_bound_with_parameters`): what no estimator that calibrates them from
+(`bounds.generating.generating_bound_with_parameters`): what no estimator that calibrates them from
 the whole log can beat. A ratio below `BELOW_BOUND` is flagged (a modelling error, not a result);
 `SELF_CALIBRATION_GOAL` is the ratio the estimator is held to.
 """
@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridelog.callable_module import make_callable
 from ridelog.errors import ConfigError
 from ridelog.paths import DATA_DIR
 from ridelog.studies.consistency import error_curves, steady_rmse, steady_window
 from ridelog.studies.montecarlo import BELOW_BOUND, _body_truth, below_bound_line, spawn_seeds, upper_limit
+from ridelog.studies.options import DEFAULT_OPTIONS, StudyOptions
 from ridelog.studies.parallel import executor, map_ordered
 from ridelog.studies.report import markdown_table, write_tables
 from ridelog.studies.runs import RunSpec, Variant, cached_run, check_counts, estimator_names, settings_file, settings_for
@@ -52,23 +52,33 @@ def paper_table() -> pd.DataFrame:
     return pd.read_csv(DATA_DIR / "paper" / "tables_3_5.csv")
 
 
-def study(
+def mismatch_study(
     scenario: str, runs: int = 20, variants: tuple[tuple[str, tuple[float, ...]], ...] = PAPER_VARIANTS, *,
-    estimators: str | tuple[str, ...] = ("kinetic",), settings: str | Path | None = None, seed: int = 0, jobs: int = 1,
-    scheduler: str | None = None, cache: str | Path | None = None, progress: bool | None = False,
+    estimators: str | tuple[str, ...] = ("kinetic",), options: StudyOptions = DEFAULT_OPTIONS,
 ) -> pd.DataFrame:
-    """The mismatch table: average steady-window RMSE per (estimator, parameter, change) and state, over
-    `runs` runs. `variants`: ((parameter, (change in %, ...)), ...), default the paper's; the other
-    arguments as for `ridelog.studies.montecarlo`."""
-    check_counts(runs, jobs)
+    """The mismatch study (the paper's Tables 3-5): average steady-window RMSE per (estimator, variant)
+    (rows: each estimator's nominal first, then every (parameter, change in %) of `variants`, default the
+    paper's) and state (columns), over `runs` runs; every estimator's model is mismatched the same way.
+    `options` as for `montecarlo_study` (`StudyOptions`)."""
+    check_counts(runs, options.jobs)
     for param, _ in variants:
         if param not in PARAMETERS:
             raise ConfigError(f"parameter {param}: not one of {', '.join(PARAMETERS)}")
-    return run_mismatch(
-        scenario, runs, settings_file(settings, scenario), tuple((p, tuple(c)) for p, c in variants), root_seed=seed,
-        jobs=jobs, scheduler=scheduler, cache_dir=None if cache is None else str(cache), progress=progress,
-        estimators=estimator_names(estimators),
-    )
+    variants = tuple((p, tuple(c)) for p, c in variants)
+    settings_path = settings_file(options.settings, scenario)
+    names = estimator_names(estimators)
+    all_variants = tuple(variant(p, c, e) for e in names for p, changes in variants for c in changes)
+    specs = [RunSpec(scenario=scenario, seed=seed, estimators=names, settings_path=settings_path, variants=all_variants)
+             for seed in spawn_seeds(options.seed, runs)]
+    with executor(options.jobs, options.scheduler) as pool:
+        frames = map_ordered(functools.partial(cached_run, cache_dir=options.cache_dir), specs, pool,
+                             desc=f"mismatch {scenario}", progress=options.progress)
+    df = pd.concat(frames, ignore_index=True)
+    curves = error_curves(df)
+    t_steady = steady_window(df["t"].to_numpy())
+    table = _steady_table(steady_rmse(curves, t_steady), names, variants)
+    add_bound_ratios(table, df, curves, specs[0], t_steady)
+    return table
 
 
 def variants_from_scales(params: tuple[str, ...], scales: tuple[float, ...]) -> tuple[tuple[str, tuple[float, ...]], ...]:
@@ -76,25 +86,9 @@ def variants_from_scales(params: tuple[str, ...], scales: tuple[float, ...]) -> 
     return tuple((p, tuple(round((s - 1.0) * 100.0, 10) for s in scales)) for p in params)
 
 
-def run_mismatch(
-    scenario: str, runs: int, settings_path: str, variants: tuple[tuple[str, tuple[float, ...]], ...] = PAPER_VARIANTS,
-    root_seed: int = 0, jobs: int = 1, scheduler: str | None = None, cache_dir: str | None = None,
-    progress: bool | None = None, estimators: tuple[str, ...] = ("kinetic",),
-) -> pd.DataFrame:
-    """Average steady-window RMSE per (estimator, variant) (rows) and state (columns), each
-    estimator's nominal first; every estimator's model is mismatched the same way."""
-    all_variants = tuple(variant(p, c, e) for e in estimators for p, changes in variants for c in changes)
-    specs = [
-        RunSpec(scenario=scenario, seed=seed, estimators=estimators, settings_path=settings_path, variants=all_variants)
-        for seed in spawn_seeds(root_seed, runs)
-    ]
-    with executor(jobs, scheduler) as pool:
-        frames = map_ordered(functools.partial(cached_run, cache_dir=cache_dir), specs, pool, desc=f"mismatch {scenario}",
-                             progress=progress)
-    df = pd.concat(frames, ignore_index=True)
-    curves = error_curves(df)
-    t_steady = steady_window(df["t"].to_numpy())
-    steady = steady_rmse(curves, t_steady)
+def _steady_table(steady: pd.DataFrame, estimators: tuple[str, ...],
+                  variants: tuple[tuple[str, tuple[float, ...]], ...]) -> pd.DataFrame:
+    """The table's rows from the steady-window RMSE per estimator name: each estimator's nominal, then its variants."""
     nominal = VehicleParameters()
     rows = []
     for e in estimators:
@@ -105,16 +99,14 @@ def run_mismatch(
                 value = getattr(nominal.scaled(**{param: 1.0 + change / 100.0}), param)
                 rows.append({"estimator": e, "parameter": param, "change_pct": float(change), "value": value,
                              **steady.loc[name].to_dict()})
-    table = pd.DataFrame(rows)
-    add_bound_ratios(table, df, curves, specs[0], t_steady)
-    return table
+    return pd.DataFrame(rows)
 
 
 def calibrating(name: str) -> bool:
     """Whether the estimator calibrates vehicle parameters from the log (`KineticAdaptive`,
     `KineticFullAdaptive` or a subclass)."""
-    from ridelog.estimator.adaptive import KineticAdaptive
-    from ridelog.estimator.full_adaptive import KineticFullAdaptive
+    from ridelog.estimator.calibration.adaptive import KineticAdaptive
+    from ridelog.estimator.calibration.full_adaptive import KineticFullAdaptive
     from ridelog.estimator.registry import resolve
 
     cls = resolve(name)
@@ -128,7 +120,7 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     runs' generating model with the estimator's calibrated parameters unknown under its prior
     (`[calibration]` of the study's settings), from the whole log."""
     from ridelog.recorder.scenario import load_scenario
-    from ridelog.studies.generating_bound import generating_bound_with_parameters
+    from ridelog.studies.bounds.generating import UnknownParameters, generating_bound_with_parameters
 
     names = [e for e in dict.fromkeys(table["estimator"]) if calibrating(e)]
     for s in BODY_STATE:
@@ -137,7 +129,7 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     if not names:
         return
     settings = settings_for(spec)
-    from ridelog.estimator.full_adaptive import KineticFullAdaptive
+    from ridelog.estimator.calibration.full_adaptive import KineticFullAdaptive
     from ridelog.estimator.registry import resolve
 
     full = issubclass(resolve(names[0]), KineticFullAdaptive)  # fed by the accelerometers, whatever wheel_motion says
@@ -147,7 +139,8 @@ def add_bound_ratios(table: pd.DataFrame, df: pd.DataFrame, curves: pd.DataFrame
     times = np.sort(df[df["estimator"] == names[0]]["t"].unique())
     seeds, truth = _body_truth(df, names[0], times)
     scenarios = [load_scenario(spec.scenario, list(spec.overrides), seed=seed) for seed in seeds]
-    bound = generating_bound_with_parameters(scenarios, source, times, truth, v_sigma, tuple(cal.parameters), cal.prior_sigma)
+    bound = generating_bound_with_parameters(scenarios, source, times, truth, v_sigma,
+                                             UnknownParameters(tuple(cal.parameters), cal.prior_sigma))
     steady = times >= t_steady
     table.attrs["runs"] = len(seeds)
     table.attrs["bound"] = {"what": bound.what, "kind": bound.kind, "no_bound": dict(bound.no_bound),
@@ -265,7 +258,7 @@ def write_mismatch_report(table: pd.DataFrame, directory: Path, runs: int, scena
             f"## {BOUND_LABEL}",
             "",
             f"The bound: {info['kind']} of the model that generated the logs, {info['what']} "
-            "(`studies/generating_bound.py`, `generating_bound_with_parameters`); √bound, steady-window mean:",
+            "(`studies/bounds/generating.py`, `generating_bound_with_parameters`); √bound, steady-window mean:",
             "",
             markdown_table(pd.DataFrame([info["sd"]], index=["√bound"])),
             "",
@@ -283,4 +276,6 @@ def write_mismatch_report(table: pd.DataFrame, directory: Path, runs: int, scena
     return path
 
 
-make_callable(__name__, f"{__name__}:study")
+__all__ = ["BOUND_LABEL", "PAPER_VARIANTS", "SELF_CALIBRATION_GOAL", "bound_flags", "bound_table", "calibrating",
+           "format_mismatch", "mismatch_study", "paper_table", "side_by_side", "variant", "variants_from_scales",
+           "write_mismatch_report"]

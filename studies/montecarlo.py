@@ -1,4 +1,4 @@
-"""The Monte Carlo study (`ridelog.studies.montecarlo(...)`, `ridelog study montecarlo`): N independent
+"""The Monte Carlo study (`ridelog.studies.montecarlo_study(...)`, `ridelog study montecarlo`): N independent
 runs, bias and RMSE over time, NEES/NIS and the PCRLB.
 
 Seeds come from one root seed (numpy SeedSequence.spawn), so a study is reproducible and its runs
@@ -16,15 +16,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridelog.callable_module import make_callable
 from ridelog.errors import ConfigError
 from ridelog.estimator.registry import DEFAULT_ESTIMATORS, make_estimator, resolve
 from ridelog.recorder.scenario import load_scenario
+from ridelog.studies.bounds.common import camera_information
+from ridelog.studies.bounds.generating import PCRLB, generating_bound, generating_bound_whole_log
+from ridelog.studies.bounds.pcrlb import pcrlb
 from ridelog.studies.consistency import consistency, error_curves, nees_band, steady_rmse, steady_window
-from ridelog.studies.generating_bound import PCRLB, generating_bound, generating_bound_whole_log
 from ridelog.studies.matched import matched_run, scenario_geometry
+from ridelog.studies.options import DEFAULT_OPTIONS, StudyOptions
 from ridelog.studies.parallel import executor, map_ordered
-from ridelog.studies.pcrlb import camera_information, pcrlb
 from ridelog.studies.report import markdown_table, plot_curves, write_tables
 from ridelog.studies.runs import RunSpec, cached_run, check_counts, estimator_names, settings_file, settings_for
 from ridelog.vehicle.halfcar import BODY_STATE
@@ -120,39 +121,29 @@ def below_bound_line(label: str, state: str, ratio: float, no_bound: dict[str, s
     return line
 
 
-def study(
-    scenario: str, runs: int = 20, estimators: str | tuple[str, ...] = DEFAULT_ESTIMATORS, *, settings: str | Path | None = None,
-    seed: int = 0, jobs: int = 1, scheduler: str | None = None, cache: str | Path | None = None,
-    keep_logs: str | Path | None = None, matched: bool = False, overrides: tuple[str, ...] = (), progress: bool | None = False,
+def montecarlo_study(
+    scenario: str, runs: int = 20, estimators: str | tuple[str, ...] = DEFAULT_ESTIMATORS, *,
+    options: StudyOptions = DEFAULT_OPTIONS, keep_logs: str | Path | None = None, matched: bool = False,
+    overrides: tuple[str, ...] = (),
 ) -> MonteCarloResult:
-    """`runs` runs of a scenario (a built-in name or .toml path) through the estimators (names, or
-    "module:Class"), seeds spawned from `seed`; the tables of `MonteCarloResult`.
+    """The Monte Carlo study: `runs` runs of a scenario (a built-in name or .toml path) through the
+    estimators (names, or "module:Class"), seeds spawned from `options.seed`; the tables of `MonteCarloResult`.
 
-    `settings`: an estimator settings file (default: the scenario's); `jobs` local processes or a Dask
-    `scheduler` address; `cache`: a directory of finished runs (default: none); `keep_logs`: a directory
-    for every run's log; `matched`: the truth drawn from the kinetic filter's own model.
+    `options`: the settings file, root seed, jobs or Dask scheduler, run cache and progress bar
+    (`StudyOptions`); `keep_logs`: a directory for every run's log; `matched`: the truth drawn from the
+    kinetic filter's own model; `overrides`: scenario parameters set by dotted key ("duration=1.5").
     """
-    check_counts(runs, jobs)
-    return run_montecarlo(
-        scenario, runs, estimator_names(estimators), settings_file(settings, scenario), root_seed=seed, jobs=jobs,
-        scheduler=scheduler, keep_logs=None if keep_logs is None else str(keep_logs),
-        cache_dir=None if cache is None else str(cache), matched=matched, overrides=tuple(overrides), progress=progress,
-    )
-
-
-def run_montecarlo(
-    scenario: str, runs: int, estimators: tuple[str, ...], settings_path: str, root_seed: int = 0,
-    jobs: int = 1, scheduler: str | None = None, keep_logs: str | None = None, cache_dir: str | None = None,
-    matched: bool = False, overrides: tuple[str, ...] = (), progress: bool | None = None,
-) -> MonteCarloResult:
+    check_counts(runs, options.jobs)
+    names = estimator_names(estimators)
+    settings_path = settings_file(options.settings, scenario)
     specs = [
-        RunSpec(scenario=scenario, seed=seed, estimators=estimators, settings_path=settings_path,
-                overrides=overrides, keep_dir=keep_logs)
-        for seed in spawn_seeds(root_seed, runs)
+        RunSpec(scenario=scenario, seed=seed, estimators=names, settings_path=settings_path,
+                overrides=tuple(overrides), keep_dir=None if keep_logs is None else str(keep_logs))
+        for seed in spawn_seeds(options.seed, runs)
     ]
-    fn = matched_run if matched else functools.partial(cached_run, cache_dir=cache_dir)
-    with executor(jobs, scheduler) as pool:
-        frames = map_ordered(fn, specs, pool, desc=f"montecarlo {scenario}", progress=progress)
+    fn = matched_run if matched else functools.partial(cached_run, cache_dir=options.cache_dir)
+    with executor(options.jobs, options.scheduler) as pool:
+        frames = map_ordered(fn, specs, pool, desc=f"montecarlo {scenario}", progress=options.progress)
     df = pd.concat(frames, ignore_index=True)
     return summarize(scenario, df, specs[0], matched)
 
@@ -192,7 +183,7 @@ def study_bounds(df: pd.DataFrame, spec: RunSpec, curves: pd.DataFrame,
     """(bounds per t, ratios per (estimator, t), kind, what, the states without a bound) for the study's
     camera estimators.
 
-    The bound is that of the model that generated the logs (`studies.generating_bound`), from the
+    The bound is that of the model that generated the logs (`studies.bounds.generating`), from the
     scenario each run's log carries (`load_scenario(spec.scenario, overrides, seed)`, the recorder's
     attachment) and the data the estimators use (`wheel_motion.source`). Beside it, for the kinetic
     filter, the filter-model PCRLB: the same recursion under the filter's own plant, Q and R
@@ -318,6 +309,31 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
         tables["bound_ratios"] = result.ratios.set_index(["estimator", "t"])
         tables["steady_bound_ratio"] = result.steady_ratios()
     write_tables(tables, directory)
+    figures = _report_figures(result, directory, runs)
+    text = [
+        f"# Monte Carlo study: {result.scenario}",
+        "",
+        f"{runs} runs{' on the matched model' if result.matched else ''}; steady window t ≥ {result.t_steady:g} s.",
+        "",
+        "## Average RMSE over the steady window",
+        "",
+        markdown_table(result.steady),
+        "",
+        "## Consistency",
+        "",
+        markdown_table(result.consistency),
+        "",
+    ]
+    if not result.bounds.empty:
+        text += _report_bound_section(result)
+    text += [f"![{f.stem}]({f.name})" for f in figures]
+    path = directory / "report.md"
+    path.write_text("\n".join(text) + "\n", encoding="utf-8")
+    return path
+
+
+def _report_figures(result: MonteCarloResult, directory: Path, runs: int) -> list[Path]:
+    """The report's figures: bias, RMSE, NEES and, with a bound, the ratios to it."""
     body = list(BODY_STATE[:4])
     figures = [
         plot_curves(result.curves, "bias", body, directory / "bias.png", f"Bias over {runs} runs (cf. paper Figs 5, 10)"),
@@ -335,48 +351,33 @@ def write_report(result: MonteCarloResult, directory: Path) -> Path:
             kinetic = result.ratios[result.ratios["estimator"] == "kinetic"]
             figures.append(plot_curves(kinetic, "filter_ratio", body, directory / "filter_pcrlb_ratio.png",
                                        "Kinetic RMSE / √(filter-model PCRLB): the filter's own Q, R (not a bound on these logs)"))
+    return figures
+
+
+def _report_bound_section(result: MonteCarloResult) -> list[str]:
+    """The report's lines on the bound: what it is, √bound, the ratios and the flags."""
+    steady = result.bounds[result.bounds["t"] >= result.t_steady]
+    sd = steady[[f"bound_{s}" for s in BODY_STATE]].mean().to_frame("√bound, steady mean").T
     text = [
-        f"# Monte Carlo study: {result.scenario}",
+        f"## The bound: {result.bound_kind} of the generating model",
         "",
-        f"{runs} runs{' on the matched model' if result.matched else ''}; steady window t ≥ {result.t_steady:g} s.",
+        f"{result.bound_what} (`studies/bounds/generating.py`).",
         "",
-        "## Average RMSE over the steady window",
+        markdown_table(sd),
         "",
-        markdown_table(result.steady),
+        f"### {result.bound_label}, steady-window mean",
         "",
-        "## Consistency",
-        "",
-        markdown_table(result.consistency),
+        markdown_table(result.steady_ratios()),
         "",
     ]
-    if not result.bounds.empty:
-        steady = result.bounds[result.bounds["t"] >= result.t_steady]
-        sd = steady[[f"bound_{s}" for s in BODY_STATE]].mean().to_frame("√bound, steady mean").T
-        text += [
-            f"## The bound: {result.bound_kind} of the generating model",
-            "",
-            f"{result.bound_what} (`studies/generating_bound.py`).",
-            "",
-            markdown_table(sd),
-            "",
-            f"### {result.bound_label}, steady-window mean",
-            "",
-            markdown_table(result.steady_ratios()),
-            "",
-        ]
-        flags = result.flags()
-        text += [f"- **{line}**" for line in flags] if flags else [f"Every steady ratio is at least {BELOW_BOUND:g}."]
-        text += [""]
-        if "filter_ratio_x_c" in result.ratios and not result.matched:
-            text += ["The filter-model PCRLB (the kinetic filter's own Q and R, `filter_pcrlb_*` in pcrlb.csv) bounds the "
-                     "data that filter assumes, not these logs: its ratio is in filter_pcrlb_ratio.png.", ""]
-    text += [f"![{f.stem}]({f.name})" for f in figures]
-    path = directory / "report.md"
-    path.write_text("\n".join(text) + "\n", encoding="utf-8")
-    return path
+    flags = result.flags()
+    text += [f"- **{line}**" for line in flags] if flags else [f"Every steady ratio is at least {BELOW_BOUND:g}."]
+    text += [""]
+    if "filter_ratio_x_c" in result.ratios and not result.matched:
+        text += ["The filter-model PCRLB (the kinetic filter's own Q and R, `filter_pcrlb_*` in pcrlb.csv) bounds the "
+                 "data that filter assumes, not these logs: its ratio is in filter_pcrlb_ratio.png.", ""]
+    return text
 
 
-__all__ = ["BELOW_BOUND", "MonteCarloResult", "below_bound_line", "format_summary", "run_montecarlo", "spawn_seeds", "study",
-           "upper_limit", "write_report"]
-
-make_callable(__name__, f"{__name__}:study")
+__all__ = ["BELOW_BOUND", "MonteCarloResult", "below_bound_line", "format_summary", "montecarlo_study", "spawn_seeds",
+           "summarize", "upper_limit", "write_report"]

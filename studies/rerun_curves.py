@@ -1,7 +1,7 @@
 """Monte Carlo curves (bias, RMSE, NEES, RMSE / √bound over time) as a Rerun recording.
 
 The bound's view has one curve per camera estimator and state, RMSE / √bound of the generating
-model (studies/generating_bound.py), with the flag level 0.9 and 1 as lines and the flags (steady
+model (studies/bounds/generating.py), with the flag level 0.9 and 1 as lines and the flags (steady
 ratios below 0.9: a modelling error, not a result) as a text document; the kinetic filter's RMSE /
 √(filter-model PCRLB) has a view of its own, labelled as such.
 """

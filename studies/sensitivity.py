@@ -1,4 +1,4 @@
-"""The sensitivity study (`ridelog.studies.sensitivity(...)`, `ridelog study sensitivity`): the
+"""The sensitivity study (`ridelog.studies.sensitivity_study(...)`, `ridelog study sensitivity`): the
 sensitivity function S(t) = ∂x/∂λ of eqs (37)-(40).
 
 With λ = (K_f, K_r, C_f, C_r, W_A, M_B, I_yy) (eq 34) and the plant ẋ = A(λ) x + B(λ) x_w (eq 35),
@@ -20,10 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridelog.callable_module import make_callable
-from ridelog.recorder.recorder import RandomStreams
 from ridelog.recorder.scenario import load_scenario
-from ridelog.recorder.simulation import simulate
+from ridelog.studies.bounds.common import truth_of
 from ridelog.vehicle.derivatives import PARAMETERS, sensitivity_system
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import BODY_STATE, HalfCarModel
@@ -52,8 +50,10 @@ class SensitivityResult:
         return self.rankings.pivot(index="parameter", columns="state", values=["rank raw", "rank normalised"])
 
 
-def study(scenario: str, *, seed: int | None = None, overrides: tuple[str, ...] = ()) -> SensitivityResult:
-    """S(t) of eqs (37)-(40) on the true wheel motion of a scenario (seed: default the scenario's)."""
+def sensitivity_study(scenario: str, *, seed: int | None = None, overrides: tuple[str, ...] = ()) -> SensitivityResult:
+    """The sensitivity study: S(t) of eqs (37)-(40) on the true wheel motion of a scenario (a built-in name or
+    .toml path; seed: default the scenario's; overrides: scenario parameters by dotted key), checked against
+    finite differences, and the parameters' rankings per state."""
     x_w, x0, dt, params = wheel_motion_of(scenario, seed=seed, overrides=overrides)
     _, S = sensitivity(params, x0, x_w, dt)
     return SensitivityResult(scenario=scenario, params=params, t=np.arange(len(x_w)) * dt, S=S,
@@ -116,8 +116,7 @@ def finite_difference(params: VehicleParameters, x0, x_w, dt, relative: float = 
 def wheel_motion_of(scenario_name: str, seed: int | None = None, overrides=()) -> tuple[np.ndarray, np.ndarray, float, VehicleParameters]:
     """True wheel motion x_w and body state at the log start, from the scenario's simulation."""
     sc = load_scenario(scenario_name, list(overrides), seed=seed)
-    road = RandomStreams.from_seed(sc.seed).road  # the same road as the recorded log
-    states = np.vstack([b.state for b in simulate(sc, road, 1000) if b.k[-1] >= 0])[-sc.steps :]
+    states = truth_of(sc)  # the same road as the recorded log
     x0 = np.array([states[0, 4], states[0, 5], states[0, 6], states[0, 7], sc.speed])
     return states[:, :4], x0, sc.dt, sc.vehicle
 
@@ -164,4 +163,5 @@ def plot_sensitivity(t: np.ndarray, S: np.ndarray, params: VehicleParameters, pa
     return path
 
 
-make_callable(__name__, f"{__name__}:study")
+__all__ = ["PARAMETERS", "SensitivityResult", "finite_difference", "rankings", "sensitivity", "sensitivity_study",
+           "simulate_body", "wheel_motion_of", "write_sensitivity_report"]

@@ -1,4 +1,4 @@
-"""The accelerometer-only bound with vehicle parameters unknown (studies/accelerometer_parameter_bound.py):
+"""The accelerometer-only bound with vehicle parameters unknown (studies/bounds/accelerometer_parameters.py):
 its derivatives against finite differences of the recorder's step, its recursions against a plain Kalman
 filter and Rauch-Tung-Striebel smoother on dense matrices, and its limits."""
 
@@ -8,23 +8,22 @@ import numpy as np
 import pytest
 
 from ridelog.recorder.scenario import load_scenario
-from ridelog.studies.accelerometer_parameter_bound import (
+from ridelog.studies.bounds.accelerometer import S_IN_Y, AccelerometerModel
+from ridelog.studies.bounds.accelerometer_parameters import (
     FullSensitivity,
     ParameterAccelerometerModel,
     accelerometer_parameter_bound,
     full_matrix_derivatives,
-    truth_and_road,
 )
-from ridelog.studies.generating_bound import (
-    S_IN_Y,
-    AccelerometerModel,
+from ridelog.studies.bounds.common import (
+    camera_information,
     camera_variance,
-    generating_bound,
+    recorded_truth,
     scenario_camera,
     scenario_landmarks,
     truth_of,
 )
-from ridelog.studies.pcrlb import camera_information
+from ridelog.studies.bounds.generating import generating_bound
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
 
@@ -51,7 +50,7 @@ def test_step_and_accelerometer_derivatives_along_the_recorders_truth():
     steps it) and of eq (17)'s accelerations, along a recorded trajectory; the rows ẍ1, ẍ2 of the
     eight-state model are the recorder's accelerometer truth."""
     sc = load_scenario("rough-road", ["wheel_state.enabled=false", "duration=0.3"], seed=8)
-    s, x0 = truth_and_road(sc)
+    s, x0, _ = recorded_truth(sc)
     sens = FullSensitivity.of(sc.vehicle, NAMES, sc.dt)
     S = sens.transition_columns(s, x0)
     Hp = sens.accelerometer_columns(s, x0)
@@ -119,10 +118,10 @@ def test_the_rear_roads_speed_slope_is_the_delay_lines_difference():
     """∂x02/∂v of `rear_road_speed_slope` against a central difference of the recorder's `DelayLine` in the
     speed, on the same front samples (the run-in's included), and x02 itself as the recorder's."""
     from ridelog.recorder.roads import DelayLine
-    from ridelog.studies.accelerometer_parameter_bound import _truth, rear_road_speed_slope
+    from ridelog.studies.bounds.accelerometer_parameters import rear_road_speed_slope
 
     sc = load_scenario("rough-road", ["wheel_state.enabled=false", "duration=0.4"], seed=9)
-    _, x0, front = _truth(sc)
+    _, x0, front = recorded_truth(sc)
 
     def rear(v):
         line = DelayLine(sc.vehicle.wheelbase / (v * sc.dt))
@@ -140,7 +139,7 @@ def test_the_rear_roads_speed_slope_is_the_delay_lines_difference():
 def test_structured_recursions_are_the_dense_kalman_filter_and_smoother():
     sc = load_scenario("rough-road", COARSE + ["duration=0.5"], seed=3)
     model = ParameterAccelerometerModel(sc, 0.5, NAMES, 0.5, speed_in_delay=True)
-    s, x0 = truth_and_road(sc)
+    s, x0, _ = recorded_truth(sc)
     landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
     body = np.column_stack((s[:, 4:8], np.full(len(s), sc.speed)))
 
@@ -207,7 +206,7 @@ def test_unknown_parameters_raise_the_causal_bound_and_the_whole_log_lowers_it(r
 def test_the_whole_log_bound_of_the_generating_model(runs):
     """`generating_bound_whole_log` (the Monte Carlo study's bound for smoothers): at every frame at most the
     causal `generating_bound` (a known parameter's prior leaves the model as it is), below it mid-log."""
-    from ridelog.studies.generating_bound import generating_bound_whole_log
+    from ridelog.studies.bounds.generating import generating_bound_whole_log
 
     scenarios, steps = runs
     sc = scenarios[0]

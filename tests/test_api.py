@@ -65,24 +65,36 @@ def test_the_interface_and_every_built_in_estimator_import():
     assert ridelog.api.DEFAULT_ESTIMATORS == DEFAULT_ESTIMATORS
 
 
-def test_studies_are_functions_beside_their_modules():
+def test_studies_are_functions_with_their_signatures():
+    import inspect
+
+    from ridelog.studies.montecarlo import spawn_seeds
+
     for name in ridelog.studies.STUDIES:
-        assert callable(getattr(ridelog.studies, name)), name
-    assert ridelog.studies.montecarlo.spawn_seeds(7, 2) == ridelog.studies.montecarlo.spawn_seeds(7, 2)
+        study = getattr(ridelog.studies, name)
+        assert inspect.isfunction(study) and study.__doc__ and name in ridelog.studies.__all__, name
+        assert next(iter(inspect.signature(study).parameters)) == "scenario", name
+    assert list(inspect.signature(ridelog.studies.montecarlo_study).parameters) == [
+        "scenario", "runs", "estimators", "options", "keep_logs", "matched", "overrides"]
+    assert spawn_seeds(7, 2) == spawn_seeds(7, 2)
     with pytest.raises(ConfigError, match="runs must be at least 1"):
-        ridelog.studies.montecarlo("bump", 0)
+        ridelog.studies.montecarlo_study("bump", 0)
     with pytest.raises(ConfigError, match="parameter nope: not one of"):
-        ridelog.studies.mismatch("bump", 1, (("nope", (10.0,)),))
+        ridelog.studies.mismatch_study("bump", 1, (("nope", (10.0,)),))
     with pytest.raises(ConfigError, match="latencies must be >= 0"):
-        ridelog.studies.latency("bump", 1, (-0.1,))
+        ridelog.studies.latency_study("bump", 1, (-0.1,))
     with pytest.raises(ConfigError, match="unknown estimator 'nope'"):
-        ridelog.studies.montecarlo("bump", 1, ("nope",))
+        ridelog.studies.montecarlo_study("bump", 1, ("nope",))
+    with pytest.raises(ConfigError, match="jobs must be at least 1"):
+        ridelog.studies.montecarlo_study("bump", 1, options=ridelog.studies.StudyOptions(jobs=0))
 
 
 def test_the_sensitivity_study_returns_its_rankings():
-    result = ridelog.studies.sensitivity("rough-road", seed=3)
+    from ridelog.studies.sensitivity import PARAMETERS
+
+    result = ridelog.studies.sensitivity_study("rough-road", seed=3)
     assert result.largest_difference < 1e-6
-    assert sorted(result.ranks.index) == sorted(ridelog.studies.sensitivity.PARAMETERS)
+    assert sorted(result.ranks.index) == sorted(PARAMETERS)
 
 
 def test_import_ridelog_is_light():

@@ -1,4 +1,4 @@
-"""The bound of the generating model (studies/generating_bound.py): the model is the recorder's (its
+"""The bound of the generating model (studies/bounds/: generating.py, accelerometer.py, wheel_state.py): the model is the recorder's (its
 transition reproduces the recorder's truth, its delay register /truth/road), the structured Riccati
 is the brute-force Kalman covariance, the optimal filters on the data reach it, and the study's
 filters stay above it."""
@@ -15,20 +15,10 @@ from ridelog.recorder.recorder import RandomStreams, record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.recorder.sensors import camera_observations, noisy_wheel_states
 from ridelog.recorder.simulation import simulate
-from ridelog.studies.generating_bound import (
-    DENSE,
-    S_IN_Y,
-    AccelerometerModel,
-    body_prior,
-    bound_of_log,
-    camera_variance,
-    generating_bound,
-    scenario_camera,
-    scenario_landmarks,
-    truth_of,
-    wheel_state_bound,
-    wheel_state_parameter_bound,
-)
+from ridelog.studies.bounds.accelerometer import DENSE, S_IN_Y, AccelerometerModel
+from ridelog.studies.bounds.common import camera_variance, scenario_camera, scenario_landmarks, truth_of
+from ridelog.studies.bounds.generating import bound_of_log, generating_bound
+from ridelog.studies.bounds.wheel_state import body_prior, wheel_state_bound, wheel_state_parameter_bound
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
 
@@ -144,7 +134,7 @@ def test_structured_riccati_is_the_kalman_covariance():
 
 def _camera_update(x, P, z, ids, t, sc, landmarks, camera, r_xy, iterations=3):
     """Iterated EKF update of the camera (eq 28) on the first five components of x."""
-    from ridelog.estimator.measurement import landmark_measurement
+    from ridelog.estimator.core.measurement import landmark_measurement
 
     if not len(ids):
         return x, P
@@ -290,10 +280,12 @@ def test_bound_is_below_the_kinetic_filters_rmse_and_reported(tmp_path):
     import dataclasses
 
     from ridelog.paths import DATA_DIR
-    from ridelog.studies.montecarlo import format_summary, run_montecarlo, write_report
+    from ridelog.studies import StudyOptions, montecarlo_study
+    from ridelog.studies.montecarlo import format_summary, write_report
 
-    result = run_montecarlo("rough-road", 2, ("kinetic", "direct"), str(DATA_DIR / "estimators" / "accelerometer.toml"), root_seed=4,
-                            overrides=("duration=1.5", "wheel_state.enabled=false"))
+    result = montecarlo_study("rough-road", 2, ("kinetic", "direct"),
+                              options=StudyOptions(settings=DATA_DIR / "estimators" / "accelerometer.toml", seed=4),
+                              overrides=("duration=1.5", "wheel_state.enabled=false"))
     assert result.bound_kind == "PCRLB" and set(result.ratios["estimator"]) == {"kinetic"}  # direct: no camera
     steady = result.steady_ratios()
     assert (steady.loc["kinetic", ["x_c", "x_c_dot", "theta", "theta_dot", "v"]] > 1.0).all(), steady
@@ -356,7 +348,8 @@ def test_whole_log_parameter_bound_is_the_joint_gaussian_posterior():
     their joint prior covariance built by stepping the model sample by sample (the body's FOH step,
     the error carried, p entering through each frame interval's ∂x/∂p at the interval's last sample),
     conditioned on every frame's camera information at once (covariance form, no smoother)."""
-    from ridelog.studies.pcrlb import ParameterSensitivity, camera_information
+    from ridelog.studies.bounds.common import camera_information
+    from ridelog.studies.bounds.pcrlb import ParameterSensitivity
 
     sc, x_w, body, steps = _wheel_state_case(COARSE + ["duration=0.4"], [6])
     names, sigma_p = ("W_A", "M_B"), 0.5

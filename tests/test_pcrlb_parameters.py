@@ -1,4 +1,4 @@
-"""The bound with unknown vehicle parameters (studies/pcrlb.py, `pcrlb_with_parameters`): it reduces
+"""The bound with unknown vehicle parameters (studies/bounds/pcrlb.py, `pcrlb_with_parameters`): it reduces
 to the known-parameter `pcrlb` as the prior shrinks, its cross term ∂x/∂p (eq 38) against finite
 differences of the plant itself, unknown ⪰ known at every frame, and closed forms on toy models
 (a scalar one, and the batch information matrix of a small linear one)."""
@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from ridelog.estimator.config import load_settings
-from ridelog.estimator.plant import LinearPlant
+from ridelog.estimator.core.plant import LinearPlant
 from ridelog.estimator.registry import make_estimator
 from ridelog.recorder.scenario import load_scenario
+from ridelog.studies.bounds.common import camera_information
+from ridelog.studies.bounds.pcrlb import ParameterBoundOptions, ParameterSensitivity, pcrlb, pcrlb_with_parameters
 from ridelog.studies.matched import scenario_geometry
-from ridelog.studies.pcrlb import ParameterSensitivity, camera_information, pcrlb, pcrlb_with_parameters
 from ridelog.studies.runs import default_settings_path
 from ridelog.studies.sensitivity import simulate_body, wheel_motion_of
 from ridelog.vehicle import HalfCarModel
@@ -46,7 +47,7 @@ def rough_road():
 def _bound(case, prior, cols=(0, 1, 2), **kw):
     cols = list(cols)
     return pcrlb_with_parameters(case["times"], case["P0"], case["plant"], case["dt"], lambda k: case["info"][k],
-                                 lambda k: case["S"][k][:, cols], prior, **kw)
+                                 lambda k: case["S"][k][:, cols], prior, ParameterBoundOptions(**kw))
 
 
 def _known(case):
@@ -120,7 +121,7 @@ def test_d_scalar_toy_equals_its_closed_form():
     times = np.arange(1, 31) * dt
     jac = lambda k: np.array([[b_prime(theta) * u[k]]])  # noqa: E731 (frame k's interval starts at sample k)
     bound = pcrlb_with_parameters(times, np.array([[s0**2]]), plant, dt, lambda k: np.array([[1.0 / r]]), jac,
-                                  np.array([[s_theta**2]]), smoothed=True)
+                                  np.array([[s_theta**2]]), ParameterBoundOptions(smoothed=True))
     g = np.zeros(len(times) + 1)
     for k in range(1, len(times) + 1):
         g[k] = a * g[k - 1] + b_prime(theta) * u[k - 1]
@@ -155,8 +156,8 @@ def test_batch_information_of_a_linear_model_with_process_noise():
     H = [rng.normal(size=(1, 2)) * (k % 4 != 2) for k in range(K)]  # every 4th frame sees nothing
     info = [h.T @ h / 1e-2 for h in H]
     P0, prior = np.diag([0.3, 0.8]), np.diag([0.4, 0.1])
-    b = pcrlb_with_parameters(times, P0, plant, dt, lambda k: info[k], lambda k: S[k], prior, smoothed=True,
-                              process_noise=lambda k: Q[k])
+    b = pcrlb_with_parameters(times, P0, plant, dt, lambda k: info[k], lambda k: S[k], prior,
+                              ParameterBoundOptions(smoothed=True, process_noise=lambda k: Q[k]))
 
     def joint(frames: int) -> np.ndarray:
         """Information of (x_0 … x_frames, p): prior, transitions x_k − F x_{k−1} − S_k p ~ N(0, Q_k), camera."""

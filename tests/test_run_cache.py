@@ -27,7 +27,9 @@ class Tuned(KineticIEKF):
 
 
 def _study(cache):
-    return ridelog.studies.montecarlo("rough-road", 2, ("tuned_plugin:Tuned",), cache=cache, overrides=("duration=1.5",)).steady
+    options = ridelog.studies.StudyOptions(cache=cache)
+    return ridelog.studies.montecarlo_study("rough-road", 2, ("tuned_plugin:Tuned",), options=options,
+                                            overrides=("duration=1.5",)).steady
 
 
 def test_editing_a_plugin_invalidates_its_cached_runs(tmp_path, monkeypatch):

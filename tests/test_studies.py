@@ -11,11 +11,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ridelog.estimator.plant import LinearPlant
+from ridelog.estimator.core.plant import LinearPlant
 from ridelog.paths import PAPER_DIR
-from ridelog.studies.mismatch import run_mismatch
-from ridelog.studies.montecarlo import run_montecarlo, spawn_seeds
-from ridelog.studies.pcrlb import pcrlb
+from ridelog.studies import StudyOptions, mismatch_study, montecarlo_study
+from ridelog.studies.bounds.pcrlb import pcrlb
+from ridelog.studies.montecarlo import spawn_seeds
 from ridelog.studies.runs import RunSpec, cached_run, default_settings_path
 from ridelog.studies.sensitivity import PARAMETERS, finite_difference, sensitivity, wheel_motion_of
 from ridelog.vehicle import HalfCarModel, VehicleParameters
@@ -45,8 +45,19 @@ def test_small_study_through_the_cli(tmp_path):
 
 
 @pytest.mark.slow
+def test_the_studies_are_loaded_on_first_use():
+    """`import ridelog.studies` loads no study; a study's function loads its module, and is that module's."""
+    code = ("import sys, ridelog.studies as s\n"
+            "print(sorted(m for m in sys.modules if m.startswith('ridelog.studies.')))\n"
+            "print(s.latency_study is sys.modules['ridelog.studies.latency'].latency_study, set(s.__all__) <= set(dir(s)))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines()[0] == "[]" and res.stdout.splitlines()[1] == "True True", res.stdout
+
+
+@pytest.mark.slow
 def test_matched_model_nees_inside_its_chi2_band():
-    result = run_montecarlo("rough-road", 40, ("kinetic",), default_settings_path("rough-road"), root_seed=5, matched=True)
+    result = montecarlo_study("rough-road", 40, ("kinetic",), options=StudyOptions(seed=5), matched=True)
     c = result.consistency.loc["kinetic (matched)"]
     assert c["NEES inside"] >= 0.85, result.consistency
     assert 4.0 < c["mean NEES"] < 6.0  # 5 states
@@ -85,7 +96,7 @@ def test_sensitivity_function_matches_finite_differences():
 
 
 def test_mismatch_with_zero_change_equals_nominal_exactly():
-    table = run_mismatch("rough-road", 2, default_settings_path("rough-road"), variants=(("K_f", (0.0,)), ("W_A", (-50.0,))))
+    table = mismatch_study("rough-road", 2, (("K_f", (0.0,)), ("W_A", (-50.0,))))
     nominal = table[table["parameter"] == "nominal"].iloc[0]
     zero = table[(table["parameter"] == "K_f") & (table["change_pct"] == 0.0)].iloc[0]
     for s in ("x_c", "x_c_dot", "theta", "theta_dot", "v"):
@@ -104,11 +115,11 @@ def test_seeds_are_reproducible_and_distinct():
 def test_same_tables_with_one_job_two_jobs_and_dask():
     from dask.distributed import LocalCluster
 
-    args = ("rough-road", 4, ALL, default_settings_path("rough-road"))
-    one = run_montecarlo(*args, root_seed=3, jobs=1)
-    two = run_montecarlo(*args, root_seed=3, jobs=2)
+    args = ("rough-road", 4, ALL)
+    one = montecarlo_study(*args, options=StudyOptions(seed=3, jobs=1))
+    two = montecarlo_study(*args, options=StudyOptions(seed=3, jobs=2))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        dask = run_montecarlo(*args, root_seed=3, scheduler=cluster.scheduler_address)
+        dask = montecarlo_study(*args, options=StudyOptions(seed=3, scheduler=cluster.scheduler_address))
     for other in (two, dask):
         pd.testing.assert_frame_equal(one.runs, other.runs, check_exact=True)
         pd.testing.assert_frame_equal(one.steady, other.steady, check_exact=True)
@@ -131,8 +142,8 @@ def test_cache_reuses_finished_runs(tmp_path):
 def test_camera_information_is_the_average_over_runs_of_the_visible_landmarks():
     """E[HᵀR⁻¹H] against the definition, run by run, with some landmarks out of view."""
     from ridelog.estimator.base import CameraModel
-    from ridelog.estimator.measurement import landmark_measurement
-    from ridelog.studies.pcrlb import camera_information
+    from ridelog.estimator.core.measurement import landmark_measurement
+    from ridelog.studies.bounds.common import camera_information
     from ridelog.vehicle.camera import CameraGeometry, project_landmarks
 
     table2 = np.loadtxt(PAPER_DIR / "table2_landmarks.csv", delimiter=",", skiprows=1)
@@ -181,14 +192,14 @@ def test_mismatch_reports_kinetic_adaptive_against_the_whole_log_bound(tmp_path)
     generating model's whole-log bound with W_A, M_B, I_yy unknown; the goal and the bound are
     labelled, and a ratio below 0.9 is flagged as a modelling error."""
     from ridelog.recorder.scenario import load_scenario
+    from ridelog.studies.bounds.generating import UnknownParameters, generating_bound_with_parameters
     from ridelog.studies.consistency import error_curves, steady_window
-    from ridelog.studies.generating_bound import generating_bound_with_parameters
     from ridelog.studies.mismatch import BOUND_LABEL, bound_table, format_mismatch, write_mismatch_report
 
     states = ("x_c", "x_c_dot", "theta", "theta_dot", "v")
     settings = default_settings_path("rough-road")
-    table = run_mismatch("rough-road", 2, settings, variants=(("M_B", (-50.0,)),), estimators=("kinetic", "kinetic-adaptive"),
-                         root_seed=5, cache_dir=str(tmp_path / "cache"))
+    table = mismatch_study("rough-road", 2, (("M_B", (-50.0,)),), estimators=("kinetic", "kinetic-adaptive"),
+                           options=StudyOptions(settings=settings, seed=5, cache=tmp_path / "cache"))
     assert table[table["estimator"] == "kinetic"][[f"ratio_{s}" for s in states]].isna().all().all()
     adaptive = table[table["estimator"] == "kinetic-adaptive"]
     assert adaptive[[f"ratio_{s}" for s in states]].notna().all().all() and len(adaptive) == 2
@@ -199,7 +210,7 @@ def test_mismatch_reports_kinetic_adaptive_against_the_whole_log_bound(tmp_path)
     times = np.sort(rows["t"].unique())
     truth = np.stack([rows[rows["seed"] == s].set_index("t").loc[times, [f"true_{x}" for x in states]].to_numpy() for s in seeds])
     bound = generating_bound_with_parameters([load_scenario("rough-road", seed=s) for s in seeds], "wheel-state", times, truth,
-                                             5.0, ("W_A", "M_B", "I_yy"), 0.5)
+                                             5.0, UnknownParameters(("W_A", "M_B", "I_yy"), 0.5))
     curves = error_curves(df).set_index(["estimator", "t"]).loc["kinetic-adaptive M_B -50%"].loc[times]
     steady = times >= steady_window(times)
     row = adaptive[adaptive["parameter"] == "M_B"].iloc[0]
@@ -235,7 +246,7 @@ def test_states_without_bound_at_a_whole_sample_delay():
     (the rough road at 13.45 m/s: 200), as the data's model (the rear road a kink in v) holds it; at 13.4 m/s,
     on the wheel states and with the delay held at the true speed, every state has one."""
     from ridelog.recorder.scenario import load_scenario
-    from ridelog.studies.generating_bound import states_without_bound
+    from ridelog.studies.bounds.generating import states_without_bound
 
     sc = load_scenario("rough-road", ["wheel_state.enabled=false"])
     assert sc.vehicle.wheelbase / (sc.speed * sc.dt) == pytest.approx(200.0, abs=1e-9)

@@ -6,13 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ridelog.estimator.camera.ukf import unscented_update
 from ridelog.estimator.config import load_settings, settings_path_for
 from ridelog.estimator.registry import make_estimator
-from ridelog.estimator.ukf import unscented_update
 from ridelog.replay.engine import replay_log
 from ridelog.replay.results import results_frame
-from ridelog.studies.montecarlo import run_montecarlo
-from ridelog.studies.runs import default_settings_path
+from ridelog.studies import StudyOptions, montecarlo_study
 
 
 def test_linear_measurement_equals_the_kalman_filter():
@@ -47,6 +46,6 @@ def test_converges_on_the_paper_scenarios(log_name, request):
 
 
 def test_matched_model_nees():
-    result = run_montecarlo("rough-road", 25, ("kinetic-ukf",), default_settings_path("rough-road"), root_seed=9, matched=True)
+    result = montecarlo_study("rough-road", 25, ("kinetic-ukf",), options=StudyOptions(seed=9), matched=True)
     c = result.consistency.loc["kinetic-ukf (matched)"]
     assert c["NEES inside"] >= 0.85 and 4.0 < c["mean NEES"] < 6.0, result.consistency

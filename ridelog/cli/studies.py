@@ -1,14 +1,19 @@
-"""`ridelog study ...`: the studies' command line, a layer over `ridelog.studies.montecarlo(...)`, ...;
-the options are checked here so that errors name them."""
+"""`ridelog study ...`: the studies' command line, a layer over `ridelog.studies.montecarlo_study(...)`,
+`mismatch_study`, `latency_study` and `sensitivity_study`; the options are checked here so that errors
+name them."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ridelog.errors import ConfigError
 from ridelog.outputs import check_output_dir, check_output_file, writing
 from ridelog.paths import RUN_CACHE_DIR
+
+if TYPE_CHECKING:
+    from ridelog.studies.options import StudyOptions
 
 DEFAULT_CACHE = str(RUN_CACHE_DIR)
 
@@ -78,17 +83,20 @@ def _check_outputs(args: argparse.Namespace) -> None:
         check_output_dir(args.cache, "--cache")
 
 
-def _runs_options(args: argparse.Namespace) -> dict:
-    """The keyword arguments every run-based study takes from the common options, checked with the
-    outputs and the settings file before any run starts."""
+def _runs_options(args: argparse.Namespace) -> StudyOptions:
+    """The options every run-based study takes, from the common options, checked with the outputs and
+    the settings file before any run starts."""
     _check_runs(args)
     _check_outputs(args)
     if args.config:
         from ridelog.estimator.config import load_settings
 
         load_settings(args.config)
-    return dict(settings=args.config, seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
-                cache=None if args.no_cache else args.cache, progress=False if args.no_progress or args.quiet else None)
+    from ridelog.studies.options import StudyOptions
+
+    return StudyOptions(settings=args.config, seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
+                        cache=None if args.no_cache else args.cache,
+                        progress=False if args.no_progress or args.quiet else None)
 
 
 def _wrote(args: argparse.Namespace, path: Path, write) -> None:
@@ -104,8 +112,8 @@ def _montecarlo(args: argparse.Namespace) -> int:
     from ridelog.estimator.registry import DEFAULT_ESTIMATORS
     from ridelog.studies import montecarlo
 
-    result = montecarlo.study(args.scenario, args.runs, tuple(args.estimator or DEFAULT_ESTIMATORS),
-                              keep_logs=args.keep_logs, matched=args.matched, **options)
+    result = montecarlo.montecarlo_study(args.scenario, args.runs, tuple(args.estimator or DEFAULT_ESTIMATORS),
+                                         options=options, keep_logs=args.keep_logs, matched=args.matched)
     print(montecarlo.format_summary(result))
     if args.report:
         _wrote(args, Path(args.report), lambda: montecarlo.write_report(result, Path(args.report)))
@@ -129,7 +137,8 @@ def _mismatch(args: argparse.Namespace) -> int:
         if not args.scale:
             raise ConfigError("--param needs --scale, e.g. --scale 0.5 1.5")
         variants = mismatch.variants_from_scales(tuple(args.param), tuple(args.scale))
-    table = mismatch.study(args.scenario, args.runs, variants, estimators=tuple(args.estimator or ["kinetic"]), **options)
+    table = mismatch.mismatch_study(args.scenario, args.runs, variants, estimators=tuple(args.estimator or ["kinetic"]),
+                                    options=options)
     print(f"Average steady-window RMSE, {args.runs} runs, model mismatched, truth nominal (ours | paper's kinetic):")
     print(mismatch.format_mismatch(table))
     if args.report:
@@ -143,7 +152,7 @@ def _latency(args: argparse.Namespace) -> int:
         raise ConfigError("--latencies must be >= 0")
     from ridelog.studies import latency
 
-    table = latency.study(args.scenario, args.runs, tuple(args.latencies), estimator=args.estimator, **options)
+    table = latency.latency_study(args.scenario, args.runs, tuple(args.latencies), estimator=args.estimator, options=options)
     print(f"Steady-window RMSE of {args.estimator}, {args.runs} runs: camera latency handled (exposure time) or ignored (arrival time)")
     print(table.to_string(float_format=lambda v: f"{v:.4g}"))
     if args.report:
@@ -156,7 +165,7 @@ def _sensitivity(args: argparse.Namespace) -> int:
         check_output_dir(args.report, "--report")
     from ridelog.studies import sensitivity
 
-    result = sensitivity.study(args.scenario, seed=args.seed)
+    result = sensitivity.sensitivity_study(args.scenario, seed=args.seed)
     print(f"Sensitivity S(t) = ∂x/∂λ of eqs (37)-(40) on {args.scenario}; "
           f"largest difference from finite differences of the simulation: {result.largest_difference:.2e} (relative)")
     print("Rank of each parameter per state (1 = most sensitive), raw S and normalised λ·S:")

@@ -1,10 +1,10 @@
 """The generating model's bound for an accelerometer-only log when vehicle parameters are unknown.
 
-`generating_bound.AccelerometerModel` is the recorder's model of such a log as a linear-Gaussian state
+`accelerometer.AccelerometerModel` is the recorder's model of such a log as a linear-Gaussian state
 space y = (body 5 | wheels 4 | biases 2 | road register) at the internal rate, the accelerometers every
 sample of their rate and the camera at each frame (eq 28 linearised at the truth). Here the log scale
 factors p of some vehicle parameters (λ = λ_true e^p, W_B = L − W_A; prior N(0, σ_p²)) join the state,
-constant, as in `pcrlb.pcrlb_with_parameters` for the wheel-state logs:
+constant, as in `pcrlb.pcrlb_with_parameters` for the wheel-state logs (`wheel_state.py`):
 
     y[k+1] = F y[k] + S_k p + g e[k],      acc[k] = H y[k] + H_p,k p + ε[k]
 
@@ -29,20 +29,11 @@ import dataclasses
 
 import numpy as np
 
-from ridelog.recorder.recorder import RandomStreams
 from ridelog.recorder.roads import DelayLine
 from ridelog.recorder.scenario import Scenario
-from ridelog.recorder.simulation import simulate
-from ridelog.studies.generating_bound import (
-    S_IN_Y,
-    V_IN_Y,
-    AccelerometerModel,
-    camera_variance,
-    information_update,
-    scenario_camera,
-    scenario_landmarks,
-)
-from ridelog.studies.pcrlb import ParameterBound, camera_information
+from ridelog.studies.bounds.accelerometer import S_IN_Y, V_IN_Y, AccelerometerModel
+from ridelog.studies.bounds.common import CameraInformation, body_states, information_update, kalman_update, recorded_truth
+from ridelog.studies.bounds.pcrlb import ParameterBound, average_bounds
 from ridelog.vehicle.derivatives import complex_step
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
@@ -98,20 +89,13 @@ class FullSensitivity:
         return np.einsum("iab,kb->kai", self.dA[:, rows], s) + np.einsum("iab,kb->kai", self.dB[:, rows], x0)
 
 
-def truth_and_road(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """The recorder's true eight-state trajectory (steps, 8) and road input x0 = (x01, x02) (steps, 2) over
-    the log, from the scenario's seed (the road as in the recorded log)."""
-    s, x0, _ = _truth(scenario)
-    return s, x0
-
-
 def rear_road_speed_slope(scenario: Scenario) -> np.ndarray:
     """∂x02/∂v (steps,) along the log: the rear input of eq (30), x02[k] = (1 − f) r[k − W] + f r[k − W − 1]
     with W + f = D = L/(v Δt) (the recorder's `DelayLine`), moves with the speed by
     ∂x02/∂v = −(D/v) (r[k − W − 1] − r[k − W]), r the true front samples (the run-in's included; before the
     first, the first, as `DelayLine` holds it). At a whole D (f = 0: the rough road's 13.45 m/s, L = 2.69 m,
     1 kHz: D = 200) the interpolation has a kink, and the slope is the mean of its two sides."""
-    _, _, front = _truth(scenario)
+    _, _, front = recorded_truth(scenario)
     delay = DelayLine(scenario.vehicle.wheelbase / (scenario.speed * scenario.dt))
     D, W = delay.whole + delay.frac, delay.whole
     start = front.size - scenario.steps  # the log's first step in `front`
@@ -121,14 +105,6 @@ def rear_road_speed_slope(scenario: Scenario) -> np.ndarray:
     if delay.frac == 0.0:  # D on a sample: the interpolation's kink, its two sides averaged
         per_sample = 0.5 * (at(W + 1) - at(W - 1))
     return -(D / scenario.speed) * per_sample
-
-
-def _truth(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(s, x0) over the log and the front road from the first simulated step (run-in included)."""
-    road = RandomStreams.from_seed(scenario.seed).road
-    blocks = list(simulate(scenario, road, 1000))
-    s, x0 = np.vstack([b.state for b in blocks]), np.vstack([b.road for b in blocks])
-    return s[-scenario.steps :], x0[-scenario.steps :], x0[:, 0]
 
 
 class ParameterAccelerometerModel:
@@ -230,11 +206,7 @@ class ParameterAccelerometerModel:
 
     def accelerometer_update(self, P: np.ndarray, Hp: np.ndarray) -> np.ndarray:
         """The Kalman update with both accelerometer samples at a step (rows `measurement_rows`)."""
-        H, c = self.measurement_rows(Hp), self.cols
-        PHt = P[:, c] @ H.T
-        S = H @ PHt[c] + self.base.R
-        P = P - PHt @ np.linalg.solve(S, PHt.T)
-        return 0.5 * (P + P.T)
+        return kalman_update(P, self.measurement_rows(Hp), self.cols, self.base.R)
 
     def backward_predict(self, Y: np.ndarray, S: np.ndarray) -> np.ndarray:
         """The information about y[k] from that about y[k+1] (Y): F'ᵀ (Y⁻¹ + Q)⁻¹ F', Q = q g gᵀ the road's
@@ -314,24 +286,19 @@ def accelerometer_parameter_bound(
     "The bound's delay"); False holds it at the true speed (a reference, not the data's model)."""
     sc = scenarios[0]
     model = ParameterAccelerometerModel(sc, v_sigma, names, prior_sigma, speed_in_delay)
-    landmarks, r_xy, camera = scenario_landmarks(sc), camera_variance(sc), scenario_camera(sc)
-    frame_steps = np.asarray(frame_steps, dtype=int)
-    every = model.base.frame_every
+    camera = CameraInformation.of(sc)
+    frames = np.asarray(frame_steps, dtype=int) // model.base.frame_every
     parts = []
     for scenario in scenarios:
-        s, x0 = truth_and_road(scenario)
-        body = np.column_stack((s[:, 4:8], np.full(len(s), scenario.speed)))  # the truth at every step
+        s, x0, _ = recorded_truth(scenario)
+        body = body_states(s, scenario.speed)  # the truth at every step
 
         def info(k: int, body=body) -> np.ndarray:
-            return camera_information(body[k][None, :], k * sc.dt, landmarks, camera, r_xy)
+            return camera(body[k][None, :], k * sc.dt)
 
-        bound = model.run(scenario, s, x0, info, smoothed)
-        idx = frame_steps // every
-        parts.append({f: getattr(bound, f)[idx] for f in ("x", "p", "xp", "smoothed_x", "smoothed_p")
-                      if getattr(bound, f) is not None})
-    mean = {f: np.mean([p[f] for p in parts], axis=0) for f in parts[0]}
-    return ParameterBound(**mean)
+        parts.append(model.run(scenario, s, x0, info, smoothed).at(frames))
+    return average_bounds(parts)
 
 
-__all__ = ["FullSensitivity", "ParameterAccelerometerModel", "accelerometer_parameter_bound",
-           "full_matrix_derivatives", "truth_and_road"]
+__all__ = ["FullSensitivity", "ParameterAccelerometerModel", "accelerometer_parameter_bound", "full_matrix_derivatives",
+           "rear_road_speed_slope"]

@@ -14,65 +14,55 @@ log scale factors of vehicle parameters (λ = λ_nominal e^p) with a prior N(0, 
 ∂x[k+1]/∂p over each frame interval comes from the sensitivity system of eq (38)
 (`ParameterSensitivity`), the camera informs x only. Its x block bounds any estimator of x that
 does not know p (causal: the frames up to k; smoothed: the whole log), its p block the parameters;
-`studies/generating_bound.py` (`wheel_state_parameter_bound`) runs it on the generating model of
+`studies/bounds/wheel_state.py` (`wheel_state_parameter_bound`) runs it on the generating model of
 wheel-state logs: the bound kinetic-adaptive is held to (docs/estimators.md, "What the information bound allows").
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from ridelog.estimator.plant import LinearPlant
+from ridelog.studies.bounds.common import information_update
 from ridelog.vehicle.derivatives import sensitivity_system
 from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.parameters import VehicleParameters
 
 
+class FrameTransition(Protocol):
+    """A plant as the bounds step it (`ridelog.estimator.core.plant.LinearPlant`, or the wheel-state bound's
+    `ErrorCarryingModel`): transition(dt, n) = (F, Q) over n samples dt apart, Q their noise sum."""
+
+    def transition(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+def _intervals(frame_times: np.ndarray, wheel_dt: float, t0: float) -> Iterator[tuple[int, int]]:
+    """(k, n) for each frame k: the number n of wheel samples from the previous frame (or t0) to it."""
+    t_prev = t0
+    for k, t in enumerate(frame_times):
+        yield k, round((t - t_prev) / wheel_dt)
+        t_prev = t
+
+
 def pcrlb(
-    frame_times: np.ndarray, P0: np.ndarray, plant: LinearPlant, wheel_dt: float,
+    frame_times: np.ndarray, P0: np.ndarray, plant: FrameTransition, wheel_dt: float,
     fisher_information: Callable[[int], np.ndarray], t0: float = 0.0,
 ) -> np.ndarray:
     """Bound covariance J⁻¹ after each frame (frames, 5, 5); fisher_information(k) = E[Hᵀ R⁻¹ H]."""
     J = np.linalg.inv(P0)
-    t_prev = t0
     bounds = []
-    for k, t in enumerate(frame_times):
-        n = round((t - t_prev) / wheel_dt)
+    for k, n in _intervals(frame_times, wheel_dt, t0):
         if n > 0:
             F, Q = plant.transition(wheel_dt, n)
             J = np.linalg.inv(Q + F @ np.linalg.solve(J, F.T))
             J = 0.5 * (J + J.T)
         J = J + fisher_information(k)
         bounds.append(np.linalg.inv(J))
-        t_prev = t
     return np.array(bounds)
-
-
-def camera_information(
-    true_states: np.ndarray, t: float, landmarks: np.ndarray, camera, r_xy: np.ndarray
-) -> np.ndarray:
-    """E[Hᵀ R⁻¹ H] over runs at one frame: true_states (runs, 5), landmarks in view only."""
-    from ridelog.estimator.kernels import camera_measurement
-    from ridelog.vehicle.camera import project_landmarks
-
-    g = camera.geometry
-    true_states = np.asarray(true_states, dtype=float)
-    X, Y, depth = project_landmarks(landmarks, true_states[:, 0], true_states[:, 2], true_states[:, 4] * t,
-                                    g, camera.cg_height)
-    visible = g.in_image(X, Y, depth)  # (runs, landmarks)
-    rows = np.ascontiguousarray(landmarks - np.array([camera.cg_height, 0.0, 0.0]), dtype=float)
-    r_inv = np.tile(1.0 / np.asarray(r_xy, dtype=float), len(landmarks))
-    h, H = np.empty(2 * len(landmarks)), np.empty((2 * len(landmarks), 5))
-    info = np.zeros((5, 5))
-    for x, seen in zip(true_states, visible):
-        if seen.any():
-            camera_measurement(np.ascontiguousarray(x), t, rows, g.focal_length, g.d0, g.l, h, H)
-            weights = r_inv * np.repeat(seen, 2)  # R⁻¹ on the landmarks in view, 0 elsewhere
-            info += H.T @ (weights[:, None] * H)
-    return info / len(true_states)
 
 
 # -- the bound when vehicle parameters are unknown ------------------
@@ -146,21 +136,23 @@ class ParameterBound:
     smoothed_x: np.ndarray | None = None
     smoothed_p: np.ndarray | None = None
 
+    def states(self, n: int) -> ParameterBound:
+        """The blocks of the first n components of x (p's as they are)."""
+        sx = None if self.smoothed_x is None else self.smoothed_x[:, :n, :n]
+        return ParameterBound(x=self.x[:, :n, :n], p=self.p, xp=self.xp[:, :n], smoothed_x=sx, smoothed_p=self.smoothed_p)
 
-def _information_update(P: np.ndarray, information: np.ndarray) -> np.ndarray:
-    """(P⁻¹ + blockdiag(I, 0))⁻¹ without inverting P: the information I = L Lᵀ of the first
-    I.shape[0] components as the measurement H̃ = [Lᵀ 0] with unit noise (Kalman form, Joseph)."""
-    w, V = np.linalg.eigh(0.5 * (information + information.T))
-    keep = w > w.max(initial=0.0) * 1e-15
-    if not keep.any():
-        return P
-    H = np.zeros((int(keep.sum()), P.shape[0]))
-    H[:, : information.shape[0]] = (V[:, keep] * np.sqrt(w[keep])).T
-    PHt = P @ H.T
-    K = np.linalg.solve(H @ PHt + np.eye(H.shape[0]), PHt.T).T
-    I_KH = np.eye(P.shape[0]) - K @ H
-    P = I_KH @ P @ I_KH.T + K @ K.T
-    return 0.5 * (P + P.T)
+    def at(self, frames: np.ndarray) -> ParameterBound:
+        """The bound after the frames so indexed."""
+        return ParameterBound(**{f.name: None if getattr(self, f.name) is None else getattr(self, f.name)[frames]
+                                 for f in dataclasses.fields(self)})
+
+
+def average_bounds(parts: list[ParameterBound]) -> ParameterBound:
+    """The runs' bounds averaged, block by block: the bound over Monte Carlo runs, as the RMSE averages
+    the runs' squared errors."""
+    names = [f.name for f in dataclasses.fields(ParameterBound)]
+    return ParameterBound(**{f: None if getattr(parts[0], f) is None else np.mean([getattr(b, f) for b in parts], axis=0)
+                             for f in names})
 
 
 def _solve_scaled(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -185,11 +177,25 @@ def _solve_scaled(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class ParameterBoundOptions:
+    """Options of `pcrlb_with_parameters`: t0 the time the bound starts at (P0's); `smoothed`: also the
+    fixed-interval covariances (needs a positive definite prior); `process_noise(k)`, if given, replaces
+    the plant's noise sum over the interval ending at frame k (a noise model other than the filter's,
+    e.g. that of the data)."""
+
+    t0: float = 0.0
+    smoothed: bool = False
+    process_noise: Callable[[int], np.ndarray] | None = None
+
+
+_CAUSAL = ParameterBoundOptions()
+
+
 def pcrlb_with_parameters(
-    frame_times: np.ndarray, P0: np.ndarray, plant: LinearPlant, wheel_dt: float,
+    frame_times: np.ndarray, P0: np.ndarray, plant: FrameTransition, wheel_dt: float,
     fisher_information: Callable[[int], np.ndarray], parameter_jacobian: Callable[[int], np.ndarray],
-    prior: np.ndarray, t0: float = 0.0, smoothed: bool = False,
-    process_noise: Callable[[int], np.ndarray] | None = None,
+    prior: np.ndarray, options: ParameterBoundOptions = _CAUSAL,
 ) -> ParameterBound:
     """The bound of `pcrlb` with the state augmented by constant parameters p ~ N(p_true, prior).
 
@@ -200,9 +206,9 @@ def pcrlb_with_parameters(
     (Φⁿ and the noise sum of the plant, as `pcrlb`; S_k = ∂x[k+1]/∂p = parameter_jacobian(k) at the
     true state, eq 38, `ParameterSensitivity`; p has no process noise), and the camera informs the x
     block only: J[k] += blockdiag(E[Hᵀ R⁻¹ H], 0) (fisher_information(k), as `pcrlb`). The recursion
-    runs in covariance form (Riccati), P⁻ = F P Fᵀ + Q, P = (P⁻⁻¹ + blockdiag(I, 0))⁻¹, which needs no
-    inverse of the singular Q; it is the information recursion of `pcrlb` for the augmented state,
-    and with prior → 0 its x block is `pcrlb`'s (a test). For a linear-Gaussian model with a known
+    runs in covariance form (Riccati), P⁻ = F P Fᵀ + Q, P = (P⁻⁻¹ + blockdiag(I, 0))⁻¹ (`information_update`),
+    which needs no inverse of the singular Q; it is the information recursion of `pcrlb` for the augmented
+    state, and with prior → 0 its x block is `pcrlb`'s (a test). For a linear-Gaussian model with a known
     S_k it is the Kalman filter's covariance, the exact posterior covariance (so attained).
 
     fisher_information and parameter_jacobian at one run's truth give that run's bound (the
@@ -211,45 +217,62 @@ def pcrlb_with_parameters(
     would be near zero, ∂x/∂p being proportional to the motion: it is not averaged.)
 
     parameter_jacobian(k) (n, m) is called for each frame k whose interval has at least one step
-    (from the previous frame, or t0). With `smoothed` the fixed-interval (Rauch-Tung-Striebel)
-    covariances too: the bound for an estimator that uses the whole log. `process_noise(k)`, if
-    given, replaces the plant's noise sum over the interval ending at frame k (a noise model other
-    than the filter's, e.g. that of the data). `smoothed` needs a positive definite prior.
+    (from the previous frame, or t0). With `options.smoothed` the fixed-interval (Rauch-Tung-Striebel)
+    covariances too: the bound for an estimator that uses the whole log (`ParameterBoundOptions`).
     """
     n_x, prior = P0.shape[0], np.atleast_2d(np.asarray(prior, dtype=float))
-    m = prior.shape[0]
-    if smoothed and np.linalg.eigvalsh(prior).min() <= 0.0:
+    if options.smoothed and np.linalg.eigvalsh(prior).min() <= 0.0:
         raise ValueError("the smoothed bound needs a positive definite prior on p")
-    N = n_x + m
-    P = np.zeros((N, N))
+    P = np.zeros((n_x + prior.shape[0],) * 2)
     P[:n_x, :n_x], P[n_x:, n_x:] = P0, prior
-    filtered, predicted, transitions = [], [], []
-    t_prev = t0
-    for k, t in enumerate(frame_times):
-        n = round((t - t_prev) / wheel_dt)
-        F = np.eye(N)
-        if n > 0:
-            Phi, Q = plant.transition(wheel_dt, n)
-            F[:n_x, :n_x] = Phi
-            F[:n_x, n_x:] = parameter_jacobian(k)
-            P = F @ P @ F.T
-            P[:n_x, :n_x] += Q if process_noise is None else process_noise(k)
-            P = 0.5 * (P + P.T)
-        predicted.append(P)
-        transitions.append(F)
-        P = _information_update(P, fisher_information(k))
-        filtered.append(P)
-        t_prev = t
+    filtered, predicted, transitions = _augmented_filter(frame_times, P, plant, wheel_dt, fisher_information,
+                                                         parameter_jacobian, options)
     Y = np.array(filtered)
     smooth_x = smooth_p = None
-    if smoothed:
-        Ps = [Y[-1]] * len(Y)
-        for k in range(len(Y) - 2, -1, -1):
-            F, P_next = transitions[k + 1], predicted[k + 1]
-            G = _solve_scaled(P_next, F @ Y[k]).T  # P_k Fᵀ (P⁻_{k+1})⁻¹
-            Pk = Y[k] + G @ (Ps[k + 1] - P_next) @ G.T
-            Ps[k] = 0.5 * (Pk + Pk.T)
-        Ps = np.array(Ps)
+    if options.smoothed:
+        Ps = _rts_smoother(Y, predicted, transitions)
         smooth_x, smooth_p = Ps[:, :n_x, :n_x], Ps[:, n_x:, n_x:]
     return ParameterBound(x=Y[:, :n_x, :n_x], p=Y[:, n_x:, n_x:], xp=Y[:, :n_x, n_x:],
                           smoothed_x=smooth_x, smoothed_p=smooth_p)
+
+
+def _augmented_filter(
+    frame_times: np.ndarray, P: np.ndarray, plant: FrameTransition, wheel_dt: float,
+    fisher_information: Callable[[int], np.ndarray], parameter_jacobian: Callable[[int], np.ndarray],
+    options: ParameterBoundOptions,
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """The covariance recursion of `pcrlb_with_parameters` from P (the augmented prior): the filtered and
+    predicted covariances and the transition F of each frame."""
+    N = P.shape[0]
+    filtered, predicted, transitions = [], [], []
+    for k, n in _intervals(frame_times, wheel_dt, options.t0):
+        F = np.eye(N)
+        if n > 0:
+            Phi, Q = plant.transition(wheel_dt, n)
+            n_x = Phi.shape[0]
+            F[:n_x, :n_x] = Phi
+            F[:n_x, n_x:] = parameter_jacobian(k)
+            P = F @ P @ F.T
+            P[:n_x, :n_x] += Q if options.process_noise is None else options.process_noise(k)
+            P = 0.5 * (P + P.T)
+        predicted.append(P)
+        transitions.append(F)
+        P = information_update(P, fisher_information(k))
+        filtered.append(P)
+    return filtered, predicted, transitions
+
+
+def _rts_smoother(Y: np.ndarray, predicted: list[np.ndarray], transitions: list[np.ndarray]) -> np.ndarray:
+    """The fixed-interval (Rauch-Tung-Striebel) covariances (frames, N, N) from the filtered Y, the
+    predicted covariances and the transitions of `_augmented_filter`."""
+    Ps = [Y[-1]] * len(Y)
+    for k in range(len(Y) - 2, -1, -1):
+        F, P_next = transitions[k + 1], predicted[k + 1]
+        G = _solve_scaled(P_next, F @ Y[k]).T  # P_k Fᵀ (P⁻_{k+1})⁻¹
+        Pk = Y[k] + G @ (Ps[k + 1] - P_next) @ G.T
+        Ps[k] = 0.5 * (Pk + Pk.T)
+    return np.array(Ps)
+
+
+__all__ = ["FrameTransition", "ParameterBound", "ParameterBoundOptions", "ParameterSensitivity", "average_bounds", "pcrlb",
+           "pcrlb_with_parameters"]
