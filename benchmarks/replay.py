@@ -474,7 +474,7 @@ def rerun_profile(goals: dict[str, dict[str, Any]], logs: dict[str, LogInfo], se
         return ""
     rrd = tmp / "profile.rrd"
     text = profile_text(lambda: rerun_pass(logs[failed[0]].path, settings, settings_text, rrd), 25,
-                        (r"viewer/recording\.py|/rerun/|engine\.py.*(_fields|handle|_drain)|\(ppf\)", 25))
+                        (r"/viewer/|/rerun/|replay/(handoff|frame_order)\.py", 25))
     rrd.unlink(missing_ok=True)
     return (f"cProfile, replay with the Rerun sink (b), log {failed[0]} (top functions by cumulative time; "
             f"work on the Rerun SDK's own threads is not seen):\n{text}")

@@ -149,6 +149,11 @@ class Estimator(ABC):
     #: `states` (name → (value, σ), `kinetic_full.FullFrameReport`), which become results columns
     #: (with truth and error where the log has them) and Rerun series.
     reported_states: ClassVar[tuple[str, ...]] = ()
+    #: The vehicle parameters a self-calibrating estimator estimates, by name, in the order its reports
+    #: carry them (`FrameReport.parameters`: name → (value, σ)): results columns `param_<name>` and
+    #: `sd_param_<name>` (`replay.schema`). A class or instance attribute (`kinetic-adaptive` sets it from
+    #: its `[calibration]` settings).
+    parameters: tuple[str, ...] = ()
     #: An offline estimator (a smoother) revises its estimates at the end: the engine then calls
     #: `finish()`, which returns one FrameReport per frame, replacing those of `update`.
     offline: bool = False

@@ -7,6 +7,7 @@ in bulk (`logformat.blocks`), where only a row that is used fails.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from google.protobuf.message import DecodeError
@@ -95,13 +96,30 @@ def _varint(data: np.ndarray, p: int, end: int) -> tuple[int, int]:
     return -1, p
 
 
+class Payloads(NamedTuple):
+    """Message payloads: payload i is data[offset[i] : offset[i] + length[i]]."""
+
+    data: np.ndarray  # uint8
+    offset: np.ndarray  # int64
+    length: np.ndarray  # int64
+
+
+class ParsedFrames(NamedTuple):
+    """What `_parse_frames` fills: the observations of the payloads one after the other, and how many each has."""
+
+    ids: np.ndarray  # (n,) int64 landmark ids
+    raw: np.ndarray  # (n, 16) uint8: the bytes of each observation's x and y doubles
+    counts: np.ndarray  # (payloads,) int64: observations per payload, -1 for one in another layout
+
+
 @njit(cache=True)
-def _parse_frames(data: np.ndarray, offset: np.ndarray, length: np.ndarray, ids: np.ndarray, raw: np.ndarray,
-                  counts: np.ndarray) -> int:
+def _parse_frames(payloads: Payloads, out: ParsedFrames) -> int:
     """The observations of LandmarkFrame payloads (fields 1 `frame`, 2 `observations`; in each, 1 `id`,
-    2 `x`, 3 `y`, a field missing being 0, a repeated one the last) into ids and raw (n, 16: the doubles'
-    bytes); counts[i] the payload's observations, -1 where it holds anything else (for protobuf to
-    decode). Returns the observations written."""
+    2 `x`, 3 `y`, a field missing being 0, a repeated one the last) into out.ids and out.raw (n, 16:
+    the doubles' bytes); out.counts[i] the payload's observations, -1 where it holds anything else
+    (for protobuf to decode). Returns the observations written."""
+    data, offset, length = payloads
+    ids, raw, counts = out
     n = 0
     for i in range(offset.size):
         p, end = offset[i], offset[i] + length[i]
@@ -164,7 +182,7 @@ def parse_frames(block: MessageBlock, positions: np.ndarray) -> list[tuple[np.nd
     ids = np.empty(capacity, dtype=np.int64)
     raw = np.empty((capacity, 16), dtype=np.uint8)
     counts = np.empty(positions.size, dtype=np.int64)
-    _parse_frames(block.data, offset, length, ids, raw, counts)
+    _parse_frames(Payloads(block.data, offset, length), ParsedFrames(ids, raw, counts))
     xy = raw.view("<f8")
     out: list[tuple[np.ndarray, np.ndarray] | None] = []
     n = 0

@@ -26,6 +26,35 @@ _ERRORS = {
 }
 
 
+class MessageHeads(NamedTuple):
+    """The Message headers of a chunk as columns (file order): what `_walk` fills."""
+
+    channel_id: np.ndarray  # uint16
+    sequence: np.ndarray  # uint32
+    log_time: np.ndarray  # int64, ns
+    publish_time: np.ndarray  # int64, ns
+    offset: np.ndarray  # int64: payload start in the chunk
+    length: np.ndarray  # int64: payload length
+    record_index: np.ndarray  # int64: index of each message among all the chunk's records
+
+    @classmethod
+    def empty(cls, n: int) -> MessageHeads:
+        return cls(np.empty(n, np.uint16), np.empty(n, np.uint32), *(np.empty(n, np.int64) for _ in range(5)))
+
+
+class OtherRecords(NamedTuple):
+    """The chunk's other records (Schema, Channel, ...) as columns: what `_walk` fills."""
+
+    record_index: np.ndarray  # int64: index among all the chunk's records
+    opcode: np.ndarray  # uint8
+    start: np.ndarray  # int64: body start in the chunk
+    end: np.ndarray  # int64: body end
+
+    @classmethod
+    def empty(cls, n: int) -> OtherRecords:
+        return cls(np.empty(n, np.int64), np.empty(n, np.uint8), np.empty(n, np.int64), np.empty(n, np.int64))
+
+
 class ChunkRecords(NamedTuple):
     """A chunk's records: Message headers as columns (file order), other records by position."""
 
@@ -55,10 +84,8 @@ def _u64(data: np.ndarray, p: int) -> int:
 
 
 @njit(cache=True)
-def _walk(data: np.ndarray, fill: bool, cid: np.ndarray, seq: np.ndarray, log_t: np.ndarray, pub_t: np.ndarray,
-          off: np.ndarray, length: np.ndarray, rec: np.ndarray, o_rec: np.ndarray, o_op: np.ndarray,
-          o_start: np.ndarray, o_end: np.ndarray) -> tuple[int, int, int, int]:
-    """(error code, byte of the error, messages, other records); fills the arrays if `fill`."""
+def _walk(data: np.ndarray, fill: bool, heads: MessageHeads, others: OtherRecords) -> tuple[int, int, int, int]:
+    """(error code, byte of the error, messages, other records); fills `heads` and `others` if `fill`."""
     end = data.size
     pos = 0
     n = 0
@@ -76,23 +103,23 @@ def _walk(data: np.ndarray, fill: bool, cid: np.ndarray, seq: np.ndarray, log_t:
             if size < _MESSAGE_HEAD:
                 return 3, pos, n, k
             if fill:
-                cid[n] = np.int64(data[body]) | (np.int64(data[body + 1]) << 8)
+                heads.channel_id[n] = np.int64(data[body]) | (np.int64(data[body + 1]) << 8)
                 s = 0
                 for b in range(3, -1, -1):
                     s = (s << 8) | np.int64(data[body + 2 + b])
-                seq[n] = s
-                log_t[n] = _u64(data, body + 6)
-                pub_t[n] = _u64(data, body + 14)
-                off[n] = body + _MESSAGE_HEAD
-                length[n] = size - _MESSAGE_HEAD
-                rec[n] = r
+                heads.sequence[n] = s
+                heads.log_time[n] = _u64(data, body + 6)
+                heads.publish_time[n] = _u64(data, body + 14)
+                heads.offset[n] = body + _MESSAGE_HEAD
+                heads.length[n] = size - _MESSAGE_HEAD
+                heads.record_index[n] = r
             n += 1
         else:
             if fill:
-                o_rec[k] = r
-                o_op[k] = opcode
-                o_start[k] = body
-                o_end[k] = body + size
+                others.record_index[k] = r
+                others.opcode[k] = opcode
+                others.start[k] = body
+                others.end[k] = body + size
             k += 1
         pos = body + size
         r += 1
@@ -104,13 +131,8 @@ def walk_chunk(data: np.ndarray) -> ChunkRecords:
     # one pass into arrays of the most records the chunk can hold (a message record is at least
     # _HEAD + _MESSAGE_HEAD bytes, any other at least _HEAD), cut to what it holds
     most_messages, most_others = data.size // (_HEAD + _MESSAGE_HEAD) + 1, data.size // _HEAD + 1
-    cols = (np.empty(most_messages, np.uint16), np.empty(most_messages, np.uint32),
-            *(np.empty(most_messages, np.int64) for _ in range(5)))
-    others = (np.empty(most_others, np.int64), np.empty(most_others, np.uint8), np.empty(most_others, np.int64),
-              np.empty(most_others, np.int64))
-    code, at, n, k = _walk(data, True, *cols, *others)
+    heads, others = MessageHeads.empty(most_messages), OtherRecords.empty(most_others)
+    code, at, n, k = _walk(data, True, heads, others)
     if code:
         raise RecordError(f"{_ERRORS[code]} at byte {at} of {data.size}")
-    cols = tuple(c[:n] for c in cols)
-    others = tuple(o[:k] for o in others)
-    return ChunkRecords(*cols, others=list(zip(*(o.tolist() for o in others))))
+    return ChunkRecords(*(c[:n] for c in heads), others=list(zip(*(o[:k].tolist() for o in others))))

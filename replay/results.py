@@ -19,14 +19,20 @@ from ridelog.vehicle.halfcar import BODY_STATE
 if TYPE_CHECKING:
     import pandas as pd
 
+    from ridelog.replay.schema import ResultsSchema
+
 #: The comparison table's statistics, in the order of its columns (each over the BODY_STATE states).
 STATISTICS = ("rmse", "bias")
 
 
-def results_frame(rows: list[dict]) -> pd.DataFrame:
-    """One row per (frame, estimator), columns in a fixed order."""
+def results_frame(rows: list[dict], schema: ResultsSchema | None = None) -> pd.DataFrame:
+    """One row per (frame, estimator): the columns in order of first appearance, each in the dtype pandas
+    infers; with the table's declared `schema` (`replay.schema`), its columns and dtypes (the table
+    `StreamedResults` writes of the same rows; the same table for the rows of a log with its truth)."""
     import pandas as pd
 
+    if schema is not None and len(rows):
+        return schema.frame(schema.conform(list(rows)))
     df = pd.DataFrame(rows)
     if df.empty:
         return df
@@ -171,7 +177,7 @@ def format_figures(figures: ComparisonFigures) -> str:
 def write_table_file(df: pd.DataFrame, path: Path, suffix: str) -> None:
     """The table as a .parquet or .csv (`suffix`) file at path."""
     if suffix == ".parquet":
-        df.to_parquet(path, index=False)  # pandas' own metadata (results_sink.py writes the same without pandas)
+        df.to_parquet(path, index=False)  # the schema and pandas metadata results_sink.py writes too
     else:
         df.to_csv(path, index=False, float_format="%.17g")
 

@@ -15,7 +15,7 @@ from functools import cache
 import numpy as np
 
 from ridelog.estimator.base import FrameReports, Observation
-from ridelog.estimator.kernels import normalized_squared_errors
+from ridelog.estimator.core.kernels import normalized_squared_errors
 from ridelog.logformat import messages as pb
 from ridelog.logformat.blocks import BlockDecoder
 from ridelog.replay.reports import EstimatorRun
@@ -23,10 +23,11 @@ from ridelog.vehicle.halfcar import BODY_STATE
 
 #: The columns of BODY_STATE in a TruthState row.
 TRUTH_COLUMNS = np.array([BlockDecoder(pb.TruthState).field_names.index(name) for name in BODY_STATE])
-_ROW_KEYS = ("t", "estimator", *BODY_STATE, *(f"sd_{name}" for name in BODY_STATE), "nis", "dof", "iterations",
-             "landmarks", "observed", "rejected", "diverged", "wheel_rejected")
-_TRUE_NAMES = tuple(f"true_{name}" for name in BODY_STATE)
-_ERR_NAMES = tuple(f"err_{name}" for name in BODY_STATE)
+#: The keys of every row, in order (`replay.schema` declares their dtypes), and the truth's and errors' of the body.
+ROW_KEYS = ("t", "estimator", *BODY_STATE, *(f"sd_{name}" for name in BODY_STATE), "nis", "dof", "iterations",
+            "landmarks", "observed", "rejected", "diverged", "wheel_rejected")
+TRUE_NAMES = tuple(f"true_{name}" for name in BODY_STATE)
+ERR_NAMES = tuple(f"err_{name}" for name in BODY_STATE)
 _TRUTH_FIELDS = BlockDecoder(pb.TruthState).field_names
 #: The wheel states of eq (17) in a TruthState row, and the road under each tyre in a RoadInput row.
 WHEEL_TRUTH = {name: _TRUTH_FIELDS.index(name) for name in ("x1", "x1_dot", "x2", "x2_dot")}
@@ -89,7 +90,7 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
         if body is not None:
             return _rows_with_truth(run, frames, body, wheel_rejected, SD)
     rows = [
-        dict(zip(_ROW_KEYS, (r.t, run.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids),
+        dict(zip(ROW_KEYS, (r.t, run.name, *x, *sd, r.nis, r.dof, r.iterations, r.landmarks, len(frame.ids),
                              r.rejected, r.diverged, w)))
         for r, frame, x, sd, w in zip(reports, frames, X.tolist(), SD.tolist(), wheel_rejected)
     ]
@@ -104,7 +105,7 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
         nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P[known]))
         for k, t_row, e_row, value in zip(known, true.tolist(), errors.tolist(), nees.tolist()):
             row = rows[k]
-            for true_name, err_name, t_value, error in zip(_TRUE_NAMES, _ERR_NAMES, t_row, e_row):
+            for true_name, err_name, t_value, error in zip(TRUE_NAMES, ERR_NAMES, t_row, e_row):
                 row[true_name], row[err_name] = t_value, error
             row["nees"] = value
     if reports and getattr(reports[0], "states", None) is not None:  # states beyond the body
@@ -117,7 +118,7 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
     return rows
 
 
-_WITH_TRUTH_KEYS = (*_ROW_KEYS, *(name for pair in zip(_TRUE_NAMES, _ERR_NAMES) for name in pair), "nees")
+_WITH_TRUTH_KEYS = (*ROW_KEYS, *(name for pair in zip(TRUE_NAMES, ERR_NAMES) for name in pair), "nees")
 #: The dtypes of the numpy columns of rows (`RowColumns`): those pandas infers for float, int, bool and str values.
 _FLOAT, _INT, _BOOL, TEXT = np.dtype(float), np.dtype(np.int64), np.dtype(bool), np.dtype(object)
 
@@ -178,8 +179,8 @@ class RowColumns:
 
 
 def value_column(values: list) -> np.ndarray | None:
-    """Python values as the numpy column pandas infers for them (`results_sink.light_columns`' rule:
-    all floats, all bools, all ints or all str), else None."""
+    """Python values as the numpy column pandas infers for them (all floats, all bools, all ints or all
+    str), else None."""
     kinds = set(map(type, values))
     if kinds <= {float, np.float64}:
         return np.array(values, dtype=float)
@@ -237,7 +238,7 @@ def result_columns(run: EstimatorRun, frames: list[Observation], truths: list[np
     columns["observed"] = observed
     for key in ("rejected", "diverged", "wheel_rejected"):
         columns[key] = of_reports[key]
-    for i, (true_name, err_name) in enumerate(zip(_TRUE_NAMES, _ERR_NAMES)):
+    for i, (true_name, err_name) in enumerate(zip(TRUE_NAMES, ERR_NAMES)):
         columns[true_name], columns[err_name] = body[:, i], errors[:, i]
     columns["nees"] = np.asarray(nees, dtype=float)
     return RowColumns(columns)

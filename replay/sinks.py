@@ -40,8 +40,9 @@ class ResultsSink(Protocol):
     #: Frames of rows per `rows` call.
     batch_frames: int
 
-    def begin(self, estimators: list[str], offline: list[str]) -> None:
-        """The estimators' names, in order, and those of the offline ones among them."""
+    def begin(self, estimators: list[Estimator], summary: LogSummary) -> None:
+        """The estimators, in order (the offline ones among them: `Estimator.offline`), and the log's
+        summary (its truth channels, its run metadata): what the table's columns are (`replay.schema`)."""
 
     def rows(self, rows: list[dict]) -> None:
         """The next `batch_frames` frames' rows of the online estimators (fewer at the end):

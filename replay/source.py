@@ -1,9 +1,9 @@
 """Messages of a log in log-time order, a block at a time, with CRCs checked and memory bounded.
 
-The file is read front to back, record by record (every chunk checked against its CRC: mcap's reader
-by default silently returns corrupted chunks). Each decompressed chunk is walked by compiled code
-(`replay.records`): the headers of its messages on the wanted channels become columns, their
-payloads stay in the chunk's bytes. Chunks whose time ranges overlap are merged in groups and sorted
+The file is read front to back, record by record (`replay.file_records`; every chunk checked
+against its CRC: mcap's reader by default silently returns corrupted chunks). Each decompressed
+chunk is walked by compiled code (`replay.records`): the headers of its messages on the wanted
+channels become columns, their payloads stay in the chunk's bytes. Chunks whose time ranges overlap are merged in groups and sorted
 by log time (stable: equal times keep file order), so a `MessageBlock` holds one group in log-time
 order whatever the writer did, and memory holds one group (one chunk for ridelog's own logs).
 
@@ -16,22 +16,18 @@ not decompress raises a LogError naming the file and the byte offset.
 
 from __future__ import annotations
 
-import io
 import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import zstandard
-from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Header, Schema
-from mcap.stream_reader import CRCValidationError
 
 from ridelog.errors import LogError
+from ridelog.replay.file_records import Damage, decompress, read_chunk, read_exactly, records
 from ridelog.replay.logfile import RECORD_ERRORS, check_file
 from ridelog.replay.records import ChunkRecords, walk_chunk
 
@@ -101,42 +97,25 @@ class MessageBlock(NamedTuple):
         return {int(c): np.flatnonzero(self.channel_id == c) for c in ids.tolist()}
 
 
-_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_COLUMNS = ("channel_id", "sequence", "log_time", "publish_time", "offset", "length")
-_ZSTD = zstandard.ZstdDecompressor()
 
 
-#: Opcodes MCAP defines (0x01-0x0F) or leaves to extensions (0x80-0xFF): any other is a damaged record header.
-_KNOWN_OPCODES = frozenset(range(0x01, 0x10)) | frozenset(range(0x80, 0x100))
+class _Columns(NamedTuple):
+    """Message headers as columns, as a MessageBlock holds them after its data."""
 
-
-def _decompress(chunk: Chunk) -> bytes:
-    if chunk.compression == "zstd":
-        data = _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        try:
-            data = lz4.frame.decompress(chunk.data)
-        except RuntimeError as exc:  # lz4's only error type
-            raise ValueError(f"lz4: {exc}") from None
-    elif chunk.compression == "":
-        data = chunk.data
-    else:
-        raise ValueError(f"unsupported chunk compression '{chunk.compression}'")
-    if chunk.uncompressed_crc:
-        crc = zlib.crc32(data)
-        if crc != chunk.uncompressed_crc:
-            raise CRCValidationError(chunk.uncompressed_crc, crc, chunk)
-    return data
+    channel_id: np.ndarray  # uint16
+    sequence: np.ndarray  # uint32
+    log_time: np.ndarray  # int64, ns
+    publish_time: np.ndarray  # int64, ns
+    offset: np.ndarray  # int64: payload start in the piece's data
+    length: np.ndarray  # int64
 
 
 class _Piece(NamedTuple):
     """Messages of one chunk (or of consecutive unchunked records), file order."""
 
     data: np.ndarray
-    columns: tuple[np.ndarray, ...]  # as _COLUMNS
+    columns: _Columns
 
 
 class _ChunkPiece(NamedTuple):
@@ -144,15 +123,6 @@ class _ChunkPiece(NamedTuple):
 
     piece: _Piece
     times: tuple[int, int] | None
-
-
-def _read_exactly(cls, body: bytes | memoryview):
-    """A record of class `cls` that fills its body exactly; ValueError if it does not."""
-    stream = ReadDataStream(io.BytesIO(body))
-    record = cls.read(stream)
-    if stream.count != len(body):
-        raise ValueError(f"{cls.__name__} record of {len(body)} bytes holds {stream.count}")
-    return record
 
 
 class _Reader:
@@ -166,10 +136,10 @@ class _Reader:
     def register(self, opcode: int, body: bytes | memoryview) -> int | None:
         """Parse and register a Schema or Channel record; the channel id if it is newly wanted."""
         if opcode == Opcode.SCHEMA:
-            record = _read_exactly(Schema, body)
+            record = read_exactly(Schema, body)
             self.status.schemas[record.id] = record
             return None
-        record = _read_exactly(Channel, body)
+        record = read_exactly(Channel, body)
         self.status.channels[record.id] = record
         self.known[record.id] = True
         if (self.topics is None or record.topic in self.topics) and record.id not in self.status.wanted_ids:
@@ -183,7 +153,7 @@ class _Reader:
         A channel registered inside the chunk is wanted from its record on, as when walking it in order.
         The time range is that of the messages themselves (the chunk's header is not covered by its CRC).
         """
-        data = np.frombuffer(_decompress(chunk), dtype=np.uint8)
+        data = np.frombuffer(decompress(chunk), dtype=np.uint8)
         recs: ChunkRecords = walk_chunk(data)
         from_record: dict[int, int] = {}
         for index, opcode, start, end in recs.others:
@@ -196,7 +166,7 @@ class _Reader:
         if unknown.any():  # messages before their channel's record (a chunk out of place): lost
             self.status.unknown_channel += int(np.count_nonzero(unknown))
             self.status.lost_at(int(recs.log_time[unknown].min()))
-        columns = (recs.channel_id, recs.sequence, recs.log_time, recs.publish_time, recs.offset, recs.length)
+        columns = _Columns(recs.channel_id, recs.sequence, recs.log_time, recs.publish_time, recs.offset, recs.length)
         if self.topics is None:
             return _ChunkPiece(_Piece(data, columns), times)
         keep = self.wanted[recs.channel_id]
@@ -206,7 +176,7 @@ class _Reader:
         if keep.all():
             return _ChunkPiece(_Piece(data, columns), times)
         kept = np.flatnonzero(keep)
-        return _ChunkPiece(_Piece(data, tuple(c[kept] for c in columns)), times)
+        return _ChunkPiece(_Piece(data, _Columns(*(c[kept] for c in columns))), times)
 
     def sync(self) -> None:
         for cid in self.status.wanted_ids:
@@ -230,14 +200,14 @@ class _Loose:
             return None
         cols = np.array(self.heads, dtype=np.int64).T
         dtypes = (np.uint16, np.uint32, np.int64, np.int64, np.int64, np.int64)
-        piece = _Piece(np.frombuffer(bytes(self.data), dtype=np.uint8), tuple(c.astype(d) for c, d in zip(cols, dtypes)))
+        piece = _Piece(np.frombuffer(bytes(self.data), dtype=np.uint8), _Columns(*(c.astype(d) for c, d in zip(cols, dtypes))))
         self.data, self.heads = bytearray(), []
         return piece
 
 
 def _block(pieces: list[_Piece], status: StreamStatus) -> MessageBlock | None:
     """One group's pieces as a block in log-time order (stable sort: ties keep file order)."""
-    pieces = [p for p in pieces if p.columns[0].size]
+    pieces = [p for p in pieces if p.columns.channel_id.size]
     if not pieces:
         return None
     if len(pieces) == 1:
@@ -245,74 +215,109 @@ def _block(pieces: list[_Piece], status: StreamStatus) -> MessageBlock | None:
     else:
         data = np.concatenate([p.data for p in pieces])
         starts = np.cumsum([0] + [p.data.size for p in pieces[:-1]])
-        cols = [np.concatenate([p.columns[i] for p in pieces]) for i in range(len(_COLUMNS))]
-        cols[4] = np.concatenate([p.columns[4] + s for p, s in zip(pieces, starts.tolist())])
-    log_time = cols[2]
+        cols = _Columns(*(np.concatenate(parts) for parts in zip(*(p.columns for p in pieces))))
+        cols = cols._replace(offset=np.concatenate([p.columns.offset + s for p, s in zip(pieces, starts.tolist())]))
+    log_time = cols.log_time
     if log_time.size > 1 and not bool(np.all(log_time[1:] >= log_time[:-1])):
         order = np.argsort(log_time, kind="stable")
-        cols = [c[order] for c in cols]
+        cols = _Columns(*(c[order] for c in cols))
     block = MessageBlock(data, *cols)
     status.messages += len(block)
     status.last_ns = int(block.log_time[-1])
     return block
 
 
-_CHUNK_HEAD = struct.Struct("<QQQII")  # start and end time, uncompressed size and CRC, compression length
+class _LogWalk:
+    """What `iter_log_blocks` keeps from record to record: the group of chunks whose time ranges
+    overlap (a block once a chunk starts after it), the chunks read, and what was damaged."""
 
+    def __init__(self, path: Path, status: StreamStatus, topics: set[str] | None) -> None:
+        self.path, self.status, self.topics = path, status, topics
+        self.reader = _Reader(status, topics)
+        self.loose = _Loose()
+        self.group: list[_Piece] = []
+        self.group_end = -1
+        self.yielded_end: int | None = None  # the last log time of the blocks yielded
+        self.seen: set[tuple[int, int, int, int]] = set()  # (CRC, size, start, end) of the chunks read
+        self.first_repeat = self.first_older = 0  # the byte of the first chunk repeated, and of the first out of order
+        self.footer = False
 
-def _read_chunk(body: bytes) -> Chunk:
-    """A Chunk record that fills its body exactly (its records not copied); ValueError if it does not."""
-    start, end, size, crc, name_length = _CHUNK_HEAD.unpack_from(body)
-    name_end = _CHUNK_HEAD.size + name_length
-    (length,) = struct.unpack_from("<Q", body, name_end)
-    if name_end + 8 + length != len(body):
-        raise ValueError(f"chunk record of {len(body)} bytes holds {name_end + 8 + length}")
-    compression = str(body[_CHUNK_HEAD.size : name_end], "utf-8")
-    return Chunk(compression=compression, data=memoryview(body)[name_end + 8 :], message_end_time=end,
-                 message_start_time=start, uncompressed_crc=crc, uncompressed_size=size)
+    def record(self, offset: int, opcode: int, body: bytes | None) -> MessageBlock | None:
+        """Take the record at `offset`; the block of the group it ends, if any. `Damage` if it cannot be right."""
+        if opcode != Opcode.MESSAGE:
+            self._gather_loose()  # the unchunked messages before this record, in file order
+        if opcode == Opcode.CHUNK:
+            return self._chunk(offset, body)
+        if opcode == Opcode.MESSAGE:  # an unchunked file
+            if len(body) < _MESSAGE_HEAD.size:
+                raise Damage(offset, "a message record shorter than its header")
+            cid, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
+            if self.topics is None or cid in self.status.wanted_ids:
+                self.loose.add(body)
+            self.group_end = max(self.group_end, log_time)
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            try:
+                self.reader.register(opcode, body)
+            except RECORD_ERRORS as exc:
+                raise Damage(offset, f"damaged {'schema' if opcode == Opcode.SCHEMA else 'channel'} record: {exc}") from None
+            self.reader.sync()
+        elif opcode == Opcode.HEADER:
+            try:
+                read_exactly(Header, body)
+            except RECORD_ERRORS as exc:
+                raise Damage(offset, f"damaged header record: {exc}") from None
+        elif opcode == Opcode.FOOTER:
+            self.footer = True
+        return None
 
+    def _chunk(self, offset: int, body: bytes) -> MessageBlock | None:
+        """A chunk record: its wanted messages join the group (a repeated chunk skipped, messages older than
+        the blocks yielded dropped); the group before it as a block if the chunk starts after it."""
+        try:
+            chunk = read_chunk(body)
+        except RECORD_ERRORS as exc:
+            raise Damage(offset, f"damaged chunk record: {exc}") from None
+        key = (chunk.uncompressed_crc, chunk.uncompressed_size, chunk.message_start_time, chunk.message_end_time)
+        if chunk.uncompressed_crc and key in self.seen:
+            self.status.duplicate_chunks += 1
+            self.first_repeat = self.first_repeat or offset
+            return None
+        self.seen.add(key)
+        try:
+            piece, times = self.reader.chunk_piece(chunk)
+        except RECORD_ERRORS as exc:  # CRC, zstd/lz4, records that do not fit, Schema/Channel
+            raise LogError(f"{self.path}: corrupt chunk at byte {offset} ({type(exc).__name__}: {exc})") from None
+        block = None
+        if times is not None:
+            if self.yielded_end is not None and times[0] <= self.yielded_end:
+                piece = _drop_older(piece, self.yielded_end, self.status)
+                self.first_older = self.first_older or offset
+            if self.group and times[0] > self.group_end:
+                block = _block(self.group, self.status)
+                self.group = []
+                self.yielded_end = self.group_end
+            self.group_end = max(self.group_end, times[1])
+        self.group.append(piece)
+        return block
 
-class _Damage(Exception):
-    """The record at `offset` cannot be right: the file is read up to it."""
+    def _gather_loose(self) -> None:
+        piece = self.loose.piece()
+        if piece is not None:
+            self.group.append(piece)
 
-    def __init__(self, offset: int, why: str) -> None:
-        super().__init__(why)
-        self.offset, self.why = offset, why
-
-
-#: The records `iter_log_blocks` reads the bodies of; the others (message indexes, the summary) are skipped by seeking.
-_READ = frozenset((Opcode.HEADER, Opcode.FOOTER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK))
-
-
-def _records(f, size: int) -> Iterator[tuple[int, int, int, bytes | None]]:
-    """(offset, opcode, length, body) of each record after the magic, up to and including the footer;
-    the body None for a record not in `_READ` (skipped by seeking).
-
-    Raises `_Damage` where a record header cannot be right: cut short, an opcode MCAP does not
-    define, a length past the end of the file, a first record that is not the header, a footer that
-    does not end the file."""
-    offset = 8
-    while True:
-        head = f.read(9)
-        if len(head) < 9:
-            raise _Damage(offset, "no footer")
-        opcode, length = _RECORD_HEAD.unpack(head)
-        if opcode not in _KNOWN_OPCODES:
-            raise _Damage(offset, f"unknown record opcode 0x{opcode:02x}")
-        if length > size - offset - 9:
-            raise _Damage(offset, f"record of {length} bytes")
-        if (offset == 8) != (opcode == Opcode.HEADER):
-            raise _Damage(offset, "no header record" if offset == 8 else "a second header record")
-        if opcode == Opcode.FOOTER and offset + 9 + length != size - 8:
-            raise _Damage(offset, "a footer before the end of the file")
-        if opcode in _READ:
-            yield offset, opcode, length, f.read(length)
-        else:
-            f.seek(length, io.SEEK_CUR)
-            yield offset, opcode, length, None
-        offset += 9 + length
-        if opcode == Opcode.FOOTER:
-            return
+    def finish(self) -> MessageBlock | None:
+        """After the last record read: the problems noted, and the last group as a block."""
+        status = self.status
+        if status.duplicate_chunks:
+            status.note(f"repeated chunks skipped: {status.duplicate_chunks} (the first at byte {self.first_repeat})")
+        if status.out_of_order:
+            status.note(f"messages older than ones already read dropped: {status.out_of_order} "
+                        f"(a chunk out of place, the first at byte {self.first_older})")
+        if status.unknown_channel:
+            status.note(f"messages before the record of their channel dropped: {status.unknown_channel}")
+        status.complete = self.footer and not status.problem
+        self._gather_loose()
+        return _block(self.group, status)
 
 
 def iter_log_blocks(path: str | Path, status: StreamStatus, topics: set[str] | None = None) -> Iterator[MessageBlock]:
@@ -325,97 +330,31 @@ def iter_log_blocks(path: str | Path, status: StreamStatus, topics: set[str] | N
     """
     path = check_file(path)
     size = path.stat().st_size
-    reader = _Reader(status, topics)
-    loose = _Loose()
-    group: list[_Piece] = []
-    group_end = -1
-    yielded_end: int | None = None  # the last log time of the blocks yielded
-    seen: set[tuple[int, int, int, int]] = set()  # (CRC, size, start, end) of the chunks read
-    first_repeat = first_older = 0  # the byte of the first chunk repeated, and of the first out of order
-    footer = False
+    walk = _LogWalk(path, status, topics)
     with open(path, "rb") as f:
         f.read(8)  # magic, checked by check_file
         try:
-            for offset, opcode, length, body in _records(f, size):
-                if opcode != Opcode.MESSAGE:
-                    piece = loose.piece()  # the unchunked messages before this record, in file order
-                    if piece is not None:
-                        group.append(piece)
-                if opcode == Opcode.CHUNK:
-                    try:
-                        chunk = _read_chunk(body)
-                    except RECORD_ERRORS as exc:
-                        raise _Damage(offset, f"damaged chunk record: {exc}") from None
-                    key = (chunk.uncompressed_crc, chunk.uncompressed_size, chunk.message_start_time, chunk.message_end_time)
-                    if chunk.uncompressed_crc and key in seen:
-                        status.duplicate_chunks += 1
-                        first_repeat = first_repeat or offset
-                    else:
-                        seen.add(key)
-                        try:
-                            piece, times = reader.chunk_piece(chunk)
-                        except RECORD_ERRORS as exc:  # CRC, zstd/lz4, records that do not fit, Schema/Channel
-                            raise LogError(f"{path}: corrupt chunk at byte {offset} ({type(exc).__name__}: {exc})") from None
-                        if times is not None:
-                            if yielded_end is not None and times[0] <= yielded_end:
-                                piece = _drop_older(piece, yielded_end, status)
-                                first_older = first_older or offset
-                            if group and times[0] > group_end:
-                                block = _block(group, status)
-                                group = []
-                                yielded_end = group_end
-                                if block is not None:
-                                    yield block
-                            group_end = max(group_end, times[1])
-                        group.append(piece)
-                elif opcode == Opcode.MESSAGE:  # an unchunked file
-                    if len(body) < _MESSAGE_HEAD.size:
-                        raise _Damage(offset, "a message record shorter than its header")
-                    cid, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
-                    if topics is None or cid in status.wanted_ids:
-                        loose.add(body)
-                    group_end = max(group_end, log_time)
-                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                    try:
-                        reader.register(opcode, body)
-                    except RECORD_ERRORS as exc:
-                        raise _Damage(offset, f"damaged {'schema' if opcode == Opcode.SCHEMA else 'channel'} record: {exc}") from None
-                    reader.sync()
-                elif opcode == Opcode.HEADER:
-                    try:
-                        _read_exactly(Header, body)
-                    except RECORD_ERRORS as exc:
-                        raise _Damage(offset, f"damaged header record: {exc}") from None
-                elif opcode == Opcode.FOOTER:
-                    footer = True
+            for offset, opcode, length, body in records(f, size):
+                block = walk.record(offset, opcode, body)
+                if block is not None:
+                    yield block
                 status.readable_bytes = offset + 9 + length
-        except _Damage as damage:
+        except Damage as damage:
             status.note(f"cut short or damaged after byte {damage.offset} of {size} ({damage.why})")
-    if status.duplicate_chunks:
-        status.note(f"repeated chunks skipped: {status.duplicate_chunks} (the first at byte {first_repeat})")
-    if status.out_of_order:
-        status.note(f"messages older than ones already read dropped: {status.out_of_order} "
-                    f"(a chunk out of place, the first at byte {first_older})")
-    if status.unknown_channel:
-        status.note(f"messages before the record of their channel dropped: {status.unknown_channel}")
-    status.complete = footer and not status.problem
-    piece = loose.piece()
-    if piece is not None:
-        group.append(piece)
-    block = _block(group, status)
+    block = walk.finish()
     if block is not None:
         yield block
 
 
 def _drop_older(piece: _Piece, yielded_end: int, status: StreamStatus) -> _Piece:
     """The piece without its messages at or before `yielded_end` (they belong to blocks already yielded)."""
-    log_time = piece.columns[2]
+    log_time = piece.columns.log_time
     keep = log_time > yielded_end
     dropped = int(keep.size - np.count_nonzero(keep))
     if dropped:
         status.out_of_order += dropped
         status.lost_at(int(log_time[~keep].min()))
-    return _Piece(piece.data, tuple(c[keep] for c in piece.columns))
+    return _Piece(piece.data, _Columns(*(c[keep] for c in piece.columns)))
 
 
 def iter_log_messages(path: str | Path, status: StreamStatus, topics: set[str] | None = None) -> Iterator[LogMessage]:

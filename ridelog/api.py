@@ -153,12 +153,13 @@ def replay_log(
     from ridelog.replay.engine import replay_log
     from ridelog.replay.results import digest, results_frame, table_figures, write_results
     from ridelog.replay.results_sink import BATCH_FRAMES, ResultsTotals, StreamedResults
+    from ridelog.replay.schema import ResultsSchema
 
     viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
     sinks = (viewer.sink,) if viewer else ()
     if results:
         outcome = replay_log(log, built, settings, progress=progress, sinks=sinks)
-        table = results_frame(list(outcome.rows))
+        table = results_frame(list(outcome.rows), ResultsSchema.of(built, outcome.summary))
         figures, digest_, totals = table_figures(table), digest(table), ResultsTotals.of(table)
         if viewer:
             viewer.close(figures.frame())

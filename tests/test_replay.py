@@ -7,6 +7,7 @@ import random
 import struct
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -335,7 +336,7 @@ def test_encoded_truth_rows_are_what_the_decoded_buffer_finds():
 
 def test_channel_rows_are_the_blocks_rows_of():
     """The engine's grouping of a block's messages by channel is `MessageBlock.rows_of`'s (a sort)."""
-    from ridelog.replay.engine import _channel_rows
+    from ridelog.replay.frame_order import channel_rows
     from ridelog.replay.source import MessageBlock
 
     rng = np.random.default_rng(8)
@@ -343,7 +344,7 @@ def test_channel_rows_are_the_blocks_rows_of():
         n = ids.size
         columns = (np.zeros(n, dtype=d) for d in (np.uint32, np.int64, np.int64, np.int64, np.int64))
         block = MessageBlock(np.zeros(0, np.uint8), ids, *columns)
-        expected, got = block.rows_of(), _channel_rows(ids)
+        expected, got = block.rows_of(), channel_rows(ids)
         assert list(got) == list(expected) and all(np.array_equal(got[c], expected[c]) for c in expected)
 
 
@@ -354,13 +355,13 @@ def test_engine_keeps_its_public_names():
         assert hasattr(engine, name), name
 
 
-def test_result_columns_are_the_rows_light_columns_makes():
-    """`result_columns` (the rows as numpy columns) against `result_rows` (dicts) read by the streaming
-    sink's `light_columns`: the same keys, dtypes and bytes; `ResultRows` cut and joined back as they were."""
+def test_result_columns_are_the_rows_the_schema_makes():
+    """`result_columns` (the rows as numpy columns) against `result_rows` (dicts) read through the declared
+    schema (`ResultsSchema.conform`): the same keys, dtypes and bytes; `ResultRows` cut and joined back as they were."""
     from ridelog.estimator.base import FrameReport, Observation
     from ridelog.replay.reports import EstimatorRun
-    from ridelog.replay.results_sink import light_columns
     from ridelog.replay.rows import ResultRows, RowColumns, result_columns, result_rows
+    from ridelog.replay.schema import LogTruth, ResultsSchema
 
     rng = np.random.default_rng(3)
     k = 9
@@ -379,8 +380,10 @@ def test_result_columns_are_the_rows_light_columns_makes():
     for run, part in zip(runs, parts):
         rows = result_rows(run, frames, truths, wheel_rejected)
         assert part.dicts() == rows
-        want = light_columns(rows)
-        assert list(want) == list(part.columns)
+        schema = ResultsSchema.declare([types.SimpleNamespace(name=run.name)], LogTruth(body=True))
+        want = schema.conform(rows)
+        assert list(want) == list(part.columns) == list(schema.names)
+        assert schema.conform_columns(part.columns).keys() == want.keys()
         for key, col in want.items():
             assert part.columns[key].dtype == col.dtype
             assert np.array_equal(part.columns[key], col) if col.dtype == object else \
@@ -402,16 +405,16 @@ def test_result_columns_are_the_rows_light_columns_makes():
 
 @pytest.mark.slow
 def test_blocks_of_camera_frames_alone_give_what_visiting_every_stop_gives(rough_log, tmp_path, monkeypatch):
-    """`_Engine._frames_alone` (a block's frames made ready at once) against `_Engine._visit` (every
+    """`BlockWalk._frames_alone` (a block's frames made ready at once) against `BlockWalk._visit` (every
     stop in order), on time and with camera latency (frames stamped before they arrive), with a sink
     (each block processed as it is read) and without."""
-    from ridelog.replay import engine
+    from ridelog.replay.frame_order import BlockWalk
 
     late = record(load_scenario("rough-road", ["camera.latency=0.05", "camera.latency_jitter=0.02"], seed=8),
                   tmp_path / "late.mcap", progress=False).path
     settings = load_settings(settings_path_for("rough-road"))
     taken = {"blocks": 0}
-    original = engine._Engine._frames_alone
+    original = BlockWalk._frames_alone
 
     def counted(self, *args):
         taken["blocks"] += 1
@@ -441,9 +444,9 @@ def test_blocks_of_camera_frames_alone_give_what_visiting_every_stop_gives(rough
 
     for log in (rough_log, late):
         for with_sink in (False, True):
-            monkeypatch.setattr(engine._Engine, "_frames_alone", counted)
+            monkeypatch.setattr(BlockWalk, "_frames_alone", counted)
             fast = table(log, (Watch(),) if with_sink else ())
-            monkeypatch.setattr(engine._Engine, "_frames_alone", lambda self, *args: False)
+            monkeypatch.setattr(BlockWalk, "_frames_alone", lambda self, *args: False)
             slow = table(log, (Watch(),) if with_sink else ())
             assert fast == slow
     assert taken["blocks"] > 0

@@ -1,4 +1,4 @@
-"""Results streamed in small batches (`replay.results_sink.StreamedResults`, `ridelog.replay(results=False)`)
+"""Results streamed in small batches (`replay.results_sink.StreamedResults`, `ridelog.replay_log(results=False)`)
 give the file, the comparison table, the digest and the totals the table held in memory gives: with
 the default estimators, with an offline one (a smoother: its rows come at the end, put back in their
 places), with one reporting extra columns, as Parquet and as CSV; the engine hands over bounded batches."""
@@ -13,19 +13,23 @@ import ridelog
 from ridelog.api import DEFAULT_ESTIMATORS, IncompleteLog
 from ridelog.estimator.config import load_settings
 from ridelog.estimator.registry import make_estimator
+from ridelog.logformat import topics as T
 from ridelog.paths import ESTIMATOR_DIR
 from ridelog.replay.engine import replay_log
+from ridelog.replay.logfile import read_summary
 from ridelog.replay.results import comparison_table, digest, results_frame, write_results
 from ridelog.replay.results_sink import ResultsTotals, StreamedResults
+from ridelog.replay.schema import BOOL, FLOAT, INT, NUMPY_DTYPES, ROW_COLUMNS, TEXT, ResultsSchema, SchemaError
+from tests.logtools import read_records, rewrite
 
 ACCELEROMETER = ESTIMATOR_DIR / "accelerometer.toml"
 
 
 def _same_as_in_memory(log, names, settings, tmp_path, batch_frames=7):
-    held = ridelog.replay(log, names, settings=settings)
+    held = ridelog.replay_log(log, names, settings=settings)
     for suffix in (".parquet", ".csv"):
         write_results(held.results, tmp_path / f"held{suffix}")
-        run = ridelog.replay(log, names, settings=settings, output=tmp_path / f"streamed{suffix}", results=False,
+        run = ridelog.replay_log(log, names, settings=settings, output=tmp_path / f"streamed{suffix}", results=False,
                              batch_frames=batch_frames)
         assert run.results is None and run.output == tmp_path / f"streamed{suffix}"
         assert run.digest == held.digest == digest(held.results)
@@ -101,37 +105,125 @@ def test_the_engine_hands_bounded_batches_and_keeps_no_rows(rough_log):
     pd.testing.assert_frame_equal(table.comparison, comparison_table(df), check_exact=True)
 
 
-def test_columns_and_dtypes_that_change_between_batches(tmp_path):
-    """Columns that appear late, ints and booleans missing from some rows, text missing: the columns'
-    order and dtypes are those of the whole table, whatever the batches held."""
+#: A table of the kinds the schema declares, for the rows below.
+SMALL = ResultsSchema((("t", FLOAT), ("estimator", TEXT), ("n", INT), ("ok", BOOL), ("x", FLOAT), ("late", FLOAT)), ("a", "b"))
+
+
+def test_a_declared_schema_whatever_the_batches_hold(tmp_path):
+    """Rows lacking a float column (NaN there, a column no row has all NaN); the columns and dtypes are
+    the declared ones; the chunks written as they come, a row group each, none of them spooled."""
     frames = [
-        [{"t": 0.0, "estimator": "a", "n": 1, "ok": True}, {"t": 0.0, "estimator": "b", "n": 2, "ok": False}],
-        [{"t": 0.1, "estimator": "a", "n": 3, "extra": 0.5, "ok": True}, {"t": 0.1, "estimator": "b", "ok": True}],
-        [{"t": 0.2, "estimator": "a", "n": 4, "note": "x", "ok": True}, {"t": 0.2, "estimator": "b", "n": 5, "ok": True}],
+        [{"t": 0.0, "estimator": "a", "n": 1, "ok": True, "x": 0.5}, {"t": 0.0, "estimator": "b", "n": 2, "ok": False}],
+        [{"t": 0.1, "estimator": "a", "n": 3, "ok": True}, {"t": 0.1, "estimator": "b", "n": 4, "ok": True, "x": -0.0}],
     ]
-    rows = [row for frame in frames for row in frame]
-    whole = results_frame(rows)
+    whole = results_frame([row for frame in frames for row in frame], SMALL)
+    assert list(whole.columns) == list(SMALL.names) and whole["late"].isna().all() and whole["x"].isna().sum() == 2
+    assert [str(d) for d in whole.dtypes] == [dtype for _, dtype in SMALL.columns]
     for suffix in (".csv", ".parquet"):
         out = tmp_path / f"r{suffix}"
         sink = StreamedResults(out, batch_frames=1)
-        sink.begin(["a", "b"], [])
-        for frame in frames:
-            sink.rows(frame)
+        sink.declare(SMALL)
+        sink.rows(frames[0])
+        assert out.with_name(out.name + ".part").is_file()  # written as it comes
+        assert [p.name for p in tmp_path.glob(".ridelog-results-*/*")] == ["digest"]  # no rows spooled
+        sink.rows(frames[1])
         table = sink.finish()
         sink.commit()
         assert table.digest == digest(whole) and table.comparison.empty
+        write_results(whole, tmp_path / f"whole{suffix}")
         if suffix == ".csv":
-            write_results(whole, tmp_path / "whole.csv")
             assert out.read_bytes() == (tmp_path / "whole.csv").read_bytes()
         else:
-            read = pd.read_parquet(out)
-            assert list(read.columns) == list(whole.columns) == ["t", "estimator", "n", "ok", "extra", "note"]
-            assert pq.ParquetFile(out).num_row_groups == 3
+            assert pq.read_table(out).equals(pq.read_table(tmp_path / "whole.parquet"))
+            assert pq.read_schema(out).equals(pq.read_schema(tmp_path / "whole.parquet"), check_metadata=True)
+            assert pq.ParquetFile(out).num_row_groups == 2
+
+
+def test_rows_that_do_not_fit_the_schema_are_an_error(tmp_path):
+    sink = StreamedResults(None)
+    sink.declare(SMALL)
+    with pytest.raises(SchemaError, match="estimator a reports results columns it does not declare: extra"):
+        sink.rows([{"t": 0.0, "estimator": "a", "n": 1, "ok": True, "extra": 1.0}])
+    with pytest.raises(SchemaError, match="without their 'ok' column"):
+        sink.rows([{"t": 0.0, "estimator": "a", "n": 1}])
+    with pytest.raises(SchemaError, match="'n': values of another kind than its declared int64"):
+        sink.rows([{"t": 0.0, "estimator": "a", "n": 1.5, "ok": True}])
+    none = SMALL.conform([])  # an offline estimator with no rows
+    assert [(name, col.dtype, len(col)) for name, col in none.items()] == [(n, NUMPY_DTYPES[d], 0) for n, d in SMALL.columns]
+    sink.discard()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_values_of_every_kind_are_written_as_pandas_writes_their_table(tmp_path):
+    """Floats (NaN, ±inf, -0.0, tiny, long), ints, booleans and text (commas, quotes, a line break),
+    an offline estimator's rows put in their places from the spool (an Arrow IPC stream, NaN bits
+    kept): the CSV bytes, the Parquet table and schema (pandas metadata) and the digest of pandas' table."""
+    texts = ["kinetic", 'a "quoted", text', "plain", "line\nbreak"]
+    values = [0.0, -0.0, float("nan"), float("inf"), -float("inf"), 1e-300, 123456789.123456789, -float("nan")]
+    rows = [{"t": 0.1 * (i // 2), "estimator": "ab"[i % 2], "n": i - 2, "ok": i % 3 == 0, "x": v, "late": 1 / 3 * i}
+            for i, v in enumerate(values)]
+    for i, row in enumerate(rows):
+        row["estimator"] += texts[i % 4] if row["estimator"] == "a" else ""
+    schema = ResultsSchema(SMALL.columns, ("a", "b"), offline=("b",))
+    whole = pd.DataFrame(rows)
+    for suffix in (".csv", ".parquet"):
+        out = tmp_path / f"r{suffix}"
+        sink = StreamedResults(out, batch_frames=1, spool_dir=tmp_path / "spool")
+        sink.declare(schema)
+        for frame in range(len(rows) // 2):
+            sink.rows([rows[2 * frame]])
+        assert [p.name for p in (tmp_path / "spool").glob("*/*")] == ["online.arrows"]
+        sink.offline_rows("b", rows[1::2])
+        table = sink.finish()
+        sink.commit()
+        assert table.digest == digest(whole) and table.totals.rows == len(rows)
+        write_results(whole, tmp_path / f"pandas{suffix}")
+        if suffix == ".csv":
+            assert out.read_bytes() == (tmp_path / "pandas.csv").read_bytes()
+        else:
+            ours, theirs = pq.read_table(out), pq.read_table(tmp_path / "pandas.parquet")
+            assert ours.equals(theirs) and ours.schema.equals(theirs.schema, check_metadata=True)
+            assert ours["x"].null_count == 2 and pq.ParquetFile(out).num_row_groups == len(rows) // 2
+    assert list((tmp_path / "spool").iterdir()) == []
+
+
+def test_the_schema_is_declared_from_the_estimators_and_the_log(rough_log, tmp_path):
+    """The columns and dtypes `ResultsSchema.of` declares before the replay are those of the table
+    pandas makes of the rows: with the truth, without it (kinetic-full's biases still from the run
+    metadata), and with the truth only from the fifth frame on (the inferred order differs there: the
+    schema gives the table the streamed one is)."""
+    settings = load_settings(ACCELEROMETER)
+    names = ["kinetic-smoother", "kinetic", "kinetic-full"]
+    t_late = read_summary(rough_log).start_ns + 450_000_000
+    truth = next(cid for cid, c in read_records(rough_log).channels.items() if c.topic == T.TRUTH_STATE.topic)
+    logs = {"truth": rough_log,
+            "none": rewrite(rough_log, tmp_path / "none.mcap", drop_topics=(T.TRUTH_STATE.topic, T.TRUTH_ROAD.topic)),
+            "late": rewrite(rough_log, tmp_path / "late.mcap",
+                            messages=lambda ms: [m for m in ms if m.channel_id != truth or m.log_time >= t_late])}
+    for kind, log in logs.items():
+        estimators = [make_estimator(n, settings) for n in names]
+        schema = ResultsSchema.of(estimators, read_summary(log))
+        rows = replay_log(log, estimators, settings).rows
+        inferred, declared = results_frame(rows), results_frame(rows, schema)
+        assert list(declared.columns) == list(schema.names)
+        assert [str(d) for d in declared.dtypes] == [dtype for _, dtype in schema.columns]
+        assert ("err_x_c" in schema.names) == (kind != "none") and "true_bias_front" in schema.names
+        if kind == "late":
+            assert list(inferred.columns) != list(declared.columns)
+            pd.testing.assert_frame_equal(inferred[list(declared.columns)], declared, check_exact=True)
+        else:
+            pd.testing.assert_frame_equal(inferred, declared, check_exact=True)
+        sink = StreamedResults(tmp_path / f"{kind}.parquet", batch_frames=7)
+        replay_log(log, [make_estimator(n, settings) for n in names], settings, results=sink)
+        table = sink.finish()
+        sink.commit()
+        assert table.digest == digest(declared) and table.comparison.empty == (kind == "none")
+        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / f"{kind}.parquet"), declared, check_exact=True)
 
 
 def test_no_rows_and_a_failed_strict_replay_leave_nothing(rough_log, tmp_path):
     sink = StreamedResults(tmp_path / "empty.parquet")
-    sink.begin(["a"], [])
+    sink.declare(ResultsSchema(ROW_COLUMNS, ("a",)))
     table = sink.finish()
     sink.commit()
     assert table.digest == digest(results_frame([])) and table.totals == ResultsTotals()
@@ -140,7 +232,7 @@ def test_no_rows_and_a_failed_strict_replay_leave_nothing(rough_log, tmp_path):
     cut.write_bytes(data[: int(len(data) * 0.6)])
     (tmp_path / "keep.csv").write_text("the user's file\n")
     with pytest.raises(IncompleteLog, match="incomplete log") as caught:
-        ridelog.replay(cut, "kinetic", settings=ESTIMATOR_DIR / "rough-road.toml", output=tmp_path / "keep.csv",
+        ridelog.replay_log(cut, "kinetic", settings=ESTIMATOR_DIR / "rough-road.toml", output=tmp_path / "keep.csv",
                        results=False, strict=True)
     assert not caught.value.outcome.status.complete
     assert (tmp_path / "keep.csv").read_text() == "the user's file\n"

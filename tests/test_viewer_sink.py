@@ -434,7 +434,7 @@ class _FullEstimator(_Estimator):
 
 def _full_inputs(seed: int = 7) -> dict:
     """The synthetic calls with a fifth estimator, "full", whose reports carry `states`."""
-    from ridelog.estimator.kinetic_full import FullFrameReport
+    from ridelog.estimator.full.kinetic_full import FullFrameReport
 
     inputs = _inputs(seed)
     rng = np.random.default_rng(seed + 1)
