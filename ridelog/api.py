@@ -150,39 +150,66 @@ def replay_log(
         settings = dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=wheel_input))
     built = build_estimators(estimators, settings)
     # The engine and the results (numba; pandas for a table held) once the log, settings and estimators are known good.
-    from ridelog.replay.engine import replay_log
-    from ridelog.replay.results import digest, results_frame, table_figures, write_results
-    from ridelog.replay.results_sink import BATCH_FRAMES, ResultsTotals, StreamedResults
-    from ridelog.replay.schema import ResultsSchema
-
     viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
-    sinks = (viewer.sink,) if viewer else ()
+    run = _ReplayRun(log, built, settings, viewer, progress)
     if results:
-        outcome = replay_log(log, built, settings, progress=progress, sinks=sinks)
-        table = results_frame(list(outcome.rows), ResultsSchema.of(built, outcome.summary))
-        figures, digest_, totals = table_figures(table), digest(table), ResultsTotals.of(table)
-        if viewer:
-            viewer.close(figures.frame())
-        _check_complete(log, outcome, strict)
-        if output is not None:
-            write_results(table, output)
+        table, figures, digest_, totals, outcome = run.held(output, strict)
     else:
         table = None
+        figures, digest_, totals, outcome = run.streamed(output, strict, batch_frames)
+    return Replay(log=log, estimators=tuple(e.name for e in built), settings=settings, settings_path=settings_path,
+                  results=table, figures=figures, digest=digest_, outcome=outcome, rrd=Path(rrd) if rrd else None,
+                  output=output, totals=totals)
+
+
+@dataclass(frozen=True)
+class _ReplayRun:
+    """One replay of `replay_log`, the table held in memory or streamed to the output."""
+
+    log: Path
+    estimators: list[Estimator]
+    settings: EstimatorSettings
+    viewer: _RerunOutput | None
+    progress: bool | None
+
+    def _replay(self, results=None):
+        from ridelog.replay.engine import replay_log as run_engine
+
+        sinks = (self.viewer.sink,) if self.viewer else ()
+        return run_engine(self.log, self.estimators, self.settings, progress=self.progress, sinks=sinks, results=results)
+
+    def held(self, output: Path | None, strict: bool):
+        """(table, figures, digest, totals, outcome), the table in memory (written to `output` if given)."""
+        from ridelog.replay.results import digest, results_frame, table_figures, write_results
+        from ridelog.replay.results_sink import ResultsTotals
+        from ridelog.replay.schema import ResultsSchema
+
+        outcome = self._replay()
+        table = results_frame(list(outcome.rows), ResultsSchema.of(self.estimators, outcome.summary))
+        figures = table_figures(table)
+        if self.viewer:
+            self.viewer.close(figures.frame())
+        _check_complete(self.log, outcome, strict)
+        if output is not None:
+            write_results(table, output)
+        return table, figures, digest(table), ResultsTotals.of(table), outcome
+
+    def streamed(self, output: Path | None, strict: bool, batch_frames: int | None):
+        """(figures, digest, totals, outcome), the rows streamed to `output` as they come, never held."""
+        from ridelog.replay.results_sink import BATCH_FRAMES, StreamedResults
+
         stream = StreamedResults(output, batch_frames=batch_frames or BATCH_FRAMES)
         try:
-            outcome = replay_log(log, built, settings, progress=progress, sinks=sinks, results=stream)
+            outcome = self._replay(results=stream)
             streamed = stream.finish()
-            figures, digest_, totals = streamed.figures, streamed.digest, streamed.totals
-            if viewer:
-                viewer.close(figures.frame())
-            _check_complete(log, outcome, strict)
+            if self.viewer:
+                self.viewer.close(streamed.figures.frame())
+            _check_complete(self.log, outcome, strict)
         except BaseException:
             stream.discard()
             raise
         stream.commit()
-    return Replay(log=log, estimators=tuple(e.name for e in built), settings=settings, settings_path=settings_path,
-                  results=table, figures=figures, digest=digest_, outcome=outcome, rrd=Path(rrd) if rrd else None,
-                  output=output, totals=totals)
+        return streamed.figures, streamed.digest, streamed.totals, outcome
 
 
 def _check_complete(log: Path, outcome, strict: bool) -> None:
