@@ -27,6 +27,8 @@ from ridelog.logformat.encoding import DoubleMessageEncoder
 from ridelog.logformat.integrity import seal
 from ridelog.recorder.scenario import Scenario, flatten, scenario_to_dict
 from ridelog.recorder.sensors import (
+    BodyPose,
+    Tracking,
     accelerometer_samples,
     accelerometer_sigma,
     camera_observations,
@@ -245,15 +247,13 @@ class Recorder:
         decimation = sc.internal_rate_hz // cam.rate_hz
         landmarks = np.array([row[1:] for row in sc.landmarks.positions], dtype=float)
         ids = [row[0] for row in sc.landmarks.positions]
-        geometry = cam.geometry
+        geometry, tracking = cam.geometry, Tracking(cam.tracking_sigma_px, cam.quantize)
         steps = block.k[block.k % decimation == 0]
         data = []
         for k in steps.tolist():
             j = k - int(block.k[0])
-            visible, X, Y = camera_observations(
-                landmarks, block.state[j, 4], block.state[j, 6], sc.speed * block.t[j], geometry,
-                sc.vehicle.h, cam.tracking_sigma_px, cam.quantize, self.streams.camera,
-            )
+            pose = BodyPose(block.state[j, 4], block.state[j, 6], sc.speed * block.t[j])
+            visible, X, Y = camera_observations(landmarks, pose, geometry, sc.vehicle.h, tracking, self.streams.camera)
             frame = pb.LandmarkFrame(frame=k // decimation)
             for i in np.flatnonzero(visible).tolist():
                 frame.observations.add(id=ids[i], x=float(X[i]), y=float(Y[i]))

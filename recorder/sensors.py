@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -34,16 +35,23 @@ def noisy_wheel_states(
     return x_w + half_width * rng.uniform(-1.0, 1.0, size=x_w.shape)
 
 
+class BodyPose(NamedTuple):
+    """Where the body is at a frame: bounce x_c, pitch θ and the distance travelled z = v t (eq 26)."""
+
+    x_c: float
+    theta: float
+    z: float
+
+
+class Tracking(NamedTuple):
+    """The landmark tracker's error: Gaussian, σ in pixels, then snapped to the pixel it falls in if `quantize`."""
+
+    sigma_px: float
+    quantize: bool
+
+
 def camera_observations(
-    landmarks: np.ndarray,
-    x_c: float,
-    theta: float,
-    z: float,
-    camera: CameraGeometry,
-    h: float,
-    tracking_sigma_px: float,
-    quantize: bool,
-    rng: np.random.Generator,
+    landmarks: np.ndarray, pose: BodyPose, camera: CameraGeometry, h: float, tracking: Tracking, rng: np.random.Generator,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One frame: (visible mask, X, Y) for every landmark (n, 3), eq (28).
 
@@ -52,10 +60,10 @@ def camera_observations(
     Noise is drawn for every landmark, visible or not, so the random stream does not depend on
     what is in view.
     """
-    X, Y, depth = (a[0] for a in project_landmarks(landmarks, x_c, theta, z, camera, h))
+    X, Y, depth = (a[0] for a in project_landmarks(landmarks, pose.x_c, pose.theta, pose.z, camera, h))
     px, py = camera.pixel_pitch
-    noise = rng.standard_normal((2, landmarks.shape[0])) * tracking_sigma_px
+    noise = rng.standard_normal((2, landmarks.shape[0])) * tracking.sigma_px
     X, Y = X + noise[0] * px, Y + noise[1] * py
-    if quantize:
+    if tracking.quantize:
         X, Y = camera.quantize(X, Y)
     return camera.in_image(X, Y, depth), X, Y

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ridelog.recorder.sensors import camera_observations
+from ridelog.recorder.sensors import BodyPose, Tracking, camera_observations
 from ridelog.vehicle.camera import CameraGeometry, project_landmarks
 
 CAM = CameraGeometry(focal_length=1.0, d0=0.6, l=1.35)
@@ -60,7 +60,7 @@ def test_culling_behind_and_outside():
         [2.6, 30.0, 10.0],  # far to the side: Y = 0.5 * 30 / 8.65 > 1
         [2.6 + 17.0, 0.0, 10.0],  # X = 0.5 * 17 / 8.65 = 0.98: just inside
     ])
-    visible, X, Y = camera_observations(landmarks, 0.0, 0.0, 0.0, cam, H, 0.0, False, np.random.default_rng(0))
+    visible, X, Y = camera_observations(landmarks, BodyPose(0.0, 0.0, 0.0), cam, H, Tracking(0.0, False), np.random.default_rng(0))
     assert visible.tolist() == [True, False, False, True]
     assert X[0] == pytest.approx(0.0, abs=1e-15) and X[3] == pytest.approx(0.5 * 17 / 8.65)
 
@@ -77,7 +77,7 @@ def test_tracking_noise_statistics():
     landmark = np.array([[-10.0, 5.0, 20.0]])
     rng = np.random.default_rng(1)
     X0, Y0, _ = project_landmarks(landmark, 0.0, 0.0, 0.0, cam, H)
-    samples = np.array([camera_observations(landmark, 0.0, 0.0, 0.0, cam, H, 2.0, False, rng)[1:] for _ in range(4000)])
+    samples = np.array([camera_observations(landmark, BodyPose(0.0, 0.0, 0.0), cam, H, Tracking(2.0, False), rng)[1:] for _ in range(4000)])
     err_px = (samples[:, 0, 0] - X0[0, 0]) / cam.pixel_pitch[0]
     assert err_px.std() == pytest.approx(2.0, rel=0.05)
     assert abs(err_px.mean()) < 4 * 2.0 / math.sqrt(4000)

@@ -13,7 +13,7 @@ from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.recorder.recorder import RandomStreams, record
 from ridelog.recorder.scenario import load_scenario
-from ridelog.recorder.sensors import camera_observations, noisy_wheel_states
+from ridelog.recorder.sensors import BodyPose, Tracking, camera_observations, noisy_wheel_states
 from ridelog.recorder.simulation import simulate
 from ridelog.studies.bounds.accelerometer import DENSE, S_IN_Y, AccelerometerModel
 from ridelog.studies.bounds.common import camera_variance, scenario_camera, scenario_landmarks, truth_of
@@ -213,8 +213,9 @@ def _wheel_state_runs(sc, seeds, every_frame):
         noisy = noisy_wheel_states(truth[:, :4], c, streams.wheel_state)
         frames = {}
         for k in range(0, run.steps, every_frame):
-            seen, X, Y = camera_observations(landmarks, truth[k, 4], truth[k, 6], run.speed * k * run.dt, camera.geometry,
-                                             run.vehicle.h, run.camera.tracking_sigma_px, run.camera.quantize, streams.camera)
+            pose = BodyPose(truth[k, 4], truth[k, 6], run.speed * k * run.dt)
+            tracking = Tracking(run.camera.tracking_sigma_px, run.camera.quantize)
+            seen, X, Y = camera_observations(landmarks, pose, camera.geometry, run.vehicle.h, tracking, streams.camera)
             frames[k] = (np.flatnonzero(seen), np.column_stack((X, Y))[seen])
         yield truth, noisy, frames
 
