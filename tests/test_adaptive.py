@@ -10,7 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ridelog.estimator.calibration.adaptive import KineticAdaptive, checkpoint_schedule
+from ridelog.estimator.calibration.adaptive import KineticAdaptive
+from ridelog.estimator.calibration.checkpoints import Checkpoint, checkpoint_schedule
 from ridelog.estimator.config import load_settings
 from ridelog.estimator.registry import make_estimator
 from ridelog.replay.engine import replay_log
@@ -130,17 +131,14 @@ def test_adaptive_filter_against_the_plain_and_the_correct_kinetic_filter(case, 
 
 def _smoothed_at(e: KineticAdaptive, prior_mean: np.ndarray, prior_cov: np.ndarray):
     """`smoothed_pass` over e's buffered log at its calibration p̂, with the given prior on p."""
-    from ridelog.estimator.calibration.consider import EstimatedParameters, smoothed_pass
+    from ridelog.estimator.calibration.consider import FilterRun
+    from ridelog.estimator.calibration.whole_log import EstimatedParameters, smoothed_pass
     from ridelog.estimator.core.kernels import IterationSettings
-    from ridelog.estimator.core.plant import LinearPlant
-    from ridelog.vehicle.derivatives import sensitivity_system
 
-    k = len(e.parameters)
-    sensitivity = LinearPlant(*sensitivity_system(e.vehicle(e.log_scale), e.parameters, relative=True), np.zeros((5 * (k + 1),) * 2))
-    return smoothed_pass(e._log(), len(e._frames), e.calibration_plant(e.log_scale), e.camera,
-                         np.array(e.config.initial_state, dtype=float), np.diag(np.square(e.config.initial_sigma)),
-                         IterationSettings(int(e.config.max_iterations), float(e.config.tolerance)),
-                         EstimatedParameters(prior_mean, prior_cov, sensitivity, np.asarray(e.log_scale, dtype=float))).reports
+    run = FilterRun(e._log(), len(e._frames), e.calibration_plant(e.log_scale), e.camera,
+                    np.array(e.config.initial_state, dtype=float), np.diag(np.square(e.config.initial_sigma)),
+                    IterationSettings(int(e.config.max_iterations), float(e.config.tolerance)))
+    return smoothed_pass(run, EstimatedParameters(prior_mean, prior_cov, e._sensitivity(e.log_scale), np.asarray(e.log_scale, dtype=float)))
 
 
 @pytest.mark.slow
@@ -180,9 +178,9 @@ def test_smoothed_pass_with_p_known_is_the_kinetic_smoother(rough_mismatch_run, 
 
 def test_wheel_state_noise_of_a_run_is_the_bounds_sample_by_sample_model():
     """`_wheel_state_noise` over N samples against the wheel-state bound's model stepped sample by
-    sample (studies/generating_bound.py): y = (x, ε), y[j+1] = [[Φ, −Γ0], [0, 0]] y[j] + [−Γ1; I] ε[j+1],
+    sample (studies/bounds/wheel_state.py): y = (x, ε), y[j+1] = [[Φ, −Γ0], [0, 0]] y[j] + [−Γ1; I] ε[j+1],
     its transition's x ← ε block and noise, with two parameters between x and ε (their rows zero)."""
-    from ridelog.estimator.calibration.consider import _wheel_state_noise
+    from ridelog.estimator.calibration.whole_log import _wheel_state_noise
     from ridelog.estimator.core.plant import LinearPlant
 
     A, B = HalfCarModel(TRUTH).body_matrices
@@ -209,7 +207,7 @@ def _smoothed_with(e: KineticAdaptive, **calibration):
     shipped = e.calibration
     e.calibration = dataclasses.replace(shipped, **calibration)
     try:
-        return e._smoothed().reports
+        return e._smoothed()
     finally:
         e.calibration = shipped
 
@@ -246,7 +244,7 @@ def test_whole_log_pass_with_the_filters_noise_is_unchanged_by_the_new_keys(roug
 def test_rts_gain_ignores_components_known_exactly():
     """A predicted covariance with a zero row (a wheel-state error of a sample at x̃_w = 0): the gain is
     P Fᵀ P̄⁺ (the pseudo-inverse), and without the zero row the equilibrated solve."""
-    from ridelog.estimator.calibration.consider import _gain
+    from ridelog.estimator.calibration.whole_log import _gain
 
     rng = np.random.default_rng(5)
     L = rng.normal(size=(6, 6))
@@ -285,6 +283,14 @@ def _history(df: pd.DataFrame, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 PARAMS = ("W_A", "M_B", "I_yy")
+
+
+def _direct_calibration(e: KineticAdaptive) -> Checkpoint:
+    """The whole-log calibration directly from the grid (no warm start through the earlier checkpoints):
+    p̂ and Σ_p on the frames with landmarks, up to `calibration_frames`."""
+    calibration = e._calibration()
+    measured = min(len(e._log().measured), e.calibration.calibration_frames)
+    return calibration.checkpoint(calibration.from_grid(measured), measured)
 
 
 def test_checkpoint_schedule():
@@ -327,14 +333,14 @@ def test_parameter_history_starts_at_the_prior_and_sharpens(case, request):
 @pytest.mark.parametrize("case", ["rough", "bump"])
 @pytest.mark.slow
 def test_last_value_is_the_whole_log_calibration(case, request):
-    """The history's last value is the calibration from the grid on the whole log (`calibrate`, an
+    """The history's last value is the calibration from the grid on the whole log (`_direct_calibration`, an
     independent path: no warm start), to within the optimiser's tolerance, and the states' value."""
     df, adaptive = request.getfixturevalue(f"{case}_mismatch_run")
     for name in ("adaptive nominal", "kinetic-adaptive M_B"):
         e = adaptive[name]
         last = e.history[-1]
         np.testing.assert_array_equal(e.log_scale, last.log_scale)  # the consider pass used it
-        direct = e.calibrate()
+        direct = _direct_calibration(e)
         sd = np.sqrt(np.diag(last.log_scale_cov))
         assert (np.abs(direct.log_scale - last.log_scale) < 0.02 * sd).all(), (name, (direct.log_scale - last.log_scale) / sd)
         np.testing.assert_allclose(np.sqrt(np.diag(direct.log_scale_cov)), sd, rtol=0.01)
@@ -414,8 +420,9 @@ def _buffered(log: Path, settings) -> KineticAdaptive:
 @pytest.mark.parametrize("case", ["rough", "rough accelerometers", "bump", pytest.param("late arrival", marks=pytest.mark.slow)])
 def test_compiled_calibration_runs_equal_the_python_path(case, request):
     """The calibration's filter runs in one compiled call (`compiled_residuals`) give the whitened
-    innovations of the Python pass (`_run`, `estimator/calibration/consider.py`) to 1e-9 (measured: ~1e-12), at the nominal values, at grid
-    points and far off, on windows of 10, 30 frames and the whole log; and they fail where it fails."""
+    innovations of the Python pass (`python_residuals`, `estimator/calibration/consider.py`) to 1e-9
+    (measured: ~1e-12), at the nominal values, at grid points and far off, on windows of 10, 30 frames
+    and the whole log; and they fail where it fails."""
     log = request.getfixturevalue({"rough": "rough_log", "rough accelerometers": "rough_log", "bump": "bump_log",
                                    "late arrival": "late_log"}[case])
     settings = load_settings(ROOT / "data/estimators" / {"rough": "rough-road.toml", "rough accelerometers": "accelerometer.toml",
@@ -432,15 +439,15 @@ def test_compiled_calibration_runs_equal_the_python_path(case, request):
               np.clip(np.array([-1.5, 1.2, 2.0]), lower, upper), np.array([-3.0, -3.0, -3.0])]
     compared = 0
     for p in points:
-        for frames in (e._window(10), e._window(30), None):
+        for frames in (e._log().window(10), e._log().window(30), None):
             try:
-                python = e._run(p, e.calibration.tolerance, frames=frames).residuals
+                python = e.python_residuals(p, frames)
             except np.linalg.LinAlgError:
                 with pytest.raises(np.linalg.LinAlgError):
                     e.compiled_residuals(p, frames)
                 continue
             compiled = e.compiled_residuals(p, frames)
-            assert compiled.shape == python.shape == (e._measurement_count(frames),)
+            assert compiled.shape == python.shape == (e._log().measurement_count(frames),)
             np.testing.assert_allclose(compiled, python, rtol=0, atol=1e-9, err_msg=f"{case} p={p} frames={frames}")
             compared += 1
     assert compared >= 12
@@ -480,20 +487,20 @@ def test_whole_log_calibration_does_not_depend_on_the_checkpoints_path(tmp_path)
     last = adaptive.history[-1]
     sd = np.sqrt(np.diag(last.log_scale_cov))
     assert (np.abs(last.log_scale) < 3 * sd).all(), (last.log_scale, sd)  # the truth is nominal: p = 0
-    direct = adaptive.calibrate()
+    direct = _direct_calibration(adaptive)
     np.testing.assert_allclose(last.log_scale, direct.log_scale, atol=0.02 * sd.min())
 
 
 def test_stationary_body_law_is_the_generating_models_after_a_long_run_in():
     """`initial_law = "stationary"`: the body's stationary law on the Markov road (`stationary_body_covariance`,
     a Lyapunov equation on the continuous road and a Padé delay) is the covariance the generating model
-    reaches after a long run-in (studies/generating_bound.py: the recorder's sampled road and exact
+    reaches after a long run-in (studies/bounds/accelerometer.py: the recorder's sampled road and exact
     delay register, propagated from the car at rest), to 2 % on each σ and 3 % of the largest entry;
     after the scenario's 2 s run-in it is still ≤ 7 % larger on each σ (measured 1.4-6.5 %)."""
     from ridelog.estimator.full.model import stationary_body_covariance
     from ridelog.estimator.road.prior import RoadPrior
     from ridelog.recorder.scenario import load_scenario
-    from ridelog.studies.generating_bound import body_prior
+    from ridelog.studies.bounds.wheel_state import body_prior
 
     ours = stationary_body_covariance(TRUTH, RoadPrior(0.012, 0.40), 13.45)
     long_run_in = body_prior(load_scenario("rough-road", ["initial.run_in=10"]), 0.5)[:4, :4]

@@ -59,7 +59,7 @@ def test_states_are_the_whole_log_states_at_the_calibrated_parameters(mismatch_r
     after it), below it on average; with W_A at −50 % the plain filter is worse than the calibrated one."""
     df, adaptive = mismatch_run
     forward = adaptive.filter_at(adaptive.log_scale)
-    again = adaptive.filter_at(adaptive.log_scale, smoothing=True).smoothed_reports()
+    again = adaptive.smoother_at(adaptive.log_scale).states()
     rows = df[df["estimator"] == adaptive.name]
     np.testing.assert_array_equal(rows["x_c"].to_numpy(), [r.x[0] for r in again])
     sd = np.array([np.sqrt(np.diag(r.P)) for r in again])
@@ -89,10 +89,10 @@ def test_smoothing_by_copies_is_the_rts_smoother_on_the_register_model():
     `register_pass` to the end) against a dense Rauch-Tung-Striebel smoother on the same periodic model
     (`PhaseSet.dense`): accelerometer samples only (a linear-Gaussian model), copies after samples 30 and 70
     of 110, a missing channel between them."""
-    from ridelog.estimator.calibration.full_adaptive import _WhitenedRun
+    from ridelog.estimator.calibration.whitened_run import SmoothedRun
     from tests.test_kinetic_full import DT, _camera, _landmarks, _register
 
-    run = _WhitenedRun(_register(3, min_speed=12.0, register_speed_scale=0.0), smoothing=True)
+    run = SmoothedRun(_register(3, min_speed=12.0, register_speed_scale=0.0))
     run.start(_landmarks(), _camera(), 0.0)
     order = run.logical_order()
     x, P, phase = run.x[order].copy(), run.P[np.ix_(order, order)].copy(), 0
@@ -143,17 +143,17 @@ def test_a_lag_keeps_each_copy_so_many_frames(mismatch_run):
     cal, calls = adaptive.calibration, adaptive._calls
     adaptive.calibration = dataclasses.replace(cal, smoother_lag=3)
     try:
-        run = adaptive.filter_at(adaptive.log_scale, smoothing=True)
-        reports = run.smoothed_reports()
+        run = adaptive.smoother_at(adaptive.log_scale)
+        reports = run.states()
         frames = [i for i, c in enumerate(calls) if c.frame is not None]
         adaptive.calibration = cal
         for k in (0, 7):
             adaptive._calls = calls[: frames[k + 3] + 1]
-            cut = adaptive.filter_at(adaptive.log_scale, smoothing=True).smoothed_reports()
+            cut = adaptive.smoother_at(adaptive.log_scale).states()
             np.testing.assert_allclose(reports[k].x, cut[k].x, rtol=1e-9, atol=1e-12)
             np.testing.assert_allclose(reports[k].P, cut[k].P, rtol=1e-7, atol=1e-15)
         adaptive._calls = calls
-        whole = adaptive.filter_at(adaptive.log_scale, smoothing=True).smoothed_reports()
+        whole = adaptive.smoother_at(adaptive.log_scale).states()
         np.testing.assert_allclose(reports[-1].x, whole[-1].x, rtol=1e-9, atol=1e-12)
         assert run.x.size == run._static_start() + 3 * 5
     finally:
@@ -178,12 +178,19 @@ def speed_run(tmp_path_factory):
     return df, speed, plain
 
 
+def _calibrated_speed(e: KineticFullAdaptive) -> tuple[float, float] | None:
+    """(v̂, σ_v) of e's calibration with `speed_from_delay` (θ's last entry, v − v_ref), else None."""
+    if not e.speed_from_delay:
+        return None
+    return e._v_ref + float(e.theta[-1]), float(np.sqrt(e.theta_cov[-1, -1]))
+
+
 def test_the_delay_between_the_wheels_roads_measures_the_speed(speed_run):
     """v̂ within 3σ of the truth (13.45 m/s), its σ a twentieth of what the camera leaves (the same
     calibration with v from the camera); W_A recovered within 3σ; the reported v and its σ are the
     calibration's, each frame."""
     df, speed, plain = speed_run
-    v, sd = speed.calibrated_speed()
+    v, sd = _calibrated_speed(speed)
     assert abs(v - 13.45) <= 3 * sd, (v, sd)
     rows, camera = df[df["estimator"] == speed.name], df[df["estimator"] == plain.name]
     assert sd < 0.05 * camera["sd_v"].iloc[-1], (sd, camera["sd_v"].iloc[-1])
@@ -191,7 +198,7 @@ def test_the_delay_between_the_wheels_roads_measures_the_speed(speed_run):
     np.testing.assert_allclose(rows["sd_v"].to_numpy(), sd, rtol=1e-3)
     p, p_sd = speed.log_scale[0], np.sqrt(speed.log_scale_cov[0, 0])
     assert abs(p - np.log(2.0)) <= 3 * p_sd and p_sd < np.sqrt(plain.log_scale_cov[0, 0]), (p, p_sd)
-    assert plain.calibrated_speed() is None
+    assert _calibrated_speed(plain) is None
 
 
 def test_with_the_speed_held_the_rear_wheels_innovations_are_unit_variance(speed_run):

@@ -52,6 +52,26 @@ def test_body_block_reduces_to_the_papers_A_and_B(model):
                                    rtol=1e-14, atol=1e-12)  # the front road enters as B8's first column (no feed-through)
 
 
+def test_the_state_indices_name_the_states_of_both_layouts():
+    """`estimator.full.indices`, the one place the indices are written (the models', the filter's and the compiled
+    kernels', which keep them as constants), names the same states in the Padé layout and the register's."""
+    from ridelog.estimator.full import indices as ix
+    from ridelog.estimator.full.model import StateLayout
+    from ridelog.estimator.full.register import RegisterLayout
+    from ridelog.vehicle.halfcar import BODY_STATE, FULL_STATE, WHEEL_INPUT
+
+    for names in (StateLayout(8, True).names, StateLayout(0).names, RegisterLayout(4).names):
+        assert names[ix.HALFCAR] == FULL_STATE
+        assert tuple(names[i] for i in ix.WHEEL) == WHEEL_INPUT and tuple(names[i] for i in ix.BODY) == BODY_STATE
+        assert tuple(names[i] for i in ix.VELOCITIES) == ("x1_dot", "x2_dot", "x_c_dot", "theta_dot")
+        assert tuple(names[i] for i in ix.WHEEL_ACCELERATIONS) == ("x1_dot", "x2_dot")  # the rows of ẍ1, ẍ2
+        assert tuple(names[i] for i in (ix.V, ix.BIAS_FRONT, ix.BIAS_REAR, ix.ROAD_FRONT)) == (
+            "v", "bias_front", "bias_rear", "road_front")
+    register = RegisterLayout(4).names
+    assert register[ix.BRIDGE] == "road_rear_bridge" and register[ix.CORE] == "knot_0" and ix.CORE == CORE_STATES
+    assert StateLayout(8, True).names[StateLayout(8, True).road_rear] == "road_rear_residual"
+
+
 def test_accelerometer_rows_are_eq17_plus_bias(model):
     rng = np.random.default_rng(1)
     hc, lay = HalfCarModel(VehicleParameters()), model.layout
@@ -503,10 +523,10 @@ def _register(m=1, v=V, min_speed=8.0, **kw):
 
 def test_register_with_every_sample_is_the_generating_model():
     """m = 1, the speed known: the transition, the road noise and the accelerometer rows are the generating
-    model's (`studies.generating_bound.AccelerometerModel`: dense() and H), its states picked out of ours."""
+    model's (`studies.bounds.accelerometer.AccelerometerModel`: dense() and H), its states picked out of ours."""
     from ridelog.estimator.full.register import CORE
     from ridelog.recorder.scenario import load_scenario
-    from ridelog.studies.generating_bound import BIAS_IN_Y, DENSE, S_IN_Y, V_IN_Y, AccelerometerModel
+    from ridelog.studies.bounds.accelerometer import BIAS_IN_Y, DENSE, S_IN_Y, V_IN_Y, AccelerometerModel
 
     sc = load_scenario("rough-road")
     gen = AccelerometerModel(sc, 1e-4)

@@ -8,11 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ridelog.estimator.camera.iekf import CameraFilter, KineticIEKF, MeasurementUpdate
+from ridelog.estimator.camera.ukf import KineticUKF
 from ridelog.estimator.config import load_settings, settings_path_for
-from ridelog.estimator.iekf import CameraFilter, KineticIEKF, MeasurementUpdate
-from ridelog.estimator.observations import UsableObservations
-from ridelog.estimator.plant import LinearPlant
-from ridelog.estimator.ukf import KineticUKF
+from ridelog.estimator.core.observations import UsableObservations
+from ridelog.estimator.core.plant import LinearPlant
 from ridelog.replay.engine import replay_log
 from ridelog.replay.results import results_frame
 from ridelog.vehicle.halfcar import HalfCarModel

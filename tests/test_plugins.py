@@ -75,7 +75,7 @@ def test_bad_plugin_names_are_clear_errors():
     with pytest.raises(ConfigError, match="cannot import no_such_module"):
         make_estimator("no_such_module:Thing", settings)
     with pytest.raises(ConfigError, match="has no Missing"):
-        make_estimator("ridelog.estimator.iekf:Missing", settings)
+        make_estimator("ridelog.estimator.camera.iekf:Missing", settings)
     with pytest.raises(ConfigError, match="collections.OrderedDict is not a ridelog Estimator class"):
         make_estimator("collections:OrderedDict", settings)
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
+from ridelog.estimator.camera.smoother import KineticSmoother, _FrameRecord
 from ridelog.estimator.config import FilterConfig, load_settings, settings_path_for
 from ridelog.estimator.registry import make_estimator
-from ridelog.estimator.smoother import KineticSmoother, _FrameRecord
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import replay_log

@@ -35,11 +35,10 @@ from scipy.optimize import OptimizeResult, least_squares
 
 from ridelog.errors import ConfigError
 from ridelog.estimator.base import CameraModel, FrameReport, LandmarkMap, Observation
+from ridelog.estimator.calibration.whitened_run import SmoothedRun, WhitenedRun
 from ridelog.estimator.config import CalibrationSettings, EstimatorSettings
-from ridelog.estimator.core.kernels import camera_measurement
 from ridelog.estimator.full.config import KineticFullConfig
 from ridelog.estimator.full.kinetic_full import KineticFull
-from ridelog.estimator.full.register import CORE
 from ridelog.vehicle.parameters import VehicleParameters
 
 #: The whitened residual of a run that fails (a model so wrong that S is not positive definite).
@@ -142,16 +141,34 @@ class KineticFullAdaptive(KineticFull):
                              register_speed_jacobian=0.0)
         return config
 
-    def filter_at(self, theta: np.ndarray, smoothing: bool = False,
-                  schedule: list[tuple[float, float]] | None = None) -> _WhitenedRun:
+    def filter_at(self, theta: np.ndarray, schedule: list[tuple[float, float]] | None = None) -> WhitenedRun:
         """`kinetic-full` at θ (`run_config`; p alone is θ without the speed) through the buffered calls, its
-        whitened innovations kept; with `smoothing` its body states at the frames carried to the end of the
-        log; with `schedule` its register model at those (speed, σ_v) keys (`_WhitenedRun`; not with the
-        speed held, whose keys do not flip)."""
+        whitened innovations kept; with `schedule` its register model at those (speed, σ_v) keys
+        (`WhitenedRun`; not with the speed held, whose keys do not flip)."""
+        return self._replay(WhitenedRun(self.run_config(self._full_theta(theta)), self._followed(schedule)))
+
+    def smoother_at(self, theta: np.ndarray, schedule: list[tuple[float, float]] | None = None) -> SmoothedRun:
+        """`filter_at` with the body states at the frames carried to the end of the log (or `smoother_lag`
+        frames on): its `states` smoothed (`SmoothedRun`)."""
+        run = SmoothedRun(self.run_config(self._full_theta(theta)), self._followed(schedule), self.calibration.smoother_lag)
+        return self._replay(run)
+
+    def _final_run(self, theta: np.ndarray, schedule: list[tuple[float, float]] | None = None) -> WhitenedRun:
+        """The final pass at θ: the smoother (`smoothed_states`) or the forward pass."""
+        return self.smoother_at(theta, schedule) if self.smoothed_states else self.filter_at(theta, schedule)
+
+    def _full_theta(self, theta: np.ndarray) -> np.ndarray:
+        """θ, p alone completed with the calibrated speed (`speed_from_delay`)."""
         theta = np.asarray(theta, dtype=float)
         if self.speed_from_delay and theta.size == len(self.parameters):
             theta = np.r_[theta, self.theta[-1]]
-        run = _WhitenedRun(self.run_config(theta), smoothing, None if self.speed_from_delay else schedule, self.calibration.smoother_lag)
+        return theta
+
+    def _followed(self, schedule: list[tuple[float, float]] | None) -> list[tuple[float, float]] | None:
+        return None if self.speed_from_delay else schedule
+
+    def _replay(self, run: WhitenedRun) -> WhitenedRun:
+        """The run through the buffered calls."""
         run.start(self.landmarks, self.camera, self._t0)
         for call in self._calls:
             if call.frame is None:
@@ -217,14 +234,7 @@ class KineticFullAdaptive(KineticFull):
         best = self._optimise(best.x)
         self.theta, self.theta_cov = best.x, np.linalg.pinv(best.jac.T @ best.jac)
         self.log_scale, self.log_scale_cov = self.theta[:k], self.theta_cov[:k, :k]
-        self.calibration_result = best
         return best
-
-    def calibrated_speed(self) -> tuple[float, float] | None:
-        """(v̂, σ_v) of the calibration with `speed_from_delay`, else None."""
-        if not self.speed_from_delay:
-            return None
-        return self._v_ref + float(self.theta[-1]), float(np.sqrt(self.theta_cov[-1, -1]))
 
     def _optimise(self, start: np.ndarray) -> OptimizeResult:
         """Trust-region Gauss-Newton (scipy's `least_squares`, Jacobian by differences) from `start`."""
@@ -245,8 +255,8 @@ class KineticFullAdaptive(KineticFull):
         if not any(call.frame is not None for call in self._calls):
             return []
         self.calibrate()
-        final = self.filter_at(self.theta, smoothing=self.smoothed_states)
-        reports = final.smoothed_reports() if self.smoothed_states else final.reports
+        final = self._final_run(self.theta)
+        reports = final.states()
         if self.calibration.consider:
             self._add_parameter_share(reports, final.schedule)
         estimates = self.parameter_estimates()
@@ -255,7 +265,6 @@ class KineticFullAdaptive(KineticFull):
         self.diverged = final.diverged
         self.x, self.P = reports[-1].x, reports[-1].P
         return reports
-
 
     def _add_parameter_share(self, reports: list[FrameReport], schedule: list[tuple[float, float]]) -> None:
         """Each frame's covariance plus what θ̂'s uncertainty adds: P_k += J_k Σ_θ J_kᵀ, J_k = ∂x̂_k/∂θ by
@@ -266,124 +275,10 @@ class KineticFullAdaptive(KineticFull):
             step = h * np.eye(steps.size)[i]
             states = []
             for sign in (1.0, -1.0):
-                run = self.filter_at(self.theta + sign * step, self.smoothed_states, schedule)
-                states.append(np.array([r.x for r in (run.smoothed_reports() if self.smoothed_states else run.reports)]))
+                states.append(np.array([r.x for r in self._final_run(self.theta + sign * step, schedule).states()]))
             J[:, :, i] = (states[0] - states[1]) / (2 * h)
         for k, report in enumerate(reports):
             report.P = report.P + J[k] @ self.theta_cov @ J[k].T
-
-
-class _WhitenedRun(KineticFull):
-    """`kinetic-full` keeping its whitened innovations: the accelerometers' and each frame's L⁻¹ν at the prior.
-
-    With `smoothing`, a smoother by state augmentation: after each frame's update a copy of the body state
-    joins the state as a static state (constant, unmeasured: `register_pass` carries it, its
-    cross-covariance with the rest updated by every later sample and frame), so at the end of the log
-    each copy's mean and covariance are the body state at its frame given the whole log (the fixed-interval
-    smoother of the model linearised along the forward pass)."""
-
-    def __init__(self, config: KineticFullConfig, smoothing: bool = False, schedule: list[tuple[float, float]] | None = None,
-                 lag: int = 0) -> None:
-        super().__init__(config)
-        self.smoothing = smoothing
-        #: frames a copy is carried (0: to the end): the oldest copy leaves the state when there are more
-        self.lag = lag
-        #: the (model speed, σ_v) keys of the register's model, one per use, in order: followed if given
-        #: (so a run at another p is linearised as the reference run was, its innovations smooth in p), else
-        #: recorded from this run's own estimates
-        self.schedule: list[tuple[float, float]] = [] if schedule is None else schedule
-        self._follow = schedule is not None
-        self._uses = 0
-        self._at_start = False
-
-    def _register_stationary(self) -> np.ndarray:
-        self._at_start = True  # the start's law (cached per model: computed or not) is not in the schedule
-        try:
-            return super()._register_stationary()
-        finally:
-            self._at_start = False
-
-    def phase_key(self) -> tuple[float, float]:
-        if self._at_start:
-            return super().phase_key()
-        if self._follow and self._uses < len(self.schedule):
-            key = self.schedule[self._uses]
-        else:
-            key = super().phase_key()
-            if not self._follow:
-                self.schedule.append(key)
-        self._uses += 1
-        return key
-
-    def start(self, landmarks: LandmarkMap, camera: CameraModel, t0: float) -> None:
-        self._accelerometer_residuals: list[np.ndarray] = []
-        super().start(landmarks, camera, t0)
-        self._accelerometer_residuals = []  # not the start's run-in (no samples)
-        self.reports: list[FrameReport] = []
-        self._camera_residuals: list[np.ndarray] = []
-        self._copies: list[int] = []  # the frames whose copies are in the state, oldest first
-        self._left: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # the copies that left it (`lag`): frame → (x, P)
-
-    def _copy_body(self) -> None:
-        """The body state joins the state as a static copy (its row and column of P copied), after the
-        static states already there; beyond `lag` copies the oldest leaves, its mean and covariance kept."""
-        body, n = self._body, self.x.size
-        x = np.concatenate((self.x, self.x[body]))
-        P = np.empty((n + body.size, n + body.size))
-        P[:n, :n] = self.P
-        P[:n, n:] = self.P[:, body]
-        P[n:, :n] = self.P[body, :]
-        P[n:, n:] = self.P[self._body_block]
-        self._copies.append(len(self.reports))  # the frame being updated (its report is appended after)
-        if self.lag and len(self._copies) > self.lag:
-            first = self._static_start()
-            idx = np.arange(first, first + body.size)
-            self._left[self._copies.pop(0)] = (x[idx].copy(), P[np.ix_(idx, idx)].copy())
-            keep = np.r_[0:first, first + body.size : x.size]
-            x, P = x[keep], P[np.ix_(keep, keep)]
-        self.x, self.P = x, P
-
-    def _static_start(self) -> int:
-        """The index of the first static state (after the core and the knot ring)."""
-        return CORE + self.layout.knots
-
-    def smoothed_reports(self) -> list[FrameReport]:
-        """The reports with each frame's body state and covariance smoothed (its copy's: over the whole log,
-        or over the next `lag` frames)."""
-        first, size = self._static_start(), self._body.size
-        carried = {frame: first + j * size for j, frame in enumerate(self._copies)}
-        for k, report in enumerate(self.reports):
-            if k in self._left:
-                report.x, report.P = self._left[k]
-            elif k in carried:
-                idx = np.arange(carried[k], carried[k] + size)
-                report.x, report.P = self.x[idx].copy(), self.P[np.ix_(idx, idx)].copy()
-        return self.reports
-
-    def accelerometer_innovations(self, white: np.ndarray) -> None:
-        self._accelerometer_residuals.append(white.copy())  # (samples, 2), NaN where a channel had none
-
-    def update(self, frame: Observation) -> FrameReport:
-        if frame.t > self.t + 1e-12:
-            self._predict(frame.t - self.t)
-            self.t = float(frame.t)
-        used = self._selector.usable(frame)
-        if used.z.size:
-            x, P = self.x[self._body], self.P[self._body_block]
-            h, H = np.empty(used.z.size), np.empty((used.z.size, 5))
-            g = self._camera_args
-            camera_measurement(np.ascontiguousarray(x), float(frame.t), self._rows[used.landmarks], g.focal_length, g.d0, g.l, h, H)
-            S = H @ P @ H.T + np.diag(np.tile(self._r_xy, used.z.size // 2))
-            self._camera_residuals.append(np.linalg.solve(np.linalg.cholesky(S), used.z - h))
-        report = super().update(frame)
-        if self.smoothing:
-            self._copy_body()
-        return report
-
-    def residuals(self) -> np.ndarray:
-        """Every whitened innovation of the run, stacked: the accelerometers', then the frames'."""
-        accelerometers = [w[np.isfinite(w)] for w in self._accelerometer_residuals]
-        return np.concatenate([np.empty(0), *accelerometers, *self._camera_residuals])
 
 
 __all__ = ["KineticFullAdaptive"]

@@ -13,13 +13,16 @@ arithmetic as the Python pass (`estimator/calibration/consider.py`; a test compa
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numba import njit
 
-from ridelog.estimator.core.kernels import camera_iterated_update, camera_measurement, cholesky_into, propagate_linear
+from ridelog.estimator.core.kernels import FohStep, Transition, camera_iterated_update, camera_measurement, cholesky_into, propagate_linear
 from ridelog.estimator.core.schedule import HELD_STEP, STEP_RUN
+
+if TYPE_CHECKING:
+    from ridelog.estimator.camera.frame_batch import FrameMeasurements
 
 #: Plan operations (`PlanOps.kind`): n equal steps with a first-order-hold input (eq 21 discretised
 #: exactly), one step with the input held (the schedule's kinds), a camera frame's update (eq 28).
@@ -51,9 +54,18 @@ class PlantSteps(NamedTuple):
     Q_n: np.ndarray
 
 
+class PlanRun(NamedTuple):
+    """A calibration run's structure (`estimator/calibration/plan.py`, the same at every parameter vector): its
+    operations (`PlanOps`), the input rows they read and the frames' measurements (`FrameMeasurements`)."""
+
+    ops: PlanOps
+    inputs: np.ndarray  # (rows, 4)
+    measurements: FrameMeasurements
+
+
 @njit(cache=True)
-def calibration_residuals(x, P, ops, inputs, plant, measurements, camera, iteration, out):
-    """Run the plan's operations (`PlanOps`, the input rows `inputs`) in order from (x, P), the plant's
+def calibration_residuals(x, P, run, plant, camera, iteration, out):
+    """Run the plan's operations (`PlanRun`: `PlanOps` on its input rows) in order from (x, P), the plant's
     matrices from `plant` (`PlantSteps`); fill out[m0:m1] with frame k's whitened innovation L_k⁻¹ ν_k,
     ν_k = z_k − h(x̄_k), S_k = H_k P̄_k H_kᵀ + R = L_k L_kᵀ at the prior, then update on it
     (`camera_iterated_update`). Frame k's measurements (`FrameMeasurements`) are
@@ -62,41 +74,59 @@ def calibration_residuals(x, P, ops, inputs, plant, measurements, camera, iterat
     Returns (True, x, P), or (False, x, P) at the first S_k that is not positive definite (the
     caller treats the parameters as infeasible, as the Python pass does).
     """
-    n = x.shape[0]
+    ops, inputs = run.ops, run.inputs
     for i in range(ops.kind.shape[0]):
         kind = ops.kind[i]
         if kind == FOH_RUN:
             s, j = ops.step[i], ops.transition[i]
-            x, P = propagate_linear(plant.Phi[s], plant.G0[s], plant.G1[s], plant.Phi_n[j], plant.Q_n[j], x, P,
+            x, P = propagate_linear(FohStep(plant.Phi[s], plant.G0[s], plant.G1[s]), Transition(plant.Phi_n[j], plant.Q_n[j]), x, P,
                                     inputs[ops.before[i]], inputs[ops.first[i]:ops.last[i]])
         elif kind == HELD_STEP:
-            s = ops.step[i]
-            x = plant.Phi[s] @ x + (plant.G0[s] + plant.G1[s]) @ inputs[ops.before[i]]
-            P_next = plant.Phi[s] @ P @ plant.Phi[s].T + plant.Qd[s]
-            P = 0.5 * (P_next + P_next.T)
+            x, P = _held_step(plant, ops.step[i], inputs[ops.before[i]], x, P)
         else:
             k = ops.first[i]
-            m0, m1 = measurements.bounds[k], measurements.bounds[k + 1]
-            m = m1 - m0
-            landmarks = measurements.rows[m0 // 2 : m1 // 2]
-            z, r_diag = measurements.z[m0:m1], measurements.r_diag[m0:m1]
-            h = np.empty(m)
-            H = np.empty((m, n))
-            camera_measurement(x, measurements.frame_t[k], landmarks, camera.focal_length, camera.d0, camera.l, h, H)
-            S = H @ P @ H.T
-            for a in range(m):
-                S[a, a] += r_diag[a]
-            L = np.empty((m, m))
-            if not cholesky_into(S, L):
+            if not _whitened_innovation(x, P, run.measurements, k, camera, out):
                 return False, x, P
-            for a in range(m):  # forward substitution: L r = ν
-                v = z[a] - h[a]
-                for b in range(a):
-                    v -= L[a, b] * out[m0 + b]
-                out[m0 + a] = v / L[a, a]
-            update = camera_iterated_update(x, P, z, r_diag, landmarks, measurements.frame_t[k], camera, iteration)
+            m0, m1 = run.measurements.bounds[k], run.measurements.bounds[k + 1]
+            update = camera_iterated_update(x, P, run.measurements.z[m0:m1], run.measurements.r_diag[m0:m1],
+                                            run.measurements.rows[m0 // 2 : m1 // 2], run.measurements.frame_t[k], camera,
+                                            iteration)
             x, P = update.x, update.P
     return True, x, P
 
 
-__all__ = ["CAMERA_UPDATE", "FOH_RUN", "HELD_STEP", "PlanOps", "PlantSteps", "calibration_residuals"]
+@njit(cache=True)
+def _held_step(plant, s, u, x, P):
+    """One step of step length s (`PlantSteps`) with the input held at u."""
+    x = plant.Phi[s] @ x + (plant.G0[s] + plant.G1[s]) @ u
+    P_next = plant.Phi[s] @ P @ plant.Phi[s].T + plant.Qd[s]
+    return x, 0.5 * (P_next + P_next.T)
+
+
+@njit(cache=True)
+def _whitened_innovation(x, P, measurements, k, camera, out):
+    """out[m0:m1] ← frame k's L_k⁻¹ ν_k at the prior (x, P) (`calibration_residuals`); False if S_k is not
+    positive definite."""
+    n = x.shape[0]
+    m0, m1 = measurements.bounds[k], measurements.bounds[k + 1]
+    m = m1 - m0
+    z, r_diag = measurements.z[m0:m1], measurements.r_diag[m0:m1]
+    h = np.empty(m)
+    H = np.empty((m, n))
+    camera_measurement(x, measurements.frame_t[k], measurements.rows[m0 // 2 : m1 // 2], camera.focal_length, camera.d0,
+                       camera.l, h, H)
+    S = H @ P @ H.T
+    for a in range(m):
+        S[a, a] += r_diag[a]
+    L = np.empty((m, m))
+    if not cholesky_into(S, L):
+        return False
+    for a in range(m):  # forward substitution: L r = ν
+        v = z[a] - h[a]
+        for b in range(a):
+            v -= L[a, b] * out[m0 + b]
+        out[m0 + a] = v / L[a, a]
+    return True
+
+
+__all__ = ["CAMERA_UPDATE", "FOH_RUN", "HELD_STEP", "PlanOps", "PlanRun", "PlantSteps", "calibration_residuals"]

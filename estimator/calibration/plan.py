@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ridelog.estimator.calibration.buffered_log import BufferedLog
-from ridelog.estimator.calibration.kernels import CAMERA_UPDATE, FOH_RUN, HELD_STEP, PlanOps, PlantSteps, calibration_residuals
+from ridelog.estimator.calibration.kernels import CAMERA_UPDATE, FOH_RUN, HELD_STEP, PlanOps, PlanRun, PlantSteps, calibration_residuals
 from ridelog.estimator.camera.frame_batch import FrameMeasurements
 from ridelog.estimator.core.kernels import CameraArgs, IterationSettings
 from ridelog.estimator.core.plant import LinearPlant
@@ -84,7 +84,7 @@ def plan_residuals(plan: CalibrationPlan, plant: LinearPlant, frames: int, x0: n
     out = np.empty(int(plan.measurements.bounds[frames]))
     run = PlanOps(plan.ops.kind[:ops], *plan.ops[1:])
     try:
-        ok, _, _ = calibration_residuals(x0, P0, run, plan.inputs, plant_steps(plan, plant), plan.measurements,
+        ok, _, _ = calibration_residuals(x0, P0, PlanRun(run, plan.inputs, plan.measurements), plant_steps(plan, plant),
                                          camera, iteration, out)
     except (ValueError, ZeroDivisionError):  # a failed update (its matrices not positive definite)
         ok = False

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from ridelog.estimator.base import Observation
-from ridelog.estimator.core.kernels import camera_iterated_update, propagate_linear
+from ridelog.estimator.core.kernels import CameraArgs, FohStep, IterationSettings, Transition, camera_iterated_update, propagate_linear
 from ridelog.estimator.core.observations import UsableObservations
 from ridelog.estimator.core.schedule import CARRIED, STEP_RUN, FrameSchedule, frame_schedule
 
@@ -51,6 +51,26 @@ class PlantTables(NamedTuple):
     G1: np.ndarray
     powers: np.ndarray  # (m + 1, 5, 5)
     noise_sums: np.ndarray  # (m + 1, 5, 5)
+
+
+class TrackInputs(NamedTuple):
+    """What `track_frames` reads of the batch: the wheel inputs (the input before the batch `carried`), each
+    frame's run of them and its measurements."""
+
+    inputs: np.ndarray  # (samples, 4) `FrameBatch.inputs`
+    carried: np.ndarray  # (4,) the filter's input (FrameRuns.before CARRIED)
+    runs: FrameRuns
+    measurements: FrameMeasurements
+
+
+class TrackModel(NamedTuple):
+    """The filter `track_frames` runs: the plant's tables, the camera of eq (28) and the iterated update's
+    stopping rule, and whether frames are updated at all."""
+
+    plant: PlantTables
+    camera: CameraArgs
+    iteration: IterationSettings
+    use_camera: bool
 
 
 class TrackOutputs(NamedTuple):
@@ -149,23 +169,25 @@ def covered_until(batch: FrameBatch, start: int) -> int:
 
 
 @njit(cache=True)
-def track_frames(start, stop, x, P, carried, inputs, runs, measurements, tables, camera, iteration, use_camera, out):
-    """Frames start … stop − 1 from (x, P), each propagated through its run (`propagate_linear`, the
-    input before the batch `carried`) and updated on its landmarks (`camera_iterated_update`),
-    the results in `out` (`TrackOutputs`). Stops after a frame whose covariance is not positive
-    definite (out.positive[k] False), for the caller to repair; returns (frames done up to, x, P)."""
+def track_frames(start, stop, x, P, frames, model, out):
+    """Frames start … stop − 1 from (x, P), each propagated through its run (`propagate_linear` on the
+    `TrackModel`'s plant, the input before the batch `frames.carried`) and updated on its landmarks
+    (`camera_iterated_update`), the results in `out` (`TrackOutputs`). Stops after a frame whose covariance
+    is not positive definite (out.positive[k] False), for the caller to repair; returns (frames done up to, x, P)."""
+    runs, measurements, inputs, plant = frames.runs, frames.measurements, frames.inputs, model.plant
     for k in range(start, stop):
         a, b = runs.first[k], runs.last[k]
-        before = carried if runs.before[k] == CARRIED else inputs[runs.before[k]]
-        x, P = propagate_linear(tables.Phi, tables.G0, tables.G1, tables.powers[b - a], tables.noise_sums[b - a],
+        before = frames.carried if runs.before[k] == CARRIED else inputs[runs.before[k]]
+        x, P = propagate_linear(FohStep(plant.Phi, plant.G0, plant.G1), Transition(plant.powers[b - a], plant.noise_sums[b - a]),
                                 x, P, before, inputs[a:b])
         m0, m1 = measurements.bounds[k], measurements.bounds[k + 1]
         out.iterations[k] = 0
         out.nis[k] = np.nan
         out.positive[k] = True
-        if use_camera and m1 > m0:
+        if model.use_camera and m1 > m0:
             update = camera_iterated_update(x, P, measurements.z[m0:m1], measurements.r_diag[m0:m1],
-                                            measurements.rows[m0 // 2 : m1 // 2], measurements.frame_t[k], camera, iteration)
+                                            measurements.rows[m0 // 2 : m1 // 2], measurements.frame_t[k], model.camera,
+                                            model.iteration)
             x, P = update.x, update.P
             out.iterations[k], out.nis[k], out.positive[k] = update.iterations, update.nis, update.positive
             out.innovation[m0:m1] = update.innovation
@@ -177,5 +199,5 @@ def track_frames(start, stop, x, P, carried, inputs, runs, measurements, tables,
     return stop, x, P
 
 
-__all__ = ["FrameBatch", "FrameMeasurements", "FrameRuns", "PlantTables", "TrackOutputs", "covered_until",
-           "frame_batch", "track_frames"]
+__all__ = ["FrameBatch", "FrameMeasurements", "FrameRuns", "PlantTables", "TrackInputs", "TrackModel", "TrackOutputs",
+           "covered_until", "frame_batch", "track_frames"]

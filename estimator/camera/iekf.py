@@ -4,14 +4,22 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import fields as dataclass_fields
 from typing import ClassVar, NamedTuple
 
 import numpy as np
 from numpy.linalg import LinAlgError
 
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, FrameReports, LandmarkMap, Observation
-from ridelog.estimator.camera.frame_batch import FrameBatch, PlantTables, TrackOutputs, covered_until, frame_batch, track_frames
+from ridelog.estimator.camera.frame_batch import (
+    FrameBatch,
+    PlantTables,
+    TrackInputs,
+    TrackModel,
+    TrackOutputs,
+    covered_until,
+    frame_batch,
+    track_frames,
+)
 from ridelog.estimator.config import FilterConfig
 from ridelog.estimator.core.divergence import DIVERGENCE_FRAMES, DIVERGENCE_QUANTILE, NisWatch, divergence_threshold
 from ridelog.estimator.core.kernels import CameraArgs, IterationSettings, camera_iterated_update, is_positive_definite
@@ -25,24 +33,6 @@ _ZERO_INPUT = np.zeros(4)
 #: A report's innovation and predicted points where the frame had no update (shared: empty).
 _NO_INNOVATION, _NO_PREDICTED = np.empty(0), np.empty((0, 2))
 _NAN = FrameReport.nis  # the default: NaN
-
-
-_REPORT_FIELDS = ("t", "x", "P", "innovation", "nis", "dof", "iterations", "landmarks", "rejected", "diverged",
-                  "predicted_xy", "parameters")
-_new_object = object.__new__
-_FAST_REPORTS = tuple(f.name for f in dataclass_fields(FrameReport)) == _REPORT_FIELDS and not hasattr(FrameReport, "__slots__")
-
-
-def _predicted_report(t: float, x: np.ndarray, P: np.ndarray, rejected: int, diverged: bool) -> FrameReport:
-    """`FrameReport(t=t, x=x, P=P, rejected=rejected, diverged=diverged)` of a frame without an update,
-    its fields set directly (many per run)."""
-    if not _FAST_REPORTS:
-        return FrameReport(t=t, x=x, P=P, innovation=_NO_INNOVATION, rejected=rejected, diverged=diverged,
-                           predicted_xy=_NO_PREDICTED)
-    report = _new_object(FrameReport)
-    report.__dict__.update(t=t, x=x, P=P, innovation=_NO_INNOVATION, nis=_NAN, dof=0, iterations=0, landmarks=0,
-                           rejected=rejected, diverged=diverged, predicted_xy=_NO_PREDICTED, parameters={})
-    return report
 
 
 class _StackedReports:
@@ -201,9 +191,9 @@ class CameraFilter(Estimator):
                            positive=np.ones(n_frames, dtype=np.bool_))
         carried = self.u_prev if self.u_prev is not None else _ZERO_INPUT
         try:
-            done, _, _ = track_frames(start, stop, self.x, self.P, carried, batch.inputs, runs, measurements,
-                                      PlantTables(Phi, G0, G1, powers, sums), self._camera_args, self._iteration,
-                                      self.uses_camera, out)
+            done, _, _ = track_frames(start, stop, self.x, self.P, TrackInputs(batch.inputs, carried, runs, measurements),
+                                      TrackModel(PlantTables(Phi, G0, G1, powers, sums), self._camera_args, self._iteration,
+                                                 self.uses_camera), out)
         except (ValueError, ZeroDivisionError):  # a failed update: frame by frame, which flags it
             return start
         if done == start:

@@ -224,13 +224,30 @@ def _lift(x, P, body, x_body, P_body, information_step, measured_information):
     return x_new, out
 
 
+class FohStep(NamedTuple):
+    """One step of a linear plant with a first-order-hold input: x' = Φ x + Γ0 u_prev + Γ1 u."""
+
+    Phi: np.ndarray  # (dim, dim)
+    G0: np.ndarray  # (dim, inputs)
+    G1: np.ndarray  # (dim, inputs)
+
+
+class Transition(NamedTuple):
+    """n steps of the plant: the state transition Φⁿ and the process noise Σ_{i<n} Φⁱ Q_d Φⁱᵀ (`LinearPlant`'s tables)."""
+
+    Phi_n: np.ndarray  # (dim, dim)
+    noise_n: np.ndarray  # (dim, dim)
+
+
 @njit(cache=True)
-def propagate_linear(Phi, G0, G1, Phi_n, noise_n, x, P, u_prev, u):
-    """Mean and covariance after n = len(u) steps of a linear plant with a first-order-hold input.
+def propagate_linear(step, transition, x, P, u_prev, u):
+    """Mean and covariance after n = len(u) steps (`FohStep`) of a linear plant with a first-order-hold input.
 
     x[j+1] = Φ x[j] + Γ0 u[j−1] + Γ1 u[j] step by step (u[−1] = u_prev), and
-    P[n] = Φⁿ P Φⁿᵀ + Σ_{i<n} Φⁱ Q_d Φⁱᵀ from the tabulated Φⁿ and noise sum (`LinearPlant`).
+    P[n] = Φⁿ P Φⁿᵀ + Σ_{i<n} Φⁱ Q_d Φⁱᵀ from the tabulated Φⁿ and noise sum (the `Transition`, `LinearPlant`).
     """
+    Phi, G0, G1 = step.Phi, step.G0, step.G1
+    Phi_n, noise_n = transition.Phi_n, transition.noise_n
     dim, inputs = Phi.shape[0], G0.shape[1]
     x = x.copy()
     x_next = np.empty(dim)

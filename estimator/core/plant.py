@@ -17,7 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ridelog.estimator.core.kernels import propagate_linear
+from ridelog.estimator.core.kernels import FohStep, Transition, propagate_linear
 
 
 def van_loan_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:
@@ -111,7 +111,7 @@ class LinearPlant:
         if powers is None or len(powers) <= n:
             powers = self._tables(dt, n)[0]
         Phi, G0, G1, _ = self._steps[key]
-        return propagate_linear(Phi, G0, G1, powers[n], self._noise_sums[key][n], np.asarray(x, float),
+        return propagate_linear(FohStep(Phi, G0, G1), Transition(powers[n], self._noise_sums[key][n]), np.asarray(x, float),
                                 np.asarray(P, float), np.asarray(u_prev, float), np.ascontiguousarray(u, dtype=float))
 
     def propagate_held(self, x: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

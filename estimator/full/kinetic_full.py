@@ -10,11 +10,11 @@ precomputed step (`full_tables`, `full_kernels.interval_pass` / `combine_interva
 flops a sample and one small dense combination per frame. Anything else (the first sample, uneven
 or missing samples, a frame between samples) goes sample by sample through the same model.
 
-With `delay = "register"` (`road_register`) the rear road is read from a register of front-road knots
+With `delay = "register"` (`register`) the rear road is read from a register of front-road knots
 in the state: the model is periodic in the sample phase, so the samples go through the compiled
 register filter (`full_kernels.register_pass`) on the sample grid (the first sample's spacing from the
 start time); a frame steps the state to its nearest sample of the grid, a missing sample is a step
-without an update.
+without an update (`register_path.RegisterPath`, this filter's methods for it).
 
 With `wheel_state` (the settings), the log's /wheel/state rows too (`Estimator.wheel_states`: the
 engine passes (n, 6), the accelerometers then (x1, ẋ1, x2, ẋ2) at the union of the channels' times):
@@ -37,24 +37,19 @@ from ridelog.estimator.base import ACCELERATIONS, CameraModel, Estimator, FrameR
 from ridelog.estimator.core.divergence import NisWatch
 from ridelog.estimator.core.kernels import CameraArgs, IterationSettings, camera_iterated_update, lift_marginal_update
 from ridelog.estimator.core.observations import LandmarkSelector
+from ridelog.estimator.full import caches
+from ridelog.estimator.full import kernels as full_kernels
 from ridelog.estimator.full.config import KineticFullConfig
-from ridelog.estimator.full.kernels import combine_interval, interval_pass, register_pass, sample_pass
+from ridelog.estimator.full.indices import BIAS_FRONT, BIAS_REAR, ROAD_FRONT, WHEEL
 from ridelog.estimator.full.model import FullModel
-from ridelog.estimator.full.register import CORE, PhaseSet, RegisterModel
+from ridelog.estimator.full.register import RegisterModel
+from ridelog.estimator.full.register_path import TIME_EPS, RegisterPath
 from ridelog.estimator.full.tables import IntervalTable, interval_table
 
-#: The states reported beside the body, by name.
+#: The states reported beside the body, by name: the first seven are states of either layout (`_REPORTED_STATES`),
+#: the rear road a row through the delay model.
 REPORTED = ("x1", "x1_dot", "x2", "x2_dot", "bias_front", "bias_rear", "road_front", "road_rear")
-_TIME_EPS = 1e-12
-#: Discretisations and interval tables by (model, model speed, dt in ns[, steps]), shared by every
-#: filter of the process (a study builds a new filter per run); the oldest dropped beyond the bound.
-_DISCRETE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-_TABLES: dict[tuple, IntervalTable] = {}
-_PHASES: dict[tuple, PhaseSet] = {}
-_STATIONARY: dict[tuple, np.ndarray] = {}
-#: The register's stationary law: its covariance run this long from the road's law with the car at rest [s].
-_RUN_IN = 3.0
-_CACHE_ENTRIES = 256
+_REPORTED_STATES = (*WHEEL, BIAS_FRONT, BIAS_REAR, ROAD_FRONT)
 
 
 def wheel_state_variance(x_w: np.ndarray, ratio: np.ndarray) -> np.ndarray:
@@ -64,11 +59,6 @@ def wheel_state_variance(x_w: np.ndarray, ratio: np.ndarray) -> np.ndarray:
     return c * np.maximum(np.abs(x_w), 3.0 * c)
 
 
-def _bound(cache: dict) -> None:
-    while len(cache) > _CACHE_ENTRIES:
-        cache.pop(next(iter(cache)))
-
-
 @dataclass
 class FullFrameReport(FrameReport):
     """A FrameReport with the wheel, bias and road estimates: name → (value, σ)."""
@@ -76,7 +66,7 @@ class FullFrameReport(FrameReport):
     states: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
-class KineticFull(Estimator):
+class KineticFull(RegisterPath, Estimator):
     """The kinetic IEKF on the whole model, fed by the wheel accelerometers."""
 
     name = "kinetic-full"
@@ -88,7 +78,7 @@ class KineticFull(Estimator):
     def __init__(self, config: KineticFullConfig | None = None) -> None:
         self.config = config if config is not None else KineticFullConfig()
         self.model: FullModel | RegisterModel = self.config.model()
-        #: the rear road from the knot register (`road_register`): the sample-grid path
+        #: the rear road from the knot register (`register`): the sample-grid path (`register_path`)
         self.register = isinstance(self.model, RegisterModel)
         self.layout = self.model.layout(1e-3) if self.register else self.model.layout
         #: the /wheel/state rows as measurements too (`Estimator.wheel_states`): propagate takes (n, 6)
@@ -153,15 +143,22 @@ class KineticFull(Estimator):
             return
         if not self.wheel_states or accel.shape[1] != 6:
             accel = accel[:, :2].reshape(-1, 2)
-        if times.size == 0:
-            return
-        if times[0] <= self.t + _TIME_EPS:  # samples at the state's time: an update only
-            at_state = times <= self.t + _TIME_EPS
-            for j in np.flatnonzero(at_state).tolist():
-                self._update_sample(accel[j])
-            times, accel = times[~at_state], accel[~at_state]
-            if times.size == 0:
-                return
+        times, accel = self._update_at_state(times, accel)
+        if times.size:
+            self._propagate_samples(times, accel)
+
+    def _update_at_state(self, times: np.ndarray, accel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The samples at the state's time, an update only; returns the others."""
+        if times.size == 0 or times[0] > self.t + TIME_EPS:
+            return times, accel
+        at_state = times <= self.t + TIME_EPS
+        for j in np.flatnonzero(at_state).tolist():
+            self._update_sample(accel[j])
+        return times[~at_state], accel[~at_state]
+
+    def _propagate_samples(self, times: np.ndarray, accel: np.ndarray) -> None:
+        """Samples after the state's time: an evenly spaced run through a compiled pass (with wheel states the
+        sample-by-sample filter, else the interval table), anything else sample by sample."""
         dt = float(times[0] - self.t)
         self._sample_dt = dt
         steps = np.diff(np.concatenate(([self.t], times)))
@@ -182,7 +179,7 @@ class KineticFull(Estimator):
             self._update_sample(y)
 
     def update(self, frame: Observation) -> FrameReport:
-        if frame.t > self.t + _TIME_EPS:
+        if frame.t > self.t + TIME_EPS:
             self._predict(frame.t - self.t)
             self.t = float(frame.t)
         used = self._selector.usable(frame)
@@ -225,28 +222,19 @@ class KineticFull(Estimator):
     def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(Φ, Q_d) over dt at the model speed (cached, shared by filters with the same model)."""
         key = (self.model, self.model_speed(), round(dt * 1e9))
-        hit = _DISCRETE.get(key)
-        if hit is None:
-            hit = _DISCRETE[key] = self.model.discretize(key[1], dt)
-            _bound(_DISCRETE)
-        return hit
+        return caches.cached(caches.DISCRETE, key, lambda: self.model.discretize(key[1], dt))
 
     def table(self, dt: float, steps: int) -> IntervalTable:
         """The interval table of `steps` samples dt apart at the model speed (cached, shared)."""
         key = (self.model, self.model_speed(), round(dt * 1e9), steps)
-        hit = _TABLES.get(key)
-        if hit is None:
-            Phi, Qd = self.discrete(dt)
-            hit = _TABLES[key] = interval_table(Phi, Qd, self.model.accelerometer_rows,
-                                                self.model.accelerometer_variance(dt), steps)
-            _bound(_TABLES)
-        return hit
+        return caches.cached(caches.TABLES, key, lambda: interval_table(*self.discrete(dt), self.model.accelerometer_rows,
+                                                                       self.model.accelerometer_variance(dt), steps))
 
     # -- steps ---------------------------------------------------------------------------------------
     def _interval(self, dt: float, accel: np.ndarray) -> None:
         tab = self.table(dt, accel.shape[0])
-        b, eta = interval_pass(tab.Phi, tab.H, tab.gains, tab.weights, np.ascontiguousarray(accel))
-        self.x, self.P = combine_interval(tab.A, tab.C, tab.J, tab.J_factor, b, eta, self.x, self.P)
+        b, eta = full_kernels.interval_pass(tab, np.ascontiguousarray(accel))
+        self.x, self.P = full_kernels.combine_interval(tab, b, eta, self.x, self.P)
 
     def _samples(self, dt: float, y: np.ndarray) -> None:
         """Evenly spaced samples y (steps, 6) with wheel states: the compiled sample-by-sample filter."""
@@ -254,10 +242,11 @@ class KineticFull(Estimator):
         r = np.empty_like(y)
         r[:, :2] = self.model.accelerometer_variance(dt)
         r[:, 2:] = wheel_state_variance(y[:, 2:], self._wheel_ratio)
-        self.x, self.P = sample_pass(Phi, Qd, self._rows_with_states, r, np.ascontiguousarray(y), self.x, self.P)
+        model, samples = full_kernels.SampleModel(Phi, Qd, self._rows_with_states), full_kernels.Samples(np.ascontiguousarray(y), r)
+        self.x, self.P = full_kernels.sample_pass(model, samples, self.x, self.P)
 
     def _predict(self, dt: float) -> None:
-        if dt <= _TIME_EPS:
+        if dt <= TIME_EPS:
             return
         if self.register:
             self._register_samples(np.array([self.t + dt]), np.full((1, 2), np.nan))
@@ -302,17 +291,13 @@ class KineticFull(Estimator):
     def _reported_rows(self) -> np.ndarray:
         """The rows giving the REPORTED states from the state (the rear road through the delay model)."""
         if self.register:
-            phases, p = self._register_phases(), self._phase
             rows = np.zeros((len(REPORTED), self.x.size))  # the state and any static states after it
-            rows[np.arange(7), (0, 1, 2, 3, 9, 10, 11)] = 1.0
-            rows[7, :CORE] = phases.rear_c[p]
-            np.add.at(rows[7], self._slots(phases.H_knots[p]), phases.rear_k[p])
+            rows[np.arange(7), _REPORTED_STATES] = 1.0
+            self._register_rear_row(rows[7])
             return rows
         if not hasattr(self, "_rows_reported"):
-            names, eye = self.layout.names, np.eye(self.layout.size)
-            self._rows_reported = np.array([eye[names.index(n)] for n in REPORTED[:7]] + [self.model.road_rows[1]])
+            self._rows_reported = np.vstack((np.eye(self.layout.size)[list(_REPORTED_STATES)], self.model.road_rows[1]))
         return self._rows_reported
-
 
     def _reported_variances(self, rows: np.ndarray) -> np.ndarray:
         """diag(rows P rowsᵀ); the register's rows read a few columns (the core's and two knots): on those alone."""
@@ -321,89 +306,6 @@ class KineticFull(Estimator):
         cols = np.flatnonzero(np.any(rows != 0.0, axis=0))
         R = rows[:, cols]
         return np.einsum("ij,jk,ik->i", R, self.P[np.ix_(cols, cols)], R)
-
-    # -- the knot register (delay = "register") ---------------------------------------------------------
-    def _slots(self, knots: np.ndarray) -> np.ndarray:
-        """The physical columns of logical knots (the ring buffer from its head)."""
-        return CORE + (self._head + np.asarray(knots)) % self.layout.knots
-
-    def logical_order(self) -> np.ndarray:
-        """The physical indices of the logical state (core, then knots g_0 … g_K−1)."""
-        return np.r_[np.arange(CORE), self._slots(np.arange(self.layout.knots))]
-
-    def _speed_sigma(self) -> float:
-        """σ_v rounded to a quarter octave (the phases' key)."""
-        sv = self.config.initial_sigma[4] if self.P is None else float(np.sqrt(max(self.P[self.layout.v, self.layout.v], 1e-24)))
-        return 2.0 ** (round(np.log2(max(sv, 1e-12)) * 4) / 4)
-
-    def phase_key(self) -> tuple[float, float]:
-        """(model speed, σ_v rounded) the register's periodic model is evaluated at now."""
-        return self.model_speed(), self._speed_sigma()
-
-    def _register_phases(self) -> PhaseSet:
-        """The periodic model at `phase_key` (cached, shared)."""
-        v, speed_sigma = self.phase_key()
-        key = (self.model, v, round(self._sample_dt * 1e9), speed_sigma)
-        hit = _PHASES.get(key)
-        if hit is None:
-            hit = _PHASES[key] = self.model.phases(key[1], self._sample_dt, key[3])
-            _bound(_PHASES)
-        return hit
-
-    def _register_stationary(self) -> np.ndarray:
-        """The stationary law of the car and the register at phase 0, in logical order (cached): the road's
-        law (`RegisterModel.register_covariance`) with the car at rest, run through whole knot periods."""
-        dt, v = self._sample_dt, self.model_speed()
-        key = (self.model, v, round(dt * 1e9), self._speed_sigma())
-        hit = _STATIONARY.get(key)
-        if hit is None:
-            phases = self._register_phases()
-            m = phases.spacing
-            steps = int(np.ceil(_RUN_IN / dt / m)) * m
-            P = self.model.register_covariance(v, dt, key[3])
-            x, P, head, _ = self._run(phases, np.array([steps]), np.full((1, 2), np.nan), np.zeros(P.shape[0]), P, 0, 0)
-            K = self.layout.knots
-            order = np.r_[np.arange(CORE), CORE + (head + np.arange(K)) % K]
-            hit = _STATIONARY[key] = P[np.ix_(order, order)]
-            _bound(_STATIONARY)
-        return hit
-
-    def _run(self, phases: PhaseSet, steps, y, x, P, head, phase):
-        y = np.ascontiguousarray(y, dtype=float)
-        white = np.empty_like(y)
-        out = register_pass(phases.F_cc, phases.F_k, phases.F_knots, phases.Q_cc, phases.H_c, phases.H_k, phases.H_knots,
-                            phases.shift, self.model.noise.accel_density**2 / self._sample_dt, np.asarray(steps, dtype=np.int64),
-                            y, np.ascontiguousarray(x), np.ascontiguousarray(P), head, phase, self.layout.knots, white,
-                            phases.dF_cols, phases.dF_coef, phases.dH_cols, phases.dH_coef, phases.speed, phases.carries_speed)
-        self.accelerometer_innovations(white)
-        return out
-
-    def accelerometer_innovations(self, white: np.ndarray) -> None:
-        """The register filter's whitened accelerometer innovations ν/√s of its last pass (rows, 2; NaN where
-        a channel had no sample): nothing here; a subclass may keep them (kinetic-full-adaptive's cost)."""
-
-    def _register_samples(self, times: np.ndarray, accel: np.ndarray) -> None:
-        """The samples (and frames: NaN rows) on the sample grid: each at its nearest grid index, after as many
-        steps of the model as the grid has samples since the state's; one at the state's index is an update."""
-        if times.size == 0:
-            return
-        if not self._grid:  # the grid's spacing from the first samples (1 ms until then)
-            self._grid = True
-            spacing = float(times[0] - self.t) if times[0] > self.t + _TIME_EPS else (
-                float(times[1] - times[0]) if times.size > 1 else self._sample_dt)
-            if abs(spacing - self._sample_dt) > 1e-9 and spacing > _TIME_EPS:
-                self._sample_dt = spacing
-                self.layout = self.model.layout(spacing)
-                self.x = np.concatenate((self.x[:CORE], np.zeros(self.layout.knots)))
-                self.P = None
-                self.P = self.initial_covariance()
-        k = np.rint((times - self._grid_t0) / self._sample_dt).astype(np.int64)
-        k = np.maximum.accumulate(np.maximum(k, self._k))
-        steps = np.diff(np.r_[self._k, k])
-        self.x, self.P, self._head, self._phase = self._run(self._register_phases(), steps, accel, self.x, self.P,
-                                                            self._head, self._phase)
-        self._k = int(k[-1])
-        self.t = max(self.t, float(times[-1]))
 
 
 __all__ = ["FullFrameReport", "KineticFull"]

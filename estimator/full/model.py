@@ -25,6 +25,7 @@ import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from ridelog.estimator.core.plant import van_loan_noise
+from ridelog.estimator.full.indices import BIAS_FRONT, BIAS_REAR, BODY, HALFCAR, ROAD_FRONT, VELOCITIES, WHEEL, WHEEL_ACCELERATIONS, V
 from ridelog.estimator.road.delay import PadeDelay
 from ridelog.estimator.road.prior import RoadPrior
 from ridelog.vehicle.discretize import foh_discretize
@@ -43,34 +44,34 @@ class StateLayout:
     #: a low-pass s of the residual in the state (the rear road takes r − s: a high-passed residual)
     residual_lowpass: bool = False
 
-    halfcar = slice(0, 8)  # FULL_STATE order
-    v = 8
-    bias = slice(9, 11)  # front, rear
-    road_front = 11
+    halfcar = HALFCAR  # FULL_STATE order
+    v = V
+    bias = slice(BIAS_FRONT, BIAS_REAR + 1)  # front, rear
+    road_front = ROAD_FRONT
 
     @property
     def delay(self) -> slice:
-        """The Padé states z (empty without a delay model)."""
-        return slice(12, 12 + self.delay_order)
+        """The Padé states z (empty without a delay model), after the front road."""
+        return slice(ROAD_FRONT + 1, ROAD_FRONT + 1 + self.delay_order)
 
     @property
     def road_rear(self) -> int:
         """The rear road's own state: the residual r with a delay model, x02 itself without."""
-        return 12 + self.delay_order
+        return ROAD_FRONT + 1 + self.delay_order
 
     @property
     def residual_low(self) -> int:
         """The residual's low-pass s (with `residual_lowpass`), the last state."""
-        return 13 + self.delay_order
+        return self.road_rear + 1
 
     @property
     def size(self) -> int:
-        return 13 + self.delay_order + int(self.residual_lowpass)
+        return self.road_rear + 1 + int(self.residual_lowpass)
 
     @cached_property
     def body(self) -> np.ndarray:
         """Indices of (x_c, ẋ_c, θ, θ̇, v)."""
-        return np.array([4, 5, 6, 7, self.v])
+        return np.array(BODY)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -169,7 +170,7 @@ class FullModel:
         """Spectral density of the white process noise at speed v."""
         lay = self.layout
         q = np.zeros(lay.size)
-        q[[1, 3, 5, 7]] = self.noise.halfcar
+        q[list(VELOCITIES)] = self.noise.halfcar
         q[lay.v] = self.noise.speed
         q[lay.bias] = self.noise.bias
         road = self.road.noise_density(v)
@@ -181,10 +182,9 @@ class FullModel:
     @cached_property
     def accelerometer_rows(self) -> np.ndarray:
         """H (2 × n): (ẍ1, ẍ2) of eq (17) from the state and the road, plus the biases."""
-        lay = self.layout
-        rows = self.A(0.0)[[1, 3], :].copy()  # the ẍ1, ẍ2 rows do not depend on v
-        rows[0, lay.bias.start] += 1.0
-        rows[1, lay.bias.start + 1] += 1.0
+        rows = self.A(0.0)[list(WHEEL_ACCELERATIONS), :].copy()  # the ẍ1, ẍ2 rows do not depend on v
+        rows[0, BIAS_FRONT] += 1.0
+        rows[1, BIAS_REAR] += 1.0
         return rows
 
     def accelerometer_variance(self, dt: float) -> float:
@@ -195,7 +195,7 @@ class FullModel:
     @cached_property
     def wheel_state_rows(self) -> np.ndarray:
         """H_w (4 × n) with (x1, ẋ1, x2, ẋ2) = H_w x: the wheel motion x_w of eq (22), a selection of the state."""
-        return self.layout.selection(np.arange(4))
+        return self.layout.selection(np.array(WHEEL))
 
     @cached_property
     def body_selection(self) -> np.ndarray:
@@ -228,7 +228,7 @@ class FullModel:
         A, Qc = self.A(v), self.Qc(v)
         if not halfcar_noise:
             Qc = Qc.copy()
-            Qc[[1, 3, 5, 7], [1, 3, 5, 7]] = 0.0
+            Qc[list(VELOCITIES), list(VELOCITIES)] = 0.0
         if self.road_hold == "diffusion":
             return expm(A * dt), van_loan_noise(A, Qc, dt)
         n = self.layout.size
@@ -254,7 +254,7 @@ class FullModel:
         discrete model over dt: P = Φ P Φᵀ + Q_d; the continuous A P + P Aᵀ + Q_c = 0 for the
         "diffusion" road); v and biases are not stationary and get zero rows."""
         lay = self.layout
-        keep = np.r_[np.arange(8), np.arange(lay.road_front, lay.size)]
+        keep = np.r_[np.arange(HALFCAR.stop), np.arange(lay.road_front, lay.size)]
         if self.road_hold == "diffusion":
             A = self.A(v)[np.ix_(keep, keep)]
             Qc = np.zeros(lay.size)

@@ -21,14 +21,14 @@ sample). With the prior N(x, P) at the interval's start the filter's result is e
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class IntervalTable:
-    """The tabulated part of an interval of `steps` samples dt apart (model at speed v)."""
+class IntervalTable(NamedTuple):
+    """The tabulated part of an interval of `steps` samples dt apart (model at speed v); the compiled
+    kernels take it whole (`full_kernels.interval_pass`, `combine_interval`)."""
 
     Phi: np.ndarray  # (n, n) one step
     H: np.ndarray  # (2, n) accelerometer rows
