@@ -5,7 +5,7 @@ half-car's eight states in FULL_STATE order (eq 17), v, the two accelerometer bi
 The Padé layout goes on with the delay's states and the rear road; the register's with the bridge b, which
 ends its dense core, and then the ring of knots.
 
-The compiled kernels (`estimator.full.kernels`) read these as constants: numba's on-disk cache keeps the
+The compiled kernels (`estimator.full.kernels`, `estimator.full.register_kernels`) read these as constants: numba's on-disk cache keeps the
 values they had when it compiled, and it notices edits to the kernels' own module only. After changing a value
 here, clear the cache (the `__pycache__` directories' `*.nbi` / `*.nbc` files).
 

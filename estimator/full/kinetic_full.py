@@ -6,13 +6,13 @@ each frame.
 Fed the raw accelerometer samples (`wheel_input = "accelerations"`): `propagate(times, accel)` with
 accel (n, 2), front and rear [m/s²]. Between frames the model is linear and time-invariant at the
 speed v̂ of the last frame (rounded to `speed_step`), so a run of evenly spaced samples is one
-precomputed step (`full_tables`, `full_kernels.interval_pass` / `combine_interval`): a few hundred
+precomputed step (`tables`, `kernels.interval_pass` / `combine_interval`): a few hundred
 flops a sample and one small dense combination per frame. Anything else (the first sample, uneven
 or missing samples, a frame between samples) goes sample by sample through the same model.
 
 With `delay = "register"` (`register`) the rear road is read from a register of front-road knots
 in the state: the model is periodic in the sample phase, so the samples go through the compiled
-register filter (`full_kernels.register_pass`) on the sample grid (the first sample's spacing from the
+register filter (`register_kernels.register_pass`) on the sample grid (the first sample's spacing from the
 start time); a frame steps the state to its nearest sample of the grid, a missing sample is a step
 without an update (`register_path.RegisterPath`, this filter's methods for it).
 
@@ -21,7 +21,7 @@ engine passes (n, 6), the accelerometers then (x1, ẋ1, x2, ẋ2) at the union 
 each row a linear measurement of those four states (`FullModel.wheel_state_rows`) in the same sample
 update as the accelerometers, with the paper's variance c |x| (Section 4.1) evaluated at the measured
 value (`wheel_state_variance`). The variance changes every sample, so those runs go through the compiled
-sample-by-sample filter (`full_kernels.sample_pass`), not the interval tables (docs/kinetic-full.md).
+sample-by-sample filter (`kernels.sample_pass`), not the interval tables (docs/kinetic-full.md).
 
 Reports the body block like every estimator (x, P of (x_c, ẋ_c, θ, θ̇, v)) and, in
 `FullFrameReport.states`, the wheels, biases and roads with their σ.

@@ -1,7 +1,7 @@
 """The sample-grid path of `kinetic-full` with `delay = "register"` (`KineticFull`'s part for it, `RegisterPath`).
 
 The rear road is read from a register of front-road knots in the state (`register`): the model is periodic in
-the sample phase, so the samples go through the compiled register filter (`full_kernels.register_pass`) on the
+the sample phase, so the samples go through the compiled register filter (`register_kernels.register_pass`) on the
 sample grid (the first sample's spacing from the start time); a frame steps the state to its nearest sample of
 the grid, a missing sample is a step without an update. The state is physical: the core, the knots in a ring
 buffer from its head, then any static states (`logical_order` gives the logical order).
@@ -16,7 +16,7 @@ import numpy as np
 
 from ridelog.estimator.full import caches
 from ridelog.estimator.full.indices import CORE
-from ridelog.estimator.full.kernels import AccelerometerRows, RegisterState, RegisterTables, register_pass
+from ridelog.estimator.full.register_kernels import AccelerometerRows, RegisterState, RegisterTables, register_pass
 
 if TYPE_CHECKING:
     from ridelog.estimator.full.config import KineticFullConfig

@@ -10,13 +10,13 @@ the associative filtering element):
 A, C and J depend on the model only (Φ, Q_d, H, R, n), so they are tabulated once: they come from the
 Riccati recursion started from P = 0 (x_0 known), whose gains K_j are then fixed. b and η are linear in
 the samples: b is the mean of that fixed-gain filter started at x_0 = 0, and η = Σ_j Ψ_jᵀ S_j⁻¹ ν_j
-with ν_j its innovations and Ψ_j = ∂ν_j/∂x_0 (`full_kernels.interval_pass`, a few hundred flops a
+with ν_j its innovations and Ψ_j = ∂ν_j/∂x_0 (`kernels.interval_pass`, a few hundred flops a
 sample). With the prior N(x, P) at the interval's start the filter's result is exact:
 
     Σ_0 = (P⁻¹ + J)⁻¹ = P − P Bᵀ (I + B P Bᵀ)⁻¹ B P    (J = Bᵀ B),    x̂_0 = x + Σ_0 (η − J x)
     x_n = A x̂_0 + b,    P_n = A Σ_0 Aᵀ + C
 
-(`full_kernels.combine_interval`). A test checks it against the sample-by-sample filter.
+(`kernels.combine_interval`). A test checks it against the sample-by-sample filter.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import numpy as np
 
 class IntervalTable(NamedTuple):
     """The tabulated part of an interval of `steps` samples dt apart (model at speed v); the compiled
-    kernels take it whole (`full_kernels.interval_pass`, `combine_interval`)."""
+    kernels take it whole (`kernels.interval_pass`, `combine_interval`)."""
 
     Phi: np.ndarray  # (n, n) one step
     H: np.ndarray  # (2, n) accelerometer rows
