@@ -81,24 +81,105 @@ class FrameReport:
 _NO_INNOVATION, _NO_PREDICTED = np.empty(0), np.empty((0, 2))
 
 
+class ReportNumbers(NamedTuple):
+    """The numbers of a run of frames' reports, one row a frame: the body state (k, 5), its covariance
+    (k, 5, 5), and NIS, dof, iterations, landmarks used, observations rejected, divergence (k,)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+    dof: np.ndarray
+    iterations: np.ndarray
+    landmarks: np.ndarray
+    rejected: np.ndarray
+    diverged: np.ndarray
+
+
+class BatchUpdate(NamedTuple):
+    """A run of frames updated in one compiled call (`FrameReports.fill`): their numbers, and the bounds of
+    their measurements in the stacked innovation and h."""
+
+    x: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+    dof: np.ndarray
+    iterations: np.ndarray
+    diverged: np.ndarray
+    bounds: np.ndarray
+    innovation: np.ndarray
+    h: np.ndarray
+
+
 class FrameReports(Sequence):
-    """An estimator's reports on a run of frames, their numbers stacked: what `track` may give instead
-    of a list (the batched camera filters do); each `FrameReport` made only when asked for.
+    """An estimator's reports on a run of frames, their numbers stacked (`ReportNumbers`, also attributes:
+    `x`, `P`, `nis`, ...): the one stacked form of reports, for the results rows and the sinks alike.
 
-    A frame's innovation and predicted points are `innovation[m0:m1]` and `predicted[m0:m1]` of its
-    part (`parts`: the first frame, the measurement bounds of its frames, the stacked innovation and h),
-    none where `dof` is 0; `made` holds the frames reported as `FrameReport`s (frame by frame)."""
+    Made two ways. `stack` of a list of `FrameReport`s (any estimator's `track`): every frame's report kept
+    as it is (`made`), `plain` False. Or filled by the batched camera filters (`allocate`, then `fill` for
+    the frames updated in one compiled call and `put` for those reported one by one): `plain` True (body
+    states only, no parameters), each `FrameReport` made only when asked for. A filled frame's innovation
+    and predicted points are `innovation[m0:m1]` and `h[m0:m1]` of its part (`parts`: the first frame, the
+    measurement bounds of its frames, the stacked innovation and h), none where `dof` is 0."""
 
-    def __init__(self, t: np.ndarray, x: np.ndarray, P: np.ndarray, nis: np.ndarray, dof: np.ndarray,
-                 iterations: np.ndarray, landmarks: np.ndarray, rejected: np.ndarray, diverged: np.ndarray,
-                 parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]], made: dict[int, FrameReport]) -> None:
-        self.t, self.x, self.P, self.nis, self.dof = t, x, P, nis, dof
-        self.iterations, self.landmarks, self.rejected, self.diverged = iterations, landmarks, rejected, diverged
-        self.parts, self.made = parts, made
-        self._starts = [part[0] for part in parts]
+    def __init__(self, t: np.ndarray, numbers: ReportNumbers, made: dict[int, FrameReport], plain: bool) -> None:
+        self.t, self.numbers, self.made, self.plain = t, numbers, made, plain
+        self.x, self.P, self.nis, self.dof, self.iterations, self.landmarks, self.rejected, self.diverged = numbers
+        self.parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._starts: list[int] = []
+
+    @classmethod
+    def stack(cls, reports: Sequence[FrameReport]) -> FrameReports:
+        """The reports' numbers stacked (x and P cut to the body state), each report kept."""
+        n = len(BODY_STATE)
+        try:  # every report's x (m,) and P (m, m) of one size m >= n: stacked at once, then cut
+            x = np.array([r.x for r in reports], dtype=float)
+            P = np.array([r.P for r in reports], dtype=float)
+            whole = x.ndim == 2 and P.ndim == 3 and x.shape[1] >= n and P.shape[1] >= n and P.shape[2] >= n
+        except ValueError:
+            whole = False
+        if whole:
+            x, P = np.ascontiguousarray(x[:, :n]), np.ascontiguousarray(P[:, :n, :n])
+        else:
+            x = np.array([np.asarray(r.x, dtype=float)[:n] for r in reports], dtype=float).reshape(-1, n)
+            P = np.array([np.asarray(r.P, dtype=float)[:n, :n] for r in reports], dtype=float).reshape(-1, n, n)
+
+        def column(name: str, dtype) -> np.ndarray:
+            return np.array([getattr(r, name) for r in reports], dtype=dtype)
+
+        numbers = ReportNumbers(x, P, column("nis", float), column("dof", np.int64), column("iterations", np.int64),
+                                column("landmarks", np.int64), column("rejected", np.int64), column("diverged", bool))
+        return cls(column("t", float), numbers, dict(enumerate(reports)), plain=False)
+
+    @classmethod
+    def allocate(cls, t: np.ndarray, rejected: Sequence[int]) -> FrameReports:
+        """Room for the reports of the frames at times t, to `fill` and `put` (`plain`)."""
+        k, n = len(t), len(BODY_STATE)
+        numbers = ReportNumbers(np.empty((k, n)), np.empty((k, n, n)), np.full(k, np.nan), np.zeros(k, dtype=np.int64),
+                                np.zeros(k, dtype=np.int64), np.zeros(k, dtype=np.int64), np.array(rejected, dtype=np.int64),
+                                np.zeros(k, dtype=bool))
+        return cls(t, numbers, {}, plain=True)
+
+    def fill(self, start: int, update: BatchUpdate) -> None:
+        """Frames start, ... updated in one compiled call."""
+        stop = start + len(update.x)
+        self.x[start:stop], self.P[start:stop], self.nis[start:stop] = update.x, update.P, update.nis
+        self.dof[start:stop], self.iterations[start:stop], self.diverged[start:stop] = update.dof, update.iterations, update.diverged
+        self.landmarks[start:stop] = update.dof // 2
+        self.parts.append((start, update.bounds, update.innovation, update.h))
+        self._starts.append(start)
+
+    def put(self, k: int, report: FrameReport) -> None:
+        """Frame k reported one by one (its x and P the body state's)."""
+        self.made[k] = report
+        self.x[k], self.P[k] = np.asarray(report.x)[:5], np.asarray(report.P)[:5, :5]
+        self.nis[k], self.dof[k], self.iterations[k] = report.nis, report.dof, report.iterations
+        self.landmarks[k], self.rejected[k], self.diverged[k] = report.landmarks, report.rejected, report.diverged
 
     def __len__(self) -> int:
         return len(self.t)
+
+    def __iter__(self):
+        return iter(self.made.values()) if not self.plain else (self[k] for k in range(len(self)))
 
     def __getitem__(self, index):
         if isinstance(index, slice):

@@ -14,7 +14,7 @@ from functools import cache
 
 import numpy as np
 
-from ridelog.estimator.base import FrameReports, Observation
+from ridelog.estimator.base import Observation
 from ridelog.estimator.core.kernels import normalized_squared_errors
 from ridelog.logformat import messages as pb
 from ridelog.logformat.blocks import BlockDecoder
@@ -79,10 +79,9 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
     fields, None where none), the wheel samples rejected so far and, for an estimator reporting states
     beyond the body, their truth at each frame (`StateTruth.at`); computed for all frames at once.
     `body`: the truths' body states (`body_truth`), where the caller has them for every frame."""
-    reports, X = run.reports, run.x
-    SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
-    if isinstance(reports, FrameReports):
-        reports = list(reports)
+    X, P = run.reports.x, run.reports.P
+    SD = np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))
+    reports = list(run.reports)
     if reports and len(truths) == len(reports) == len(frames) == len(wheel_rejected) \
             and not any(r.parameters for r in reports) and getattr(reports[0], "states", None) is None:
         if body is None:
@@ -102,7 +101,7 @@ def result_rows(run: EstimatorRun, frames: list[Observation], truths: list[np.nd
         true = np.array([truths[k][TRUTH_COLUMNS] for k in known])
         errors = X[known] - true
         # normalised estimation error squared (NaN where P is not positive definite)
-        nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P[known]))
+        nees = normalized_squared_errors(errors, np.ascontiguousarray(P[known]))
         for k, t_row, e_row, value in zip(known, true.tolist(), errors.tolist(), nees.tolist()):
             row = rows[k]
             for true_name, err_name, t_value, error in zip(TRUE_NAMES, ERR_NAMES, t_row, e_row):
@@ -203,7 +202,7 @@ def result_columns(run: EstimatorRun, frames: list[Observation], truths: list[np
     has them) and the reports have no parameters or states beyond the body (else None): the same rows,
     the same keys in the same order. `observed`: the frames' observation counts, if the caller has them."""
     reports = run.reports
-    stacked = isinstance(reports, FrameReports)  # no parameters, no states beyond the body
+    stacked = reports.plain  # no parameters, no states beyond the body
     if not (reports and len(truths) == len(reports) == len(frames) == len(wheel_rejected)) \
             or not stacked and (any(r.parameters for r in reports) or getattr(reports[0], "states", None) is not None):
         return None
@@ -226,10 +225,10 @@ def result_columns(run: EstimatorRun, frames: list[Observation], truths: list[np
         of_reports = {key: value_column(column) for key, column in values.items()}
     if any(col is None for col in of_reports.values()):
         return None
-    X = run.x
-    SD = np.sqrt(np.maximum(np.diagonal(run.P, axis1=1, axis2=2), 0.0))
+    X, P = run.reports.x, run.reports.P
+    SD = np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))
     errors = X - body
-    nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P))
+    nees = normalized_squared_errors(errors, np.ascontiguousarray(P))
     columns = {"t": of_reports["t"], "estimator": np.full(n, run.name, dtype=object)}
     columns.update({name: X[:, i] for i, name in enumerate(BODY_STATE)})
     columns.update({f"sd_{name}": SD[:, i] for i, name in enumerate(BODY_STATE)})
@@ -249,9 +248,9 @@ def _rows_with_truth(run: EstimatorRun, frames: list[Observation], true: np.ndar
     """`result_rows` where every frame has its truth (its body states `true`) and the reports have no
     parameters or states beyond the body: the same rows, the same keys in the same order, built column
     by column."""
-    reports, X = list(run.reports), run.x
+    reports, X = list(run.reports), run.reports.x
     errors = X - true
-    nees = normalized_squared_errors(errors, np.ascontiguousarray(run.P))
+    nees = normalized_squared_errors(errors, np.ascontiguousarray(run.reports.P))
     n = len(reports)
     columns = [
         [r.t for r in reports], [run.name] * n, *X.T.tolist(), *SD.T.tolist(), [r.nis for r in reports],

@@ -357,7 +357,7 @@ class _RunCapture(_Capture):
         self.samples_given.append(tuple(np.array(c, dtype=float) for c in (
             run.accel_t, run.accel, run.wheel_t, run.x_w, run.truth_t, run.truth, run.road_t, run.road)))
         for k, frame in enumerate(run.frames):
-            self.frames.append((frame.t, {er.name: er.x[k] for er in run.estimators}))
+            self.frames.append((frame.t, {er.name: er.reports.x[k] for er in run.estimators}))
 
 
 def test_engine_gives_a_run_what_it_gives_frame_by_frame(rough_log, monkeypatch):

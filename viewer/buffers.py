@@ -96,12 +96,13 @@ class EstimatorBuffer:
         """A run of frames' reports, stacked (`prefix`: a row per frame of the columns shared by the estimators)."""
         block = self.rows.reserve(len(times))
         block[:, :PREFIX] = prefix
-        block[:, X] = er.x
-        block[:, VAR] = np.diagonal(er.P, axis1=1, axis2=2)
-        block[:, ITER] = er.iterations
-        block[:, NIS] = er.nis
-        block[:, DOF] = er.dof
-        stacked = isinstance(er.reports, FrameReports)
+        reports = er.reports
+        block[:, X] = reports.x
+        block[:, VAR] = np.diagonal(reports.P, axis1=1, axis2=2)
+        block[:, ITER] = reports.iterations
+        block[:, NIS] = reports.nis
+        block[:, DOF] = reports.dof
+        stacked = reports.plain
         if self.camera:
             lengths, predicted = stacked_predictions(er.reports) if stacked else predictions(er.reports)
             block[:, NPRED] = lengths

@@ -9,7 +9,7 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 from numpy.linalg import LinAlgError
 
-from ridelog.estimator.base import CameraModel, Estimator, FrameReport, FrameReports, LandmarkMap, Observation
+from ridelog.estimator.base import BatchUpdate, CameraModel, Estimator, FrameReport, FrameReports, LandmarkMap, Observation
 from ridelog.estimator.camera.frame_batch import (
     FrameBatch,
     PlantTables,
@@ -33,42 +33,6 @@ _ZERO_INPUT = np.zeros(4)
 #: A report's innovation and predicted points where the frame had no update (shared: empty).
 _NO_INNOVATION, _NO_PREDICTED = np.empty(0), np.empty((0, 2))
 _NAN = FrameReport.nis  # the default: NaN
-
-
-class _StackedReports:
-    """The reports of a run of frames as `track` makes them: the batched frames' numbers in arrays, the
-    others' `FrameReport`s as they come; `stacked` gives the `FrameReports`."""
-
-    def __init__(self, frames: int, batch: FrameBatch) -> None:
-        self.t = batch.measurements.frame_t
-        self.x, self.P = np.empty((frames, 5)), np.empty((frames, 5, 5))
-        self.nis = np.full(frames, np.nan)
-        self.dof, self.iterations = np.zeros(frames, dtype=np.int64), np.zeros(frames, dtype=np.int64)
-        self.rejected = np.array(batch.rejected, dtype=np.int64)
-        self.diverged = np.zeros(frames, dtype=bool)
-        self.parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
-        self.made: dict[int, FrameReport] = {}
-
-    def batch(self, start: int, x: np.ndarray, P: np.ndarray, nis: np.ndarray, dof: np.ndarray, iterations: np.ndarray,
-              diverged: np.ndarray, bounds: np.ndarray, innovation: np.ndarray, h: np.ndarray) -> None:
-        stop = start + len(x)
-        self.x[start:stop], self.P[start:stop], self.nis[start:stop] = x, P, nis
-        self.dof[start:stop], self.iterations[start:stop], self.diverged[start:stop] = dof, iterations, diverged
-        self.parts.append((start, bounds, innovation, h))
-
-    def one(self, k: int, report: FrameReport) -> None:
-        """A frame reported frame by frame (its x and P the body state's)."""
-        self.made[k] = report
-        self.x[k], self.P[k] = np.asarray(report.x)[:5], np.asarray(report.P)[:5, :5]
-        self.nis[k], self.dof[k], self.iterations[k] = report.nis, report.dof, report.iterations
-        self.rejected[k], self.diverged[k] = report.rejected, report.diverged
-
-    def stacked(self) -> FrameReports:
-        landmarks = self.dof // 2
-        for k, report in self.made.items():
-            landmarks[k] = report.landmarks
-        return FrameReports(self.t, self.x, self.P, self.nis, self.dof, self.iterations, landmarks, self.rejected,
-                            self.diverged, self.parts, self.made)
 
 
 class MeasurementUpdate(NamedTuple):
@@ -162,19 +126,19 @@ class CameraFilter(Estimator):
             return super().track(steps)
         batch = frame_batch(steps, self.t, self.u_prev is not None, self.usable_observations, self.measurement_noise,
                             self._rows, self.uses_camera)
-        reports = _StackedReports(len(steps), batch)
+        reports = FrameReports.allocate(batch.measurements.frame_t, batch.rejected)
         k = 0
         while k < len(steps):
             done = self._track_batch(batch, k, reports)
             if done == k:  # not covered by the tables: this one frame by frame
                 times, x_w, frame = steps[k]
                 self.propagate(times, x_w)
-                reports.one(k, self.update(frame))
+                reports.put(k, self.update(frame))
                 done = k + 1
             k = done
-        return reports.stacked()
+        return reports
 
-    def _track_batch(self, batch: FrameBatch, start: int, reports: _StackedReports) -> int:
+    def _track_batch(self, batch: FrameBatch, start: int, reports: FrameReports) -> int:
         """Frames start, ... through `track_frames`, their numbers kept in `reports`; returns the next frame."""
         stop = covered_until(batch, start)
         if stop == start:
@@ -215,8 +179,8 @@ class CameraFilter(Estimator):
                 flags[i] = True
         diverged = np.logical_or.accumulate(flags) | self.diverged
         self.diverged = bool(diverged[-1])
-        reports.batch(start, out.x[start:done], P, nis, dof, np.where(updated, out.iterations[start:done], 0), diverged,
-                      bounds, out.innovation, out.h)
+        reports.fill(start, BatchUpdate(out.x[start:done], P, nis, dof, np.where(updated, out.iterations[start:done], 0), diverged,
+                                        bounds, out.innovation, out.h))
         self.x, self.P = out.x[done - 1], P[-1]
         return done
 
