@@ -378,7 +378,7 @@ class NullSink:
 def null_sink_pass(path: str, settings: EstimatorSettings) -> Any:
     from ridelog.estimator.registry import make_estimator
     from ridelog.replay.engine import replay_log
-    from ridelog.replay.results import comparison_table, results_frame
+    from ridelog.replay.results.table import comparison_table, results_frame
 
     estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
     outcome = replay_log(path, estimators, settings, progress=False, sinks=(NullSink(),))
@@ -392,7 +392,7 @@ def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: 
     (the comparison goes into it, as the CLI does)."""
     from ridelog.estimator.registry import make_estimator
     from ridelog.replay.engine import replay_log
-    from ridelog.replay.results import comparison_table, results_frame
+    from ridelog.replay.results.table import comparison_table, results_frame
     from ridelog.viewer.recording import RerunRecording, comparison_markdown, open_stream
 
     estimators = [make_estimator(n, settings) for n in ESTIMATOR_NAMES]
@@ -410,7 +410,7 @@ def rerun_pass(path: str, settings: EstimatorSettings, settings_text: str, rrd: 
 
 
 def comparison_document(rows: list[dict]) -> str:
-    from ridelog.replay.results import comparison_table, results_frame
+    from ridelog.replay.results.table import comparison_table, results_frame
     from ridelog.viewer.recording import comparison_markdown
 
     return comparison_markdown(comparison_table(results_frame(rows)))

@@ -48,7 +48,7 @@ def capture(log: Path) -> tuple[list[tuple[str, tuple]], str, str]:
     from ridelog.estimator.config import load_settings, settings_path_for
     from ridelog.estimator.registry import make_estimator
     from ridelog.replay.engine import replay_log
-    from ridelog.replay.results import comparison_table, results_frame
+    from ridelog.replay.results.table import comparison_table, results_frame
     from ridelog.viewer.recording import RerunRecording, comparison_markdown
 
     path = settings_path_for("rough-road")

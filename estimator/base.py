@@ -232,7 +232,7 @@ class Estimator(ABC):
     reported_states: ClassVar[tuple[str, ...]] = ()
     #: The vehicle parameters a self-calibrating estimator estimates, by name, in the order its reports
     #: carry them (`FrameReport.parameters`: name → (value, σ)): results columns `param_<name>` and
-    #: `sd_param_<name>` (`replay.schema`). A class or instance attribute (`kinetic-adaptive` sets it from
+    #: `sd_param_<name>` (`replay.results.schema`). A class or instance attribute (`kinetic-adaptive` sets it from
     #: its `[calibration]` settings).
     parameters: tuple[str, ...] = ()
     #: An offline estimator (a smoother) revises its estimates at the end: the engine then calls

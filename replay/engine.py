@@ -9,7 +9,7 @@ are all in, whatever their order in the file); then the wheel samples up to the 
 into wheel motion x_w once, shared by all estimators, each estimator propagates through them (or,
 one that declares `wheel_input = "accelerations"`, through the accelerometer samples themselves,
 joined to the /wheel/state rows if it asks for them: `wheel_states`) and
-updates with the frame, and one results row per estimator is kept (`replay.rows`), with the truth
+updates with the frame, and one results row per estimator is kept (`replay.results.rows`), with the truth
 at the frame time where the log has it (for the states beyond the body an estimator reports,
 `Estimator.reported_states`: the wheel states, the road under each tyre and the accelerometer
 biases). A frame only ever takes samples at or before its own time, and the blocks come in log-time
@@ -43,7 +43,7 @@ from ridelog.replay.intake import SampleIntake, TruthFeed
 from ridelog.replay.logfile import LogSummary, read_summary
 from ridelog.replay.outcome import ReplayOutcome
 from ridelog.replay.reports import EstimatorRun
-from ridelog.replay.rows import TRUTH_COLUMNS
+from ridelog.replay.results.rows import TRUTH_COLUMNS
 from ridelog.replay.sinks import FrameRun, ReplaySink, ResultsSink
 from ridelog.replay.source import StreamStatus, iter_log_blocks
 from ridelog.replay.stepping import Stepper

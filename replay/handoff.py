@@ -2,7 +2,7 @@
 handed to a results sink in batches) and what the sinks watch (`SinkFeed`: a `FrameRun` at once,
 or samples + frame per frame).
 
-Each run of frames gives one results row per frame and estimator (`replay.rows`), frame by frame,
+Each run of frames gives one results row per frame and estimator (`replay.results.rows`), frame by frame,
 the estimators in order within a frame, with the truth at the frame time where the log has it.
 Offline estimators (smoothers) revise every frame at the end: their rows are replaced then.
 """
@@ -14,7 +14,7 @@ import numpy as np
 from ridelog.estimator.base import CameraModel, Estimator, FrameReport, LandmarkMap, Observation
 from ridelog.replay.logfile import LogSummary
 from ridelog.replay.reports import EstimatorRun
-from ridelog.replay.rows import ResultRows, RowColumns, result_columns, result_rows
+from ridelog.replay.results.rows import ResultRows, RowColumns, result_columns, result_rows
 from ridelog.replay.sinks import FrameRun, ReplaySink, ResultsSink, SinkSamples
 from ridelog.replay.stepping import SeenFrame
 from ridelog.replay.wheel_feed import WheelRun, WheelSpan

@@ -18,7 +18,7 @@ from ridelog.logformat import topics as T
 from ridelog.logformat.blocks import BlockDecoder
 from ridelog.replay.buffers import EncodedTruthBuffer, SampleBuffer, TruthBuffer, TruthRows
 from ridelog.replay.messages import decode_rows, undecodable
-from ridelog.replay.rows import StateTruth
+from ridelog.replay.results.rows import StateTruth
 from ridelog.replay.sinks import SinkSamples
 from ridelog.replay.source import MessageBlock
 from ridelog.replay.tally import Tally

@@ -42,7 +42,7 @@ class ResultsSink(Protocol):
 
     def begin(self, estimators: list[Estimator], summary: LogSummary) -> None:
         """The estimators, in order (the offline ones among them: `Estimator.offline`), and the log's
-        summary (its truth channels, its run metadata): what the table's columns are (`replay.schema`)."""
+        summary (its truth channels, its run metadata): what the table's columns are (`replay.results.schema`)."""
 
     def rows(self, rows: list[dict]) -> None:
         """The next `batch_frames` frames' rows of the online estimators (fewer at the end):

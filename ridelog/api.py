@@ -23,8 +23,8 @@ if TYPE_CHECKING:
     from ridelog.estimator.config import EstimatorSettings
     from ridelog.recorder.scenario import Scenario
     from ridelog.replay.logfile import LogSummary
-    from ridelog.replay.results import ComparisonFigures
-    from ridelog.replay.results_sink import ResultsTotals
+    from ridelog.replay.results.sink import ResultsTotals
+    from ridelog.replay.results.table import ComparisonFigures
 
 #: Where the wheel motion x_w comes from (`--wheel-input`): the accelerometers or the paper's wheel states.
 WheelInput = Literal["accelerometer", "wheel-state"]
@@ -180,9 +180,9 @@ class _ReplayRun:
 
     def held(self, output: Path | None, strict: bool):
         """(table, figures, digest, totals, outcome), the table in memory (written to `output` if given)."""
-        from ridelog.replay.results import digest, results_frame, table_figures, write_results
-        from ridelog.replay.results_sink import ResultsTotals
-        from ridelog.replay.schema import ResultsSchema
+        from ridelog.replay.results.schema import ResultsSchema
+        from ridelog.replay.results.sink import ResultsTotals
+        from ridelog.replay.results.table import digest, results_frame, table_figures, write_results
 
         outcome = self._replay()
         table = results_frame(list(outcome.rows), ResultsSchema.of(self.estimators, outcome.summary))
@@ -196,7 +196,7 @@ class _ReplayRun:
 
     def streamed(self, output: Path | None, strict: bool, batch_frames: int | None):
         """(figures, digest, totals, outcome), the rows streamed to `output` as they come, never held."""
-        from ridelog.replay.results_sink import BATCH_FRAMES, StreamedResults
+        from ridelog.replay.results.sink import BATCH_FRAMES, StreamedResults
 
         stream = StreamedResults(output, batch_frames=batch_frames or BATCH_FRAMES)
         try:

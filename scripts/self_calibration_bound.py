@@ -60,7 +60,7 @@ from ridelog.logformat.blocks import BlockDecoder
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import FrameRun, replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 from ridelog.studies.bounds.common import camera_information
 from ridelog.studies.bounds.pcrlb import ParameterBoundOptions, ParameterSensitivity, pcrlb, pcrlb_with_parameters
 from ridelog.studies.consistency import steady_window

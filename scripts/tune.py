@@ -29,7 +29,7 @@ from ridelog.estimator.registry import make_estimator
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 BODY = ("x_c", "x_c_dot", "theta", "theta_dot")

@@ -31,7 +31,7 @@ from ridelog.paths import DATA_DIR, RUN_CACHE_DIR
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario, resolve_scenario_path
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 
 #: ridelog's packages whose source is part of every cache key.
 SOURCE_PACKAGES = tuple(f"ridelog.{p}" for p in ("vehicle", "recorder", "replay", "estimator", "logformat", "studies")) + ("ridelog",)

@@ -15,7 +15,7 @@ from ridelog.estimator.calibration.checkpoints import Checkpoint, checkpoint_sch
 from ridelog.estimator.config import load_settings
 from ridelog.estimator.registry import make_estimator
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 from ridelog.studies.consistency import steady_window
 from ridelog.vehicle import HalfCarModel, VehicleParameters
 from ridelog.vehicle.derivatives import PARAMETERS, matrix_derivatives

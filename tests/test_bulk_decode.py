@@ -22,7 +22,7 @@ from ridelog.logformat import topics as T
 from ridelog.logformat.blocks import BlockDecoder
 from ridelog.replay.engine import replay_log
 from ridelog.replay.records import RecordError, walk_chunk
-from ridelog.replay.results import digest, results_frame
+from ridelog.replay.results.table import digest, results_frame
 from ridelog.replay.source import StreamStatus, iter_log_blocks, iter_log_messages
 from tests.logtools import read_records, rewrite
 

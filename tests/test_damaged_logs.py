@@ -29,7 +29,7 @@ from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import replay_log
 from ridelog.replay.outcome import ReplayOutcome
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 from tests.logtools import file_records, rewrite
 
 SETTINGS = load_settings(settings_path_for("rough-road"))

@@ -15,7 +15,7 @@ from ridelog.estimator.full.kinetic_full import KineticFull
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 from ridelog.vehicle import VehicleParameters
 
 ROOT = Path(__file__).resolve().parents[1]

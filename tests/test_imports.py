@@ -43,7 +43,7 @@ def test_the_comparison_text_is_pandas_to_string_character_for_character():
     """Random figures (NaN, ±inf, -0.0, rows all NaN, long names) printed without pandas and through it."""
     import numpy as np
 
-    from ridelog.replay.results import BODY_STATE, ComparisonFigures, format_comparison, format_figures
+    from ridelog.replay.results.table import BODY_STATE, ComparisonFigures, format_comparison, format_figures
 
     rng = np.random.default_rng(7)
     for _ in range(200):

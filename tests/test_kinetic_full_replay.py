@@ -22,7 +22,7 @@ from ridelog.paths import ESTIMATOR_DIR
 from ridelog.replay.channels import required_topics
 from ridelog.replay.engine import replay_log
 from ridelog.replay.logfile import read_summary
-from ridelog.replay.results import digest, results_frame
+from ridelog.replay.results.table import digest, results_frame
 
 ACCEL_SETTINGS = ESTIMATOR_DIR / "accelerometer.toml"
 STATE_COLUMNS = [c for name in REPORTED for c in (name, f"sd_{name}", f"true_{name}", f"err_{name}")]

@@ -14,7 +14,7 @@ from ridelog.estimator.config import load_settings, settings_path_for
 from ridelog.estimator.core.observations import UsableObservations
 from ridelog.estimator.core.plant import LinearPlant
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 from ridelog.vehicle.halfcar import HalfCarModel
 
 

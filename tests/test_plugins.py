@@ -18,7 +18,7 @@ from ridelog.errors import ConfigError
 from ridelog.estimator.config import load_settings, settings_path_for
 from ridelog.estimator.registry import make_estimator, settings_table
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 

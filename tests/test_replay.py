@@ -22,7 +22,7 @@ from ridelog.logformat import topics as T
 from ridelog.recorder.recorder import record
 from ridelog.recorder.scenario import load_scenario
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import comparison_table, digest, results_frame
+from ridelog.replay.results.table import comparison_table, digest, results_frame
 from tests.logtools import rewrite
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -360,8 +360,8 @@ def test_result_columns_are_the_rows_the_schema_makes():
     schema (`ResultsSchema.conform`): the same keys, dtypes and bytes; `ResultRows` cut and joined back as they were."""
     from ridelog.estimator.base import FrameReport, Observation
     from ridelog.replay.reports import EstimatorRun
-    from ridelog.replay.rows import ResultRows, RowColumns, result_columns, result_rows
-    from ridelog.replay.schema import LogTruth, ResultsSchema
+    from ridelog.replay.results.rows import ResultRows, RowColumns, result_columns, result_rows
+    from ridelog.replay.results.schema import LogTruth, ResultsSchema
 
     rng = np.random.default_rng(3)
     k = 9

@@ -1,4 +1,4 @@
-"""Results streamed in small batches (`replay.results_sink.StreamedResults`, `ridelog.replay_log(results=False)`)
+"""Results streamed in small batches (`replay.results.sink.StreamedResults`, `ridelog.replay_log(results=False)`)
 give the file, the comparison table, the digest and the totals the table held in memory gives: with
 the default estimators, with an offline one (a smoother: its rows come at the end, put back in their
 places), with one reporting extra columns, as Parquet and as CSV; the engine hands over bounded batches."""
@@ -17,9 +17,9 @@ from ridelog.logformat import topics as T
 from ridelog.paths import ESTIMATOR_DIR
 from ridelog.replay.engine import replay_log
 from ridelog.replay.logfile import read_summary
-from ridelog.replay.results import comparison_table, digest, results_frame, write_results
-from ridelog.replay.results_sink import ResultsTotals, StreamedResults
-from ridelog.replay.schema import BOOL, FLOAT, INT, NUMPY_DTYPES, ROW_COLUMNS, TEXT, ResultsSchema, SchemaError
+from ridelog.replay.results.schema import BOOL, FLOAT, INT, NUMPY_DTYPES, ROW_COLUMNS, TEXT, ResultsSchema, SchemaError
+from ridelog.replay.results.sink import ResultsTotals, StreamedResults
+from ridelog.replay.results.table import comparison_table, digest, results_frame, write_results
 from tests.logtools import read_records, rewrite
 
 ACCELEROMETER = ESTIMATOR_DIR / "accelerometer.toml"

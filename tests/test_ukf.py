@@ -10,7 +10,7 @@ from ridelog.estimator.camera.ukf import unscented_update
 from ridelog.estimator.config import load_settings, settings_path_for
 from ridelog.estimator.registry import make_estimator
 from ridelog.replay.engine import replay_log
-from ridelog.replay.results import results_frame
+from ridelog.replay.results.table import results_frame
 from ridelog.studies import StudyOptions, montecarlo_study
 
 

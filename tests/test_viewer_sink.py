@@ -367,7 +367,7 @@ def test_engine_gives_a_run_what_it_gives_frame_by_frame(rough_log, monkeypatch)
     from ridelog.estimator.config import load_settings, settings_path_for
     from ridelog.estimator.registry import make_estimator
     from ridelog.replay import engine
-    from ridelog.replay.results import digest, results_frame
+    from ridelog.replay.results.table import digest, results_frame
 
     monkeypatch.setattr(engine, "RUN_FRAMES", 7)
     settings = load_settings(settings_path_for("rough-road"))

@@ -5,7 +5,7 @@ import from here, so neither reaches into the other.
 """
 
 from ridelog.vehicle.camera import CameraGeometry, project_landmarks
-from ridelog.vehicle.discretize import foh_discretize, zoh_discretize
+from ridelog.vehicle.discretize import foh_discretize
 from ridelog.vehicle.halfcar import HalfCarModel
 from ridelog.vehicle.modal import Mode, modal_analysis
 from ridelog.vehicle.parameters import VehicleParameters
@@ -18,5 +18,4 @@ __all__ = [
     "foh_discretize",
     "modal_analysis",
     "project_landmarks",
-    "zoh_discretize",
 ]

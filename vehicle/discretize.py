@@ -5,18 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def zoh_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(Φ, Γ) with x[k+1] = Φ x[k] + Γ u[k] for u held constant over each step."""
-    from scipy.linalg import expm  # on first use: importing ridelog.vehicle needs no scipy
-
-    n, m = B.shape
-    block = np.zeros((n + m, n + m))
-    block[:n, :n] = A
-    block[:n, n:] = B
-    E = expm(block * dt)
-    return E[:n, :n], E[:n, n:]
-
-
 def foh_discretize(
     A: np.ndarray, B: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -81,7 +81,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except IncompleteLog as exc:
         _incomplete_warning(log, exc.outcome)
         raise LogError(f"{log}: incomplete log (--strict)") from None
-    from ridelog.replay.results import format_comparison
+    from ridelog.replay.results.table import format_comparison
 
     outcome, totals = run.outcome, run.totals
     if not run.complete:

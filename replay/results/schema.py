@@ -1,7 +1,7 @@
 """The results table's declared schema: its columns, in order, and each one's dtype, known before any
 row is made, from the estimators and the log (docs/replay.md, "Results").
 
-Every estimator's rows have the columns of `ROW_COLUMNS` (`replay.rows`), then two per parameter a
+Every estimator's rows have the columns of `ROW_COLUMNS` (`replay.results.rows`), then two per parameter a
 self-calibrating estimator declares (`Estimator.parameters`: `param_<name>`, `sd_param_<name>`); where
 the log has the truth (/truth/state), the body's truth and error (`true_<state>`, `err_<state>`) and
 the NEES; then two per state beyond the body it reports (`Estimator.reported_states`: `<state>`,
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ridelog.logformat import topics as T
-from ridelog.replay.rows import ERR_NAMES, ROAD_TRUTH, ROW_KEYS, TRUE_NAMES, WHEEL_TRUTH, StateTruth
+from ridelog.replay.results.rows import ERR_NAMES, ROAD_TRUTH, ROW_KEYS, TRUE_NAMES, WHEEL_TRUTH, StateTruth
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -74,7 +74,7 @@ class LogTruth:
 
 
 def estimator_columns(estimator: Estimator, truth: LogTruth) -> list[tuple[str, str]]:
-    """The columns of an estimator's rows, in the order `replay.rows` makes them, with their dtypes."""
+    """The columns of an estimator's rows, in the order `replay.results.rows` makes them, with their dtypes."""
     columns = list(ROW_COLUMNS)
     for name in getattr(estimator, "parameters", ()):
         columns += [(f"param_{name}", FLOAT), (f"sd_param_{name}", FLOAT)]

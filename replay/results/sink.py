@@ -2,7 +2,7 @@
 computed as the rows come, never the whole table in memory (docs/replay.md, "Streamed results").
 
 The engine (`replay_log(..., results=sink)`) begins the sink with the estimators and the log's summary,
-from which the table's schema is declared (`replay.schema.ResultsSchema`: its columns, in order, and
+from which the table's schema is declared (`replay.results.schema.ResultsSchema`: its columns, in order, and
 their dtypes), then hands it the online estimators' rows every `batch_frames` frames, frame by frame,
 the estimators in order within a frame, and the offline estimators' rows (smoothers: they revise every
 frame in `finish()`) once, at the end. Each batch becomes the schema's numpy columns (a chunk).
@@ -31,17 +31,17 @@ import numpy as np
 
 from ridelog.errors import RidelogFailure, UsageError
 from ridelog.outputs import write_reason
-from ridelog.replay.results import ComparisonFigures
-from ridelog.replay.schema import ResultsSchema
+from ridelog.replay.results.parts import ColumnDigest, Comparison, TableFile, Totals, chunk_length
+from ridelog.replay.results.schema import ResultsSchema
+from ridelog.replay.results.table import ComparisonFigures
 from ridelog.replay.sinks import ResultsSink
-from ridelog.replay.table_parts import ColumnDigest, Comparison, TableFile, Totals, chunk_length
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from ridelog.estimator.base import Estimator
     from ridelog.replay.logfile import LogSummary
-    from ridelog.replay.rows import RowColumns
+    from ridelog.replay.results.rows import RowColumns
 
 #: Frames per batch the engine hands a streaming sink by default (a Parquet row group each).
 BATCH_FRAMES = 1000

@@ -19,7 +19,7 @@ from ridelog.vehicle.halfcar import BODY_STATE
 if TYPE_CHECKING:
     import pandas as pd
 
-    from ridelog.replay.schema import ResultsSchema
+    from ridelog.replay.results.schema import ResultsSchema
 
 #: The comparison table's statistics, in the order of its columns (each over the BODY_STATE states).
 STATISTICS = ("rmse", "bias")
@@ -27,7 +27,7 @@ STATISTICS = ("rmse", "bias")
 
 def results_frame(rows: list[dict], schema: ResultsSchema | None = None) -> pd.DataFrame:
     """One row per (frame, estimator): the columns in order of first appearance, each in the dtype pandas
-    infers; with the table's declared `schema` (`replay.schema`), its columns and dtypes (the table
+    infers; with the table's declared `schema` (`replay.results.schema`), its columns and dtypes (the table
     `StreamedResults` writes of the same rows; the same table for the rows of a log with its truth)."""
     import pandas as pd
 
@@ -79,13 +79,6 @@ def table_figures(df: pd.DataFrame, steady_fraction: float = 0.5) -> ComparisonF
     return comparison_figures(groups, np.sort(df["t"].unique()), steady_fraction)
 
 
-def comparison_of(groups: list[tuple[str, np.ndarray, dict[str, np.ndarray]]], times: np.ndarray,
-                  steady_fraction: float = 0.5) -> pd.DataFrame:
-    """`comparison_table` from each estimator's frame times and errors per state (its rows in order)
-    and the sorted distinct frame times of the whole table."""
-    return comparison_figures(groups, times, steady_fraction).frame()
-
-
 @dataclass(frozen=True)
 class ComparisonFigures:
     """RMSE and bias per estimator, window and state: `records` as (estimator, window, state, rmse,
@@ -127,7 +120,8 @@ class ComparisonFigures:
 
 def comparison_figures(groups: list[tuple[str, np.ndarray, dict[str, np.ndarray]]], times: np.ndarray,
                        steady_fraction: float = 0.5) -> ComparisonFigures:
-    """`comparison_of`'s figures, without pandas."""
+    """The comparison from each estimator's frame times and errors per state (its rows in order) and the
+    sorted distinct frame times of the whole table, without pandas (`ComparisonFigures.frame` makes the table)."""
     t_steady = times[int(len(times) * (1.0 - steady_fraction))] if len(times) else 0.0
     records = []
     for name, t, errors in groups:

@@ -1,5 +1,5 @@
 """What `StreamedResults` makes of the results table chunk by chunk (numpy columns in the declared
-schema, `replay.schema`): the file, the digest, the comparison's numbers and the totals.
+schema, `replay.results.schema`): the file, the digest, the comparison's numbers and the totals.
 
 - `TableFile`: Parquet, a row group a chunk through `pyarrow.parquet.ParquetWriter` (the Arrow schema and
   pandas metadata `DataFrame.to_parquet` writes for the declared dtypes, NaN floats as nulls), or CSV,
@@ -18,11 +18,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ridelog.replay.results import ComparisonFigures, column_bytes, comparison_figures
+from ridelog.replay.results.table import ComparisonFigures, column_bytes, comparison_figures
 from ridelog.vehicle.halfcar import BODY_STATE
 
 if TYPE_CHECKING:
-    from ridelog.replay.schema import ResultsSchema
+    from ridelog.replay.results.schema import ResultsSchema
 
 _ERRORS = tuple(f"err_{state}" for state in BODY_STATE)
 
@@ -61,7 +61,7 @@ class TableFile:
         if self.rows == 0:
             import pandas as pd
 
-            from ridelog.replay.results import write_table_file
+            from ridelog.replay.results.table import write_table_file
 
             write_table_file(pd.DataFrame(), self.path, self.suffix)
 

@@ -23,7 +23,7 @@ from ridelog.vehicle.halfcar import BODY_STATE
 
 #: The columns of BODY_STATE in a TruthState row.
 TRUTH_COLUMNS = np.array([BlockDecoder(pb.TruthState).field_names.index(name) for name in BODY_STATE])
-#: The keys of every row, in order (`replay.schema` declares their dtypes), and the truth's and errors' of the body.
+#: The keys of every row, in order (`replay.results.schema` declares their dtypes), and the truth's and errors' of the body.
 ROW_KEYS = ("t", "estimator", *BODY_STATE, *(f"sd_{name}" for name in BODY_STATE), "nis", "dof", "iterations",
             "landmarks", "observed", "rejected", "diverged", "wheel_rejected")
 TRUE_NAMES = tuple(f"true_{name}" for name in BODY_STATE)
