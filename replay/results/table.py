@@ -150,7 +150,7 @@ _NO_TRUTH = "(no truth in the log: no comparison table)"
 def format_figures(figures: ComparisonFigures) -> str:
     """`format_comparison` of the figures' table, character for character, without pandas: the index
     left-aligned and shown once per estimator, each column right-aligned to its widest value or its
-    header and a space, one space between columns (tests/test_startup.py compares the two)."""
+    header and a space, one space between columns (tests/test_imports.py compares the two)."""
     rows = figures.rows()
     if not rows:
         return _NO_TRUTH
