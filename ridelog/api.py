@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from ridelog.errors import LogError, RidelogFailure, UsageError
-from ridelog.outputs import check_output_file, write_reason
+from ridelog.outputs import check_apart, check_output_file, output_folders, write_reason
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -43,13 +43,18 @@ def record(
     (a `Scenario` object is used as it is).
     """
     from ridelog.recorder.recorder import record as write_log
-    from ridelog.recorder.scenario import Scenario, load_scenario
+    from ridelog.recorder.scenario import Scenario, load_scenario, resolve_scenario_path
 
+    source = None
     if isinstance(scenario, Scenario):
         scenario = _with_overrides(scenario, seed, duration, overrides)
     else:
+        source = resolve_scenario_path(scenario)
         scenario = load_scenario(scenario, override_items(overrides), seed=seed, duration=duration)
-    return write_log(scenario, Path(output), progress=progress).path
+    output = Path(output)
+    check_apart([(output, "")], [(source, "the scenario file")])
+    with output_folders([(output, "")]):  # the missing folders made now, removed if the recording fails
+        return write_log(scenario, output, progress=progress).path
 
 
 def _with_overrides(scenario: Scenario, seed: int | None, duration: float | None, overrides) -> Scenario:
@@ -143,22 +148,27 @@ def replay_log(
     log = Path(log)
     if output is not None:
         output = check_output_file(output, "", (".parquet", ".csv"))
+    rrd = check_output_file(rrd, "", (".rrd",)) if rrd else None
+    check_apart([(output, ""), (rrd, "")],
+                [(log, "the log"), (settings if isinstance(settings, (str, Path)) else None, "the settings file")])
     settings, settings_path = choose_settings(log, settings)
     if wheel_input:
         if wheel_input not in get_args(WheelInput):
             raise UsageError(f"wheel_input: expected one of {', '.join(get_args(WheelInput))}, got {wheel_input!r}")
         settings = dataclasses.replace(settings, wheel_motion=dataclasses.replace(settings.wheel_motion, source=wheel_input))
     built = build_estimators(estimators, settings)
-    # The engine and the results (numba; pandas for a table held) once the log, settings and estimators are known good.
-    viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
-    run = _ReplayRun(log, built, settings, viewer, progress)
-    if results:
-        table, figures, digest_, totals, outcome = run.held(output, strict)
-    else:
-        table = None
-        figures, digest_, totals, outcome = run.streamed(output, strict, batch_frames)
+    # The outputs' missing folders, then the engine and the results (numba; pandas for a table held), once
+    # the log, settings and estimators are known good; the folders made are removed if the replay fails.
+    with output_folders([(output, ""), (rrd, "")]):
+        viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
+        run = _ReplayRun(log, built, settings, viewer, progress)
+        if results:
+            table, figures, digest_, totals, outcome = run.held(output, strict)
+        else:
+            table = None
+            figures, digest_, totals, outcome = run.streamed(output, strict, batch_frames)
     return Replay(log=log, estimators=tuple(e.name for e in built), settings=settings, settings_path=settings_path,
-                  results=table, figures=figures, digest=digest_, outcome=outcome, rrd=Path(rrd) if rrd else None,
+                  results=table, figures=figures, digest=digest_, outcome=outcome, rrd=rrd,
                   output=output, totals=totals)
 
 
@@ -234,11 +244,15 @@ def choose_settings(log: Path, settings: str | Path | EstimatorSettings | None) 
 
 
 def build_estimators(estimators, settings: EstimatorSettings) -> list[Estimator]:
-    """Estimators from names (each once, in order), classes (built from the settings) or instances."""
+    """Estimators from names, classes (built from the settings) or instances, in order; each once (the
+    results tell them apart by name): one given twice is a `UsageError` naming it."""
     from ridelog.estimator.base import Estimator
     from ridelog.estimator.registry import build_estimator, make_estimator
 
-    items = [estimators] if isinstance(estimators, str) else list(dict.fromkeys(estimators))
+    items = [estimators] if isinstance(estimators, str) else list(estimators)
+    for k, item in enumerate(items):
+        if any(item is other or (isinstance(item, str) and item == other) for other in items[:k]):
+            raise UsageError(f"estimator {_estimator_label(item)!r} given twice")
     built = []
     for item in items:
         if isinstance(item, Estimator):
@@ -247,7 +261,21 @@ def build_estimators(estimators, settings: EstimatorSettings) -> list[Estimator]
             built.append(build_estimator(item, settings))
         else:
             built.append(make_estimator(item, settings))
+    names = [e.name for e in built]
+    for k, name in enumerate(names):
+        if name in names[:k]:  # e.g. "kinetic" and the module:Class of its class
+            raise UsageError(f"estimators {_estimator_label(items[names.index(name)])!r} and "
+                             f"{_estimator_label(items[k])!r} are both named {name!r} (each estimator once)")
     return built
+
+
+def _estimator_label(item) -> str:
+    """How an estimator given to `replay_log` is named in a message: its name, class name or instance's name."""
+    if isinstance(item, str):
+        return item
+    if isinstance(item, type):
+        return f"{item.__module__}:{item.__qualname__}"
+    return getattr(item, "name", type(item).__name__)
 
 
 @dataclass(frozen=True)

@@ -209,9 +209,11 @@ def check_counts(runs: int, jobs: int) -> None:
 
 
 def estimator_names(estimators: str | Iterable[str]) -> tuple[str, ...]:
-    """Estimator names, each once, in order, each known (a clear error now rather than in every worker)."""
-    names = tuple(dict.fromkeys([estimators] if isinstance(estimators, str) else estimators))
-    for name in names:
+    """Estimator names, in order, each known and given once (a clear error now rather than in every worker)."""
+    names = tuple([estimators] if isinstance(estimators, str) else estimators)
+    for k, name in enumerate(names):
+        if name in names[:k]:
+            raise ConfigError(f"estimator {name!r} given twice")
         resolve(name)
     return names
 

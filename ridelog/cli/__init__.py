@@ -3,32 +3,42 @@ inspect logs, replay them through estimators, run studies.
 
 Conventions (docs/cli.md): results on stdout, errors and warnings on stderr; an error is one line
 ``ridelog: error: ...`` and exit status 2 for a usage error (bad option, file or path: checked before the
-work starts), 1 for a failure (a damaged log, a write that fails after the work); 130 when interrupted.
+work starts), 1 for a failure (a damaged log, a write that fails after the work); 130 when interrupted;
+141 (128 + SIGPIPE, as a shell reports for `cat` or `yes`) when the reader of stdout goes away
+(``ridelog info LOG | head -1``), without a message.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from ridelog import __version__
 from ridelog.cli.blas import pin_kernels
 from ridelog.cli.studies import add_parsers as add_study_parsers
+from ridelog.cli.studies import each_estimator_once
 from ridelog.errors import LogError, RidelogError, RidelogFailure, UsageError
-from ridelog.outputs import check_output_file
+from ridelog.outputs import check_apart, check_output_file, output_folders
+
+#: The exit status when stdout is a pipe whose reader has gone (128 + SIGPIPE, as the shell reports it).
+CLOSED_PIPE_STATUS = 141
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
     if args.output:
         check_output_file(args.output, "-o")
     from ridelog.api import record
-    from ridelog.recorder.scenario import load_scenario
+    from ridelog.recorder.scenario import load_scenario, resolve_scenario_path
     from ridelog.replay.logfile import read_summary
 
     scenario = load_scenario(args.scenario, args.set or [], seed=args.seed, duration=args.duration)
     out = Path(args.output) if args.output else check_output_file(f"{scenario.name}.mcap", "")
-    out = record(scenario, out, progress=_progress(args))
+    option = "-o" if args.output else ""
+    check_apart([(out, option)], [(resolve_scenario_path(args.scenario), "the scenario file")])
+    with output_folders([(out, option)]):  # made now, before the recording; removed again if it fails
+        out = record(scenario, out, progress=_progress(args))
     if not args.quiet:
         messages = sum(channel.count for channel in read_summary(out).channels.values())
         print(f"wrote {out} ({messages} messages, {out.stat().st_size / 1e3:.1f} kB)")
@@ -69,18 +79,22 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     log = _check_input_file(args.log, "an MCAP log")
-    out = check_output_file(args.output or log.with_suffix(".results.parquet"), "-o" if args.output else "", (".parquet", ".csv"))
-    if args.rrd:
-        check_output_file(args.rrd, "--rrd", (".rrd",))
+    option = "-o" if args.output else ""
+    out = check_output_file(args.output or log.with_suffix(".results.parquet"), option, (".parquet", ".csv"))
+    rrd = check_output_file(args.rrd, "--rrd", (".rrd",)) if args.rrd else None
+    outputs = [(out, option), (rrd, "--rrd")]
+    check_apart(outputs, [(log, "the log"), (args.config, "--config")])
+    estimators = each_estimator_once(args.estimator)
     from ridelog.api import DEFAULT_ESTIMATORS, IncompleteLog, replay_log
 
-    try:  # the results streamed to the file as they come, never held (docs/replay.md)
-        run = replay_log(log, args.estimator or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
-                         output=out, results=False, strict=args.strict, rrd=args.rrd, spawn=args.spawn,
-                         connect=args.connect, progress=_progress(args))
-    except IncompleteLog as exc:
-        _incomplete_warning(log, exc.outcome)
-        raise LogError(f"{log}: incomplete log (--strict)") from None
+    with output_folders(outputs):  # made now, before the replay; removed again if it fails
+        try:  # the results streamed to the file as they come, never held (docs/replay.md)
+            run = replay_log(log, estimators or DEFAULT_ESTIMATORS, settings=args.config, wheel_input=args.wheel_input,
+                             output=out, results=False, strict=args.strict, rrd=rrd, spawn=args.spawn,
+                             connect=args.connect, progress=_progress(args))
+        except IncompleteLog as exc:
+            _incomplete_warning(log, exc.outcome)
+            raise LogError(f"{log}: incomplete log (--strict)") from None
     from ridelog.replay.results.table import format_comparison
 
     outcome, totals = run.outcome, run.totals
@@ -140,7 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="ridelog",
         description="Record half-car bounce/pitch scenarios as MCAP logs, inspect them, replay them through estimators.",
         epilog="Exit status: 0 done, 1 the work failed (a damaged log, a write error), 2 a usage error "
-               "(a bad option, file or path, reported before the work starts), 130 interrupted. See docs/cli.md.",
+               "(a bad option, file or path, reported before the work starts), 130 interrupted, 141 the reader "
+               "of the output went away (`ridelog ... | head`). See docs/cli.md.",
     )
     parser.add_argument("--version", action="version", version=f"ridelog {__version__}")
     _quiet_option(parser)
@@ -201,6 +216,17 @@ def _subparsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser
 
 def main(argv: list[str] | None = None) -> int:
     pin_kernels()  # before numpy loads: the same results on every x86-64 machine (ridelog.cli.blas)
+    try:
+        try:
+            return _run(argv)
+        finally:  # the output written now, so that a closed pipe is caught here, not in the interpreter's last flush
+            if sys.stdout is not None:
+                sys.stdout.flush()
+    except BrokenPipeError:  # the reader went away (`ridelog info LOG | head -1`): stop quietly, as Unix tools do
+        return _closed_pipe()
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -212,3 +238,23 @@ def main(argv: list[str] | None = None) -> int:
         print("ridelog: interrupted", file=sys.stderr)
         return 130
 
+
+def _closed_pipe() -> int:
+    """Exit status 141, with stdout (and stderr, if its reader went away too) pointed at /dev/null so that
+    the interpreter's final flush of what is still buffered does not fail again (the recipe of Python's
+    documentation of `signal`, "Note on SIGPIPE")."""
+    _to_devnull(sys.stdout)
+    try:
+        sys.stderr.flush()
+    except BrokenPipeError:  # `ridelog ... 2>&1 | head -1`
+        _to_devnull(sys.stderr)
+    return CLOSED_PIPE_STATUS
+
+
+def _to_devnull(stream) -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # not a file descriptor (a test's capture): nothing to flush there
+        pass

@@ -8,8 +8,8 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ridelog.errors import ConfigError
-from ridelog.outputs import check_output_dir, check_output_file, writing
+from ridelog.errors import ConfigError, UsageError
+from ridelog.outputs import check_apart, check_output_dir, check_output_file, output_folders, writing
 from ridelog.paths import RUN_CACHE_DIR
 
 if TYPE_CHECKING:
@@ -71,12 +71,32 @@ def _check_runs(args) -> None:
         raise ConfigError(f"--jobs must be at least 1 (got {args.jobs})")
 
 
+def each_estimator_once(names: list[str] | None) -> list[str] | None:
+    """The `--estimator` names, each given once (a usage error naming the one given twice)."""
+    for k, name in enumerate(names or ()):
+        if name in names[:k]:
+            raise UsageError(f"--estimator {name}: given twice (name each estimator once)")
+    return names
+
+
+def _scenario_file(args: argparse.Namespace) -> Path | None:
+    """The study's scenario file (None for a name that is not a built-in one: the study says so)."""
+    from ridelog.recorder.scenario import resolve_scenario_path
+
+    try:
+        return resolve_scenario_path(args.scenario)
+    except ConfigError:
+        return None
+
+
 def _check_outputs(args: argparse.Namespace) -> None:
-    """Every output option can be written, before the study runs (a usage error otherwise)."""
+    """Every output option can be written, and none is an input, before the study runs (a usage error
+    otherwise). (An output directory cannot be an input file: an existing file is refused as one.)"""
     if getattr(args, "report", None):
         check_output_dir(args.report, "--report")
     if getattr(args, "rrd", None):
         check_output_file(args.rrd, "--rrd", (".rrd",))
+        check_apart([(args.rrd, "--rrd")], [(_scenario_file(args), "the scenario file"), (args.config, "--config")])
     if getattr(args, "keep_logs", None):
         check_output_dir(args.keep_logs, "--keep-logs")
     if not getattr(args, "no_cache", True):
@@ -87,6 +107,8 @@ def _runs_options(args: argparse.Namespace) -> StudyOptions:
     """The options every run-based study takes, from the common options, checked with the outputs and
     the settings file before any run starts."""
     _check_runs(args)
+    if isinstance(args.estimator, list):  # montecarlo's and mismatch's repeatable --estimator
+        each_estimator_once(args.estimator)
     _check_outputs(args)
     if args.config:
         from ridelog.estimator.config import load_settings
@@ -112,8 +134,9 @@ def _montecarlo(args: argparse.Namespace) -> int:
     from ridelog.estimator.registry import DEFAULT_ESTIMATORS
     from ridelog.studies import montecarlo
 
-    result = montecarlo.montecarlo_study(args.scenario, args.runs, tuple(args.estimator or DEFAULT_ESTIMATORS),
-                                         options=options, keep_logs=args.keep_logs, matched=args.matched)
+    with output_folders([(args.rrd, "--rrd")]):  # made before the runs; removed again if the study fails
+        result = montecarlo.montecarlo_study(args.scenario, args.runs, tuple(args.estimator or DEFAULT_ESTIMATORS),
+                                             options=options, keep_logs=args.keep_logs, matched=args.matched)
     print(montecarlo.format_summary(result))
     if args.report:
         _wrote(args, Path(args.report), lambda: montecarlo.write_report(result, Path(args.report)))
