@@ -56,15 +56,9 @@ class OtherRecords(NamedTuple):
 
 
 class ChunkRecords(NamedTuple):
-    """A chunk's records: Message headers as columns (file order), other records by position."""
+    """A chunk's records: the Message headers as columns (file order), the other records by position."""
 
-    channel_id: np.ndarray  # uint16
-    sequence: np.ndarray  # uint32
-    log_time: np.ndarray  # int64, ns
-    publish_time: np.ndarray  # int64, ns
-    offset: np.ndarray  # int64: payload start in the chunk
-    length: np.ndarray  # int64: payload length
-    record_index: np.ndarray  # int64: index of each message among all the chunk's records
+    heads: MessageHeads
     others: list[tuple[int, int, int, int]]  # (record index, opcode, body start, body end)
 
 
@@ -135,4 +129,4 @@ def walk_chunk(data: np.ndarray) -> ChunkRecords:
     code, at, n, k = _walk(data, True, heads, others)
     if code:
         raise RecordError(f"{_ERRORS[code]} at byte {at} of {data.size}")
-    return ChunkRecords(*(c[:n] for c in heads), others=list(zip(*(o[:k].tolist() for o in others))))
+    return ChunkRecords(MessageHeads(*(c[:n] for c in heads)), others=list(zip(*(o[:k].tolist() for o in others))))

@@ -155,23 +155,24 @@ class _Reader:
         """
         data = np.frombuffer(decompress(chunk), dtype=np.uint8)
         recs: ChunkRecords = walk_chunk(data)
+        heads = recs.heads
         from_record: dict[int, int] = {}
         for index, opcode, start, end in recs.others:
             if opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
                 cid = self.register(opcode, data[start:end].tobytes())
                 if cid is not None:
                     from_record[cid] = index
-        times = (int(recs.log_time.min()), int(recs.log_time.max())) if recs.log_time.size else None
-        unknown = ~self.known[recs.channel_id]
+        times = (int(heads.log_time.min()), int(heads.log_time.max())) if heads.log_time.size else None
+        unknown = ~self.known[heads.channel_id]
         if unknown.any():  # messages before their channel's record (a chunk out of place): lost
             self.status.unknown_channel += int(np.count_nonzero(unknown))
-            self.status.lost_at(int(recs.log_time[unknown].min()))
-        columns = _Columns(recs.channel_id, recs.sequence, recs.log_time, recs.publish_time, recs.offset, recs.length)
+            self.status.lost_at(int(heads.log_time[unknown].min()))
+        columns = _Columns(heads.channel_id, heads.sequence, heads.log_time, heads.publish_time, heads.offset, heads.length)
         if self.topics is None:
             return _ChunkPiece(_Piece(data, columns), times)
-        keep = self.wanted[recs.channel_id]
+        keep = self.wanted[heads.channel_id]
         for cid, index in from_record.items():
-            keep |= (recs.channel_id == cid) & (recs.record_index > index)
+            keep |= (heads.channel_id == cid) & (heads.record_index > index)
             self.wanted[cid] = True
         if keep.all():
             return _ChunkPiece(_Piece(data, columns), times)

@@ -60,9 +60,10 @@ def test_chunk_walk_equals_a_record_by_record_walk(rough_log):
     for chunk in chunks:
         raw = _decompress(chunk)
         recs = walk_chunk(np.frombuffer(raw, dtype=np.uint8))
+        heads = recs.heads
         got = [(c, s, lt, pt, raw[o : o + n]) for c, s, lt, pt, o, n in zip(
-            recs.channel_id.tolist(), recs.sequence.tolist(), recs.log_time.tolist(), recs.publish_time.tolist(),
-            recs.offset.tolist(), recs.length.tolist())]
+            heads.channel_id.tolist(), heads.sequence.tolist(), heads.log_time.tolist(), heads.publish_time.tolist(),
+            heads.offset.tolist(), heads.length.tolist())]
         assert got == _reference_walk(raw)
         assert all(op in (0x03, 0x04) for _, op, _, _ in recs.others)  # schemas and channels only
     assert walk_chunk(np.frombuffer(_decompress(chunks[0]), dtype=np.uint8)).others  # registered in chunk 1
