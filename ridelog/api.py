@@ -162,11 +162,16 @@ def replay_log(
     with output_folders([(output, ""), (rrd, "")]):
         viewer = _RerunOutput.open(log, settings_path, rrd, spawn, connect) if (rrd or spawn or connect) else None
         run = _ReplayRun(log, built, settings, viewer, progress)
-        if results:
-            table, figures, digest_, totals, outcome = run.held(output, strict)
-        else:
-            table = None
-            figures, digest_, totals, outcome = run.streamed(output, strict, batch_frames)
+        try:
+            if results:
+                table, figures, digest_, totals, outcome = run.held(output, strict)
+            else:
+                table = None
+                figures, digest_, totals, outcome = run.streamed(output, strict, batch_frames)
+        except BaseException:
+            if viewer:
+                viewer.discard()  # a failed replay leaves no partial recording (and the user's .rrd as it was)
+            raise
     return Replay(log=log, estimators=tuple(e.name for e in built), settings=settings, settings_path=settings_path,
                   results=table, figures=figures, digest=digest_, outcome=outcome, rrd=rrd,
                   output=output, totals=totals)
@@ -197,9 +202,9 @@ class _ReplayRun:
         outcome = self._replay()
         table = results_frame(list(outcome.rows), ResultsSchema.of(self.estimators, outcome.summary))
         figures = table_figures(table)
+        _check_complete(self.log, outcome, strict)
         if self.viewer:
             self.viewer.close(figures.frame())
-        _check_complete(self.log, outcome, strict)
         if output is not None:
             write_results(table, output)
         return table, figures, digest(table), ResultsTotals.of(table), outcome
@@ -212,9 +217,9 @@ class _ReplayRun:
         try:
             outcome = self._replay(results=stream)
             streamed = stream.finish()
+            _check_complete(self.log, outcome, strict)
             if self.viewer:
                 self.viewer.close(streamed.figures.frame())
-            _check_complete(self.log, outcome, strict)
         except BaseException:
             stream.discard()
             raise
@@ -310,6 +315,15 @@ class _RerunOutput:
         except OSError:
             settings_text = ""
         return cls(stream, RerunRecording(stream, settings_text=settings_text), rrd or None, partial)
+
+    def discard(self) -> None:
+        """After a failed replay: the stream closed and the partial recording removed."""
+        try:
+            self.stream.disconnect()
+        except Exception:  # noqa: BLE001  (closing what failed must not hide the failure)
+            pass
+        if self.partial is not None:
+            self.partial.unlink(missing_ok=True)
 
     def close(self, comparison: pd.DataFrame) -> None:
         from ridelog.viewer.recording import comparison_markdown

@@ -185,6 +185,18 @@ def test_the_folders_made_are_removed_when_the_command_then_fails(log_copy):
     assert files(folder) == before  # no empty folder left behind
 
 
+def test_a_failed_replay_leaves_no_partial_recording(log_copy):
+    """A cut log replayed with --strict and --rrd: exit 1, no OUT.rrd.part, and an .rrd already there as it was."""
+    folder = log_copy.parent
+    (folder / "cut.mcap").write_bytes(log_copy.read_bytes()[: log_copy.stat().st_size // 3])
+    (folder / "old.rrd").write_bytes(b"the user's recording")
+    for rrd in ("new.rrd", "old.rrd"):
+        res = run("replay", "cut.mcap", "-o", "r.csv", "--rrd", rrd, "--strict", "-q", cwd=folder)
+        assert res.returncode == 1 and res.stderr.strip().splitlines()[-1].startswith("ridelog: error: cut.mcap: ")
+        assert not (folder / f"{rrd}.part").exists() and not (folder / "r.csv").exists()
+    assert not (folder / "new.rrd").exists() and (folder / "old.rrd").read_bytes() == b"the user's recording"
+
+
 # -- an estimator named twice -------------------------------------------------------------------------------
 @pytest.mark.parametrize("args,expected", [
     (["replay", "LOG", "--estimator", "kinetic", "--estimator", "kinetic", "-o", "r.csv"],
