@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from ridelog.replay.logfile import ChannelInfo, LogSummary, read_summary
+from pathlib import Path
+
+from ridelog.replay.logfile import RECORD_ERRORS, ChannelInfo, LogSummary, read_summary, scan
 from ridelog.vehicle import HalfCarModel, VehicleParameters, modal_analysis
 
 
@@ -70,5 +72,36 @@ def format_info(summary: LogSummary) -> str:
     return "\n".join(lines)
 
 
-def log_info(path: str) -> str:
-    return format_info(read_summary(path))
+def damaged_chunk(path: Path) -> str:
+    """Where the first chunk whose records do not decompress or do not match their CRC is ("" if none):
+    a log whose summary checks can still hold a damaged chunk, which only reading it finds."""
+    from mcap.opcode import Opcode
+    from mcap.stream_reader import CRCValidationError
+
+    from ridelog.replay.file_records import Damage, decompress, read_chunk, records
+
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        f.seek(8)
+        try:
+            for offset, opcode, _, body in records(f, size):
+                if opcode == Opcode.CHUNK and body is not None:
+                    try:
+                        decompress(read_chunk(body))
+                    except (*RECORD_ERRORS, CRCValidationError) as exc:
+                        return f"the chunk at byte {offset} is damaged ({type(exc).__name__})"
+        except Damage as damage:
+            return f"the record at byte {damage.offset}: {damage.why}"
+    return ""
+
+
+def log_info(path: str | Path) -> str:
+    """`ridelog info LOG`: the summary, and for a log whose summary checks, every chunk read and checked too;
+    a damaged log is shown with the counts of what could be read before the damage."""
+    summary = read_summary(path)
+    if summary.complete:
+        problem = damaged_chunk(summary.path)
+        if problem:
+            summary = scan(summary.path)  # what survives up to the damage
+            summary.complete, summary.problem = False, summary.problem or problem
+    return format_info(summary)

@@ -160,7 +160,7 @@ def scan(path: str | Path) -> LogSummary:
             for record in reader.records:
                 if isinstance(record, Schema):
                     schemas[record.id] = record
-                elif isinstance(record, Channel):
+                elif isinstance(record, Channel) and record.id not in by_id:  # the summary lists them again: kept
                     s = schemas.get(record.schema_id)
                     info = ChannelInfo(record.topic, s.name if s else "", record.message_encoding, dict(record.metadata))
                     by_id[record.id] = out.channels[record.topic] = info
@@ -177,8 +177,11 @@ def scan(path: str | Path) -> LogSummary:
                 elif isinstance(record, Header):
                     out.library = record.library
                 out.readable_bytes = f.tell()
-            else:
-                out.complete = True  # a complete file that merely had no summary, or a damaged one
+            else:  # the end magic read: a complete file that merely had no summary, or a damaged one
+                end = f.tell()
+                out.complete = end == out.size
+                if not out.complete:
+                    out.problem = f"{out.size - end} bytes after the log's end (byte {end} of {out.size})"
         except RECORD_ERRORS as exc:
             out.problem = (
                 f"cut short or damaged after byte {out.readable_bytes} of {out.size} "

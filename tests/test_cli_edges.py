@@ -231,3 +231,29 @@ def test_the_api_refuses_an_estimator_named_twice(log_copy, tmp_path):
     with pytest.raises(UsageError, match="estimator 'direct' given twice"):
         montecarlo_study("rough-road", 1, ("direct", "direct"))
     assert not out.exists()
+
+
+# -- `ridelog info` on a log that is damaged but looks whole ----------------------------------------------
+def _counts(stdout: str) -> dict[str, int]:
+    return {line.split()[0]: int(line.split()[2]) for line in stdout.splitlines() if line.startswith("  /")}
+
+
+@pytest.mark.parametrize("damage", ["garbage after the end", "a byte flipped in a chunk"])
+def test_info_on_a_damaged_log_says_so_with_the_counts_it_could_read(damage, log_copy):
+    folder, data = log_copy.parent, bytearray(log_copy.read_bytes())
+    whole = _counts(run("info", log_copy, cwd=folder).stdout)
+    if damage == "garbage after the end":
+        data += b"garbage" * 1000
+    else:
+        data[len(data) // 2] ^= 0xFF  # inside a chunk's compressed records; the summary still checks
+    (folder / "damaged.mcap").write_bytes(bytes(data))
+    res = run("info", "damaged.mcap", cwd=folder)
+    assert res.returncode == 0 and "INCOMPLETE" in res.stdout.splitlines()[0]
+    assert "problem:" in res.stdout
+    counts = _counts(res.stdout)
+    assert counts.keys() == whole.keys() and counts["/wheel/front/accel"] > 0
+    assert all(counts[t] <= whole[t] for t in whole)
+    if damage == "garbage after the end":
+        assert counts == whole and "7000 bytes after the log's end" in res.stdout
+    else:
+        assert counts["/wheel/front/accel"] < whole["/wheel/front/accel"]
