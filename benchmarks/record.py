@@ -1,7 +1,8 @@
 """Benchmark: the ridelog recorder against the bare MCAP writer ("the floor").
 
-    .venv/bin/python benchmarks/record.py [--minutes 1 10 60] [--quick] [--json PATH]
+    .venv/bin/python benchmarks/record.py [--minutes 1 10 60] [--long] [--quick] [--json PATH]
 
+`--long` adds 600 simulated minutes (a 10 GB log; about half an hour in all, with its floor).
 For each duration it records the built-in `rough-road` scenario with `ridelog.recorder.recorder.record`,
 then has the bare `mcap.writer.Writer` write the same number of messages, made of the recorder's
 own encoded bytes, channel ids and timestamps (a short recorded sample replayed with shifted
@@ -39,6 +40,7 @@ from tables import format_table  # benchmarks/tables.py, beside this script
 
 SCENARIO = "rough-road"
 DEFAULT_MINUTES = (1.0, 10.0, 60.0)
+LONG_MINUTES = (600.0,)  # --long
 QUICK_MINUTES = (0.5, 2.0)
 SAMPLE_SECONDS = 10  # length of the recorded sample the floor replays
 MIN_RATIO = 0.5
@@ -299,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, nargs="+", help=f"simulated minutes (default {DEFAULT_MINUTES})")
     parser.add_argument("--quick", action="store_true", help=f"smoke run: {QUICK_MINUTES} minutes")
+    parser.add_argument("--long", action="store_true",
+                        help=f"also {', '.join(f'{m:g}' for m in LONG_MINUTES)} minutes (a 10 GB log, ~30 min in all)")
     parser.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
     for hidden in ("--child", "--out", "--sample"):
         parser.add_argument(hidden, help=argparse.SUPPRESS)
@@ -310,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(run_child(args)))
         return 0
 
-    minutes = args.minutes or (QUICK_MINUTES if args.quick else DEFAULT_MINUTES)
+    minutes = args.minutes or (QUICK_MINUTES if args.quick else DEFAULT_MINUTES + (LONG_MINUTES if args.long else ()))
     rows = []
     with tempfile.TemporaryDirectory(prefix="ridelog-bench-") as tmp:
         sample = record_sample(Path(tmp))

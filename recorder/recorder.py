@@ -1,17 +1,26 @@
 """Scenario → simulation → sensors → MCAP: the recorder.
 
 Streams in blocks of one flush interval (default one simulated second): memory stays flat
-whatever the duration, every block ends in a closed chunk flushed to disk (a killed recorder
-leaves every closed chunk readable), and the file is written under NAME.part and renamed when
-complete, so no half-written file ever carries the final name.
+whatever the duration (the blocks are made one at a time, and the chunk indexes mcap's Writer would
+hold until the end wait in a temporary file: recorder/writer.py), every block ends in a closed chunk
+flushed to disk (a killed recorder leaves every closed chunk readable), and the file is written under
+NAME.part and renamed when complete, so no half-written file ever carries the final name; a recording
+that fails removes its NAME.part. `estimate_size` tells, from a trial recording, how much disk a
+recording needs (`ridelog record` refuses one that will not fit: `check_log_fits`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import io
 import json
+import math
 import os
+import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import tomli_w
@@ -20,11 +29,12 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from tqdm import tqdm
 
 import ridelog
-from ridelog.errors import RidelogError, RidelogFailure
+from ridelog.errors import RidelogError, RidelogFailure, UsageError
 from ridelog.logformat import messages as pb
 from ridelog.logformat import topics as T
 from ridelog.logformat.encoding import DoubleMessageEncoder
 from ridelog.logformat.integrity import seal
+from ridelog.outputs import format_bytes, free_space
 from ridelog.recorder.scenario import Scenario, flatten, scenario_to_dict
 from ridelog.recorder.sensors import (
     BodyPose,
@@ -35,6 +45,7 @@ from ridelog.recorder.sensors import (
     noisy_wheel_states,
 )
 from ridelog.recorder.simulation import TruthBlock, block_steps_for, simulate
+from ridelog.recorder.writer import SpooledIndexWriter
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _TRUTH = DoubleMessageEncoder(pb.TruthState)
@@ -109,37 +120,57 @@ class Recorder:
 
     # -- public ------------------------------------------------------------------------------
     def run(self) -> RecordSummary:
-        sc = self.scenario
+        """Write the log to NAME.part, renamed to NAME when complete. A recording that fails (a write error,
+        no memory) removes its NAME.part; an interrupted one (Ctrl-C) keeps it, readable up to its last
+        closed chunk (docs/cli.md)."""
         self.out.parent.mkdir(parents=True, exist_ok=True)
         partial = self.out.with_name(self.out.name + ".part")
         if partial.exists():
             raise RidelogError(
                 f"{partial} exists (an interrupted recording?): move or delete it, or choose another output"
             )
+        try:
+            with open(partial, "wb") as stream, tempfile.TemporaryFile(dir=partial.parent) as spool:
+                self.write(stream, spool)
+            os.replace(partial, self.out)
+        except Exception:
+            partial.unlink(missing_ok=True)
+            raise
+        return self.summary
+
+    def write(
+        self, stream: BinaryIO, spool: BinaryIO, on_block: Callable[[TruthBlock | None, int, int], None] | None = None,
+    ) -> RecordSummary:
+        """Write the log to `stream`; its chunk indexes wait in `spool` (a temporary file) until the end.
+        `on_block(block, stream bytes, spool bytes)` is called once the set-up records are written (block None)
+        and after each recorded block is flushed."""
+        sc = self.scenario
         rng_a = self.streams.accelerometer
         bias = np.array(sc.accelerometer.bias) + rng_a.normal(0.0, sc.accelerometer.bias_sigma, 2)
         self.summary.accel_bias = (float(bias[0]), float(bias[1]))
-        with open(partial, "wb") as stream:
-            writer = Writer(
-                stream, chunk_size=sc.log.chunk_size, compression=_COMPRESSION[sc.log.compression]
-            )
-            writer.start(profile=T.PROFILE, library=f"ridelog {ridelog.__version__}; {LIBRARY_IDENTIFIER}")
-            self._register(writer)
-            self._write_header_records(writer, bias)
-            self._write_static(writer)
-            writer.flush()
-            with tqdm(
-                total=sc.steps, unit="step", unit_scale=True, desc=f"record {sc.name}",
-                disable=None if self.progress is None else not self.progress, leave=False,
-            ) as bar:
-                for block in simulate(sc, self.streams.road, block_steps_for(sc)):
-                    if block.k[-1] < 0:
-                        continue  # run-in: simulated, not recorded
-                    self._write_block(writer, block, bias)
-                    writer.flush()
-                    bar.update(block.k.size)
-            writer.finish()
-        os.replace(partial, self.out)
+        writer = SpooledIndexWriter(
+            stream, spool, chunk_size=sc.log.chunk_size, compression=_COMPRESSION[sc.log.compression]
+        )
+        writer.start(profile=T.PROFILE, library=f"ridelog {ridelog.__version__}; {LIBRARY_IDENTIFIER}")
+        self._register(writer)
+        self._write_header_records(writer, bias)
+        self._write_static(writer)
+        writer.flush()
+        if on_block is not None:
+            on_block(None, stream.tell(), writer.spooled)
+        with tqdm(
+            total=sc.steps, unit="step", unit_scale=True, desc=f"record {sc.name}",
+            disable=None if self.progress is None else not self.progress, leave=False,
+        ) as bar:
+            for block in simulate(sc, self.streams.road, block_steps_for(sc)):
+                if block.k[-1] < 0:
+                    continue  # run-in: simulated, not recorded
+                self._write_block(writer, block, bias)
+                writer.flush()
+                bar.update(block.k.size)
+                if on_block is not None:
+                    on_block(block, stream.tell(), writer.spooled)
+        writer.finish()
         return self.summary
 
     # -- set-up records ----------------------------------------------------------------------
@@ -274,6 +305,88 @@ class Recorder:
     def _add(self, writer: Writer, spec: T.ChannelSpec, t_ns: int, data: bytes, seq: int) -> None:
         writer.add_message(self._channel_ids[spec.topic], t_ns, data, t_ns, seq)
         self.summary.messages[spec.topic] += 1
+
+
+#: Simulated seconds of the trial recording on which `estimate_size` measures a scenario's bytes per second.
+TRIAL_SECONDS = 2.0
+
+
+@dataclass(frozen=True)
+class SizeEstimate:
+    """The disk space a recording needs, estimated from a trial recording of the scenario's first seconds."""
+
+    log_bytes: int  # the log
+    spool_bytes: int  # its chunk indexes, in a temporary file beside it until the log is finished
+    bytes_per_second: float  # needed a simulated second, log and spool (the largest of the trial's blocks)
+
+    @property
+    def total(self) -> int:
+        return self.log_bytes + self.spool_bytes
+
+
+def estimate_size(scenario: Scenario) -> SizeEstimate:
+    """The bytes a recording of `scenario` will write, without writing anything.
+
+    The scenario's first min(duration, TRIAL_SECONDS) seconds (its run-in included) are recorded, with
+    its seed, rates and compression, to a sink that only counts bytes. Each recorded block (one flush
+    interval: a chunk, its message indexes and its chunk index) gives bytes per simulated second; the
+    largest of them (the first second of the bump scenario, before the bump, compresses better than the
+    rest) times the seconds left is added to the trial's size, header and summary included. A log no
+    longer than the trial is the trial: its size is exact.
+    """
+    trial = dataclasses.replace(scenario, duration=min(scenario.duration, TRIAL_SECONDS))
+    sink, spool = _CountingSink(), io.BytesIO()
+    marks: list[tuple[int, int]] = []  # (sink bytes, spool bytes) after the set-up records, then each block
+    rates: list[tuple[float, float]] = []  # (log bytes, spool bytes) per simulated second, each block
+
+    def on_block(block: TruthBlock | None, written: int, spooled: int) -> None:
+        if block is not None:
+            seconds = block.k.size * trial.dt
+            (written_before, spooled_before) = marks[-1]
+            spool_rate = (spooled - spooled_before) / seconds
+            rates.append(((written - written_before) / seconds + spool_rate, spool_rate))
+        marks.append((written, spooled))
+
+    Recorder(trial, Path(os.devnull), progress=False).write(sink, spool, on_block)
+    left = scenario.duration - trial.duration
+    log_rate = max(rate for rate, _ in rates)
+    spool_rate = max(rate for _, rate in rates)
+    return SizeEstimate(
+        log_bytes=sink.tell() + math.ceil(left * log_rate),
+        spool_bytes=spool.tell() + math.ceil(left * spool_rate),
+        bytes_per_second=log_rate + spool_rate,
+    )
+
+
+class _CountingSink:
+    """A binary stream that keeps nothing: it counts what is written to it."""
+
+    def __init__(self) -> None:
+        self._count = 0
+
+    def write(self, data: bytes) -> int:
+        self._count += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._count
+
+    def flush(self) -> None:
+        pass
+
+
+def check_log_fits(scenario: Scenario, out: Path, where: str) -> SizeEstimate:
+    """A `UsageError` naming the estimated size and the free space if the log of `scenario` will not fit
+    in the folder `out` goes in (checked before anything is written: `estimate_size`)."""
+    estimate = estimate_size(scenario)
+    folder, free = free_space(out, where)
+    if estimate.total > free:
+        raise UsageError(
+            f"{where}: not enough free space: the log needs about {format_bytes(estimate.total)} "
+            f"({scenario.duration:.10g} s at {format_bytes(estimate.bytes_per_second)}/s), "
+            f"and the folder {folder} has {format_bytes(free)} free"
+        )
+    return estimate
 
 
 def record(scenario: Scenario, out: str | Path, progress: bool | None = None) -> RecordSummary:

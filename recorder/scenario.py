@@ -8,6 +8,7 @@ validation, so they are checked the same way.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -165,6 +166,24 @@ class LogConfig:
     flush_interval: float = Field(1.0, gt=0.0, le=1.0, description="simulated seconds between flushes")
 
 
+#: The most internal steps a log holds: a message's sequence number, its sample index on its channel
+#: (docs/log-format.md), is 32 bits in MCAP, and the truth channels have one sample per step.
+MAX_STEPS = 2**32
+#: The latest time an MCAP message can carry as the recorder computes it: int64 nanoseconds.
+MAX_TIME_NS = 2**63 - 1
+_MAX_STEPS_REASON = {
+    True: "a channel's sample index is its messages' sequence number, 32-bit in MCAP",
+    False: "the log times, the camera's latency included, are int64 nanoseconds",
+}
+
+
+def max_steps(scenario: Scenario) -> int:
+    """The most internal steps a log of `scenario` can hold (`MAX_STEPS`, fewer if its times in ns would not fit
+    in int64: a camera frame arrives up to latency + latency_jitter after its exposure)."""
+    latency_ns = min(MAX_TIME_NS, math.ceil((scenario.camera.latency + scenario.camera.latency_jitter) * 1e9))
+    return max(0, min(MAX_STEPS, (MAX_TIME_NS - latency_ns) // scenario.step_ns))
+
+
 @dataclass(frozen=True, config=_STRICT)
 class Scenario:
     """Everything that determines a recording, with the seed."""
@@ -195,7 +214,17 @@ class Scenario:
         ):
             if self.internal_rate_hz % rate:
                 raise ValueError(f"{key} = {rate} must divide internal_rate_hz = {self.internal_rate_hz}")
-        steps = self.duration * self.internal_rate_hz
+        steps = self.duration * self.internal_rate_hz  # a float, inf for an absurd duration: compared, not rounded
+        latency = self.camera.latency + self.camera.latency_jitter
+        if latency * 1e9 >= MAX_TIME_NS:
+            raise ValueError(f"camera.latency + camera.latency_jitter = {latency:.10g} s is more than a log's times "
+                             f"can hold (int64 nanoseconds: at most {MAX_TIME_NS / 1e9:.4g} s)")
+        limit = max_steps(self)
+        if steps > limit + 0.5:  # less than half a step beyond: the whole-number check below
+            raise ValueError(
+                f"duration = {self.duration:.10g} s is more than a log can hold: at most {limit * self.dt:.10g} s at "
+                f"internal_rate_hz = {self.internal_rate_hz} ({limit} steps: {_MAX_STEPS_REASON[limit == MAX_STEPS]})"
+            )
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(f"duration = {self.duration} s is not a whole number of internal steps")
         return self
@@ -314,7 +343,7 @@ def load_scenario(
     if seed is not None:
         extra[f"seed={seed}"] = f"--seed {seed}"
     if duration is not None:
-        extra[f"duration={duration!r}"] = f"--duration {duration:g}"
+        extra[f"duration={duration!r}"] = f"--duration {duration:.10g}"
     return scenario_with_overrides(data, extra, str(path))
 
 

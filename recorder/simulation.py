@@ -12,6 +12,7 @@ per mode, vectorised with scipy.signal.lfilter over a block of steps. Memory is 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -123,12 +124,9 @@ def simulate(scenario: Scenario, rng: np.random.Generator, block_steps: int) -> 
     sim = TruthSimulator(model, scenario.dt)
     k0 = first_step(scenario)
     road = RoadInputs(scenario, k0, rng)
-    end = scenario.steps
-    edges = [*range(k0, 0, block_steps), *range(0, end, block_steps), end]
-
     z = None
     u_prev = None
-    for start, stop in zip(edges[:-1], edges[1:]):
+    for start, stop in block_edges(k0, scenario.steps, block_steps):
         k = np.arange(start, stop, dtype=np.int64)
         s_front, u = road.block(k)
         if z is None:  # the very first step: the initial condition itself
@@ -144,6 +142,14 @@ def simulate(scenario: Scenario, rng: np.random.Generator, block_steps: int) -> 
             k=k, t=k * scenario.dt, s_front=s_front, road=u, state=states,
             accel=model.accelerations(q, q_dot, u),
         )
+
+
+def block_edges(first: int, end: int, block_steps: int) -> Iterator[tuple[int, int]]:
+    """(start, stop) of each block: run-in blocks of block_steps from `first` up to 0 (the last one cut
+    at 0), then log blocks of block_steps from 0 to `end` (the last one cut at `end`). Made one at a
+    time, so that nothing grows with the duration (a list of every edge of a 10⁸ s log was 5.6 GB)."""
+    edges = itertools.chain(range(first, 0, block_steps), range(0, end, block_steps), (end,))
+    return itertools.pairwise(edges)
 
 
 def initial_state(scenario: Scenario, model: HalfCarModel, x0: np.ndarray) -> np.ndarray:

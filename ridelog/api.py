@@ -21,6 +21,7 @@ if TYPE_CHECKING:
 
     from ridelog.estimator.base import Estimator
     from ridelog.estimator.config import EstimatorSettings
+    from ridelog.recorder.recorder import RecordSummary
     from ridelog.recorder.scenario import Scenario
     from ridelog.replay.logfile import LogSummary
     from ridelog.replay.results.sink import ResultsTotals
@@ -40,9 +41,10 @@ def record(
     """Simulate a scenario (a built-in name, a .toml path or a `Scenario`) and write its MCAP log to `output`.
 
     `overrides` set scenario parameters by dotted key, as ``{"camera.rate_hz": 20}`` or ``["camera.rate_hz=20"]``
-    (a `Scenario` object is used as it is).
+    (a `Scenario` object is used as it is). Before the work, as `ridelog record`: a duration longer than a log can
+    hold raises `ConfigError`, and a log the disk it goes to cannot hold `UsageError` (`record_scenario`); a
+    recording that fails removes its `output.part`.
     """
-    from ridelog.recorder.recorder import record as write_log
     from ridelog.recorder.scenario import Scenario, load_scenario, resolve_scenario_path
 
     source = None
@@ -51,10 +53,24 @@ def record(
     else:
         source = resolve_scenario_path(scenario)
         scenario = load_scenario(scenario, override_items(overrides), seed=seed, duration=duration)
-    output = Path(output)
-    check_apart([(output, "")], [(source, "the scenario file")])
-    with output_folders([(output, "")]):  # the missing folders made now, removed if the recording fails
-        return write_log(scenario, output, progress=progress).path
+    return record_scenario(scenario, Path(output), source=source, progress=progress).path
+
+
+def record_scenario(
+    scenario: Scenario, output: Path, *, option: str = "", source: Path | None = None, progress: bool | None = False,
+) -> RecordSummary:
+    """`record` of a validated scenario, as `ridelog record` runs it too (`option`: the option that named `output`,
+    "-o", or "" for none; `source`: the scenario file). Before the work: `output` must not be the scenario file,
+    and the disk it goes to must hold the log (estimated by `ridelog.recorder.recorder.estimate_size`); then the
+    missing folders are made (removed again if the recording fails) and the log is recorded. Returns what was
+    written (the path, the messages per channel)."""
+    from ridelog.recorder.recorder import check_log_fits
+    from ridelog.recorder.recorder import record as write_log
+
+    check_apart([(output, option)], [(source, "the scenario file")])
+    check_log_fits(scenario, output, f"{option} {output}" if option else str(output))
+    with output_folders([(output, option)]):  # the missing folders made now, removed if the recording fails
+        return write_log(scenario, output, progress=progress)
 
 
 def _with_overrides(scenario: Scenario, seed: int | None, duration: float | None, overrides) -> Scenario:
@@ -65,7 +81,7 @@ def _with_overrides(scenario: Scenario, seed: int | None, duration: float | None
     if seed is not None:
         extra[f"seed={seed}"] = f"--seed {seed}"
     if duration is not None:
-        extra[f"duration={duration!r}"] = f"--duration {duration:g}"
+        extra[f"duration={duration!r}"] = f"--duration {duration:.10g}"
     if not extra:
         return scenario
     return scenario_with_overrides(scenario_to_dict(scenario), extra, f"scenario {scenario.name}")

@@ -6,13 +6,15 @@ naming the option, before a command records, replays or runs a study. They creat
 `check_apart` refuses an output that is one of the inputs (or another output), links included.
 `output_folders` then makes the missing folders of output files, still before the work (a folder that
 cannot be made is a `UsageError` too), and removes them again, if empty, when the command fails.
-`writing` names the user's path (never a temporary ``.part`` file) when a write fails after the work,
+`free_space` tells the space free where an output file goes (`record` checks its log's estimated size
+against it). `writing` names the user's path (never a temporary ``.part`` file) when a write fails after the work,
 as a `RidelogFailure`.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -68,6 +70,25 @@ def _check_can_create(directory: Path, where: str) -> None:
         raise UsageError(f"{where}: cannot write: {existing} is not a directory")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise UsageError(f"{where}: cannot write in {existing}: permission denied")
+
+
+def free_space(path: str | Path, where: str) -> tuple[Path, int]:
+    """The folder file `path` goes in (its nearest existing ancestor if the folder is not made yet) and the
+    bytes free there for an unprivileged user (`shutil.disk_usage`)."""
+    folder = Path(path).parent
+    with _unusable(where):
+        while not folder.is_dir() and folder != folder.parent:
+            folder = folder.parent
+        return folder, shutil.disk_usage(folder).free
+
+
+def format_bytes(n: float) -> str:
+    """A size in decimal units: 950 B, 12.3 kB, 4.6 MB, 28.4 TB."""
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if abs(n) < 999.95 or unit == "TB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000.0
+    raise AssertionError("unreachable")
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:

@@ -167,6 +167,36 @@ def test_a_write_that_fails_after_the_work_names_the_output_and_keeps_the_old_fi
     assert (inputs / name).read_bytes() == b"previous results"
 
 
+# -- the duration: one a log can hold, on the disk it goes to ----------------------------------------------
+@pytest.mark.slow
+def test_record_refuses_a_duration_no_log_can_hold(inputs):
+    """`--duration 1e12` was a MemoryError traceback that left r.mcap.part."""
+    before = files(inputs)
+    res = run("record", "rough-road", "--duration", "1e12", "-o", "r.mcap", cwd=inputs)
+    assert_one_line_error(res, 2, "ridelog: error: --duration 1e+12: duration = 1e+12 s is more than a log can hold: "
+                                  "at most 4294967.296 s at internal_rate_hz = 1000")
+    assert res.stdout == "" and files(inputs) == before
+
+
+def test_record_refuses_a_log_the_disk_cannot_hold(inputs, monkeypatch, capsys):
+    """Before any work, naming the estimated size and the free space of the folder (here a folder to be made:
+    its nearest existing one). shutil.disk_usage is made to report 5 MB free, in this process."""
+    import shutil
+    from types import SimpleNamespace
+
+    from ridelog.cli import main
+
+    asked = []
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: asked.append(str(path)) or SimpleNamespace(free=5 * 10**6))
+    monkeypatch.chdir(inputs)
+    before = files(inputs)
+    assert main(["record", "rough-road", "--duration", "60", "-o", "new/r.mcap", "--no-progress"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == ("ridelog: error: -o new/r.mcap: not enough free space: the log needs about 17.1 MB "
+                                 "(60 s at 284.8 kB/s), and the folder . has 5.0 MB free\n")
+    assert asked == ["."] and files(inputs) == before  # no folder made, no .part
+
+
 # -- --set and the other scenario options name the option --------------------------------------------------
 @pytest.mark.parametrize("args,expected", [
     (["--set", "camera.rate_hz=abc"], "ridelog: error: --set camera.rate_hz=abc: camera.rate_hz: Input should be a valid integer"),

@@ -249,3 +249,205 @@ def test_explicit_initial_state(tmp_path):
 def test_run_in_starts_away_from_equilibrium(rough_log):
     first = read_all(rough_log)[0][T.TRUTH_STATE.topic][0][3]
     assert abs(first.x_c_dot) > 1e-3 and abs(first.theta_dot) > 1e-3
+
+
+# -- memory that does not grow with the duration ------------------------------------------------------------
+def test_the_blocks_are_made_one_at_a_time():
+    """The simulation's first block costs the same whatever the duration: nothing is allocated for the whole
+    run up front (the list of every block's edges was 5.6 GB at --duration 1e8)."""
+    import tracemalloc
+
+    from ridelog.recorder.simulation import simulate
+
+    scenario = load_scenario("rough-road", duration=4e6)  # 4·10⁶ blocks of one simulated second
+    rng = np.random.default_rng(0)
+    tracemalloc.start()
+    try:
+        first = next(simulate(scenario, rng, 1000))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert first.k[0] == -2000 and first.k.size == 1000  # the run-in's first second
+    assert peak < 5e6, peak  # about 0.5 MB; the 4·10⁶ edges alone were ~250 MB
+
+
+@pytest.mark.slow
+def test_the_recorders_memory_does_not_grow_with_the_chunks(tmp_path):
+    """One chunk a flush: 100 a simulated second here. mcap's Writer held every chunk's index (~0.7 kB) until the
+    end: 0.6 MB more at 10 s than at 1 s; the recorder now spools them to a temporary file."""
+    import tracemalloc
+
+    def peak(seconds: float) -> int:
+        scenario = load_scenario("bump", ["log.flush_interval=0.01"], duration=seconds)
+        tracemalloc.start()
+        try:
+            record(scenario, tmp_path / f"{seconds:g}.mcap", progress=False)
+            return tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+
+    short, long = peak(1.0), peak(10.0)
+    assert long - short < 150_000, (short, long)
+    assert read_summary(tmp_path / "10.mcap").chunks == 1 + 1000  # the set-up records, then one a block
+    assert list(tmp_path.iterdir()) and not list(tmp_path.glob("*.part"))
+
+
+def test_the_block_edges():
+    from ridelog.recorder.simulation import block_edges
+
+    assert list(block_edges(-5, 7, 3)) == [(-5, -2), (-2, 0), (0, 3), (3, 6), (6, 7)]
+    assert list(block_edges(0, 6, 3)) == [(0, 3), (3, 6)] and list(block_edges(-3, 1, 3)) == [(-3, 0), (0, 1)]
+
+
+def _write_sample(writer, seconds: int) -> None:
+    """What the recorder writes: schemas, channels, metadata, an attachment, messages, a flush per second."""
+    writer.start(profile="x", library="test")
+    schema = writer.register_schema(name="s", encoding="protobuf", data=b"schema")
+    channels = [writer.register_channel(topic=f"/t{i}", message_encoding="protobuf", schema_id=schema) for i in range(3)]
+    writer.add_metadata("m", {"a": "b"})
+    writer.add_attachment(create_time=0, log_time=0, name="a.toml", media_type="application/toml", data=b"x = 1")
+    rng = np.random.default_rng(1)
+    for second in range(seconds):
+        for step in range(50):
+            t = second * 10**9 + step * 2 * 10**7
+            for c in channels:
+                writer.add_message(c, t, rng.bytes(40), t, second * 50 + step)
+        writer.flush()
+    writer.finish()
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_the_spooled_writer_writes_mcaps_bytes_and_holds_no_chunk_index(compression, tmp_path):
+    """SpooledIndexWriter: the bytes of mcap's Writer (several chunks a flush included), its chunk indexes in
+    the spool file, not in memory (mcap's Writer holds ~1 kB a chunk, one chunk a simulated second)."""
+    import io
+    import tracemalloc
+
+    from mcap.writer import CompressionType, Writer
+
+    from ridelog.recorder.writer import SpooledIndexWriter
+
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+    plain = io.BytesIO()
+    _write_sample(Writer(plain, chunk_size=3000, compression=kind), 30)
+    spooled = io.BytesIO()
+    with open(tmp_path / "spool", "w+b") as spool:
+        _write_sample(SpooledIndexWriter(spooled, spool, chunk_size=3000, compression=kind), 30)
+    assert spooled.getvalue() == plain.getvalue()
+    assert make_reader(io.BytesIO(spooled.getvalue()), validate_crcs=True).get_summary().statistics.chunk_count > 30
+
+    def growth(make) -> float:
+        """Bytes held per flush, from the 200th to the 2000th flush."""
+        writer = make()
+        writer.start()
+        channel = writer.register_channel(topic="/t", message_encoding="raw", schema_id=0)
+        tracemalloc.start()
+        try:
+            for second in range(2000):
+                writer.add_message(channel, second * 10**9, b"0123456789", second * 10**9, second)
+                writer.flush()
+                if second == 199:
+                    before = tracemalloc.get_traced_memory()[0]
+            after = tracemalloc.get_traced_memory()[0]
+        finally:
+            tracemalloc.stop()
+        writer.finish()
+        return (after - before) / 1800
+
+    with open(tmp_path / "a.mcap", "wb") as out, open(tmp_path / "spool2", "w+b") as spool:
+        assert growth(lambda: SpooledIndexWriter(out, spool, compression=kind)) < 20
+    with open(tmp_path / "b.mcap", "wb") as out:
+        assert growth(lambda: Writer(out, compression=kind)) > 400  # what it saves
+    assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
+
+
+# -- the disk space a recording needs ------------------------------------------------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("name,duration,overrides", [
+    ("rough-road", 20.0, []), ("bump", 20.0, []), ("iso-e", 20.0, ["log.flush_interval=0.3"]),
+    ("rough-road", 6.0, ["log.compression='none'", "log.chunk_size=20000"]), ("bump", 1.5, []),
+])
+def test_the_size_estimate_is_close_to_the_log(name, duration, overrides, tmp_path):
+    from ridelog.recorder.recorder import estimate_size
+
+    scenario = load_scenario(name, overrides, duration=duration)
+    estimate = estimate_size(scenario)
+    size = record(scenario, tmp_path / "x.mcap", progress=False).path.stat().st_size
+    if duration <= 2.0:  # no longer than the trial: the trial is the log
+        assert estimate.log_bytes == size
+    assert size <= estimate.log_bytes <= 1.03 * size, (estimate, size)
+    assert 0 < estimate.spool_bytes < 0.01 * size  # the chunk indexes, in a temporary file until the end
+    assert list(tmp_path.iterdir()) == [tmp_path / "x.mcap"]  # the estimate wrote nothing
+
+
+def _free_space(monkeypatch, free: int) -> list[str]:
+    """shutil.disk_usage reporting `free` bytes; the folders it was asked about."""
+    import shutil
+    from types import SimpleNamespace
+
+    asked: list[str] = []
+
+    def disk_usage(path):
+        asked.append(str(path))
+        return SimpleNamespace(total=10**12, used=10**12 - free, free=free)
+
+    monkeypatch.setattr(shutil, "disk_usage", disk_usage)
+    return asked
+
+
+@pytest.mark.slow
+def test_the_api_refuses_a_log_the_disk_cannot_hold_before_any_work(monkeypatch, tmp_path):
+    import ridelog
+    from ridelog.errors import UsageError
+    from ridelog.recorder.recorder import estimate_size
+
+    asked = _free_space(monkeypatch, 10**6)
+    out = tmp_path / "new" / "sub" / "r.mcap"
+    with pytest.raises(UsageError) as info:
+        ridelog.record("rough-road", out, duration=60.0)
+    assert str(info.value) == (f"{out}: not enough free space: the log needs about 17.1 MB (60 s at 284.8 kB/s), "
+                               f"and the folder {tmp_path} has 1.0 MB free")
+    assert asked == [str(tmp_path)]  # the folder it goes in, or the nearest one that exists
+    assert list(tmp_path.iterdir()) == []  # no folder made, no .part
+    needed = estimate_size(load_scenario("rough-road", duration=60.0)).total
+    _free_space(monkeypatch, needed)  # just enough
+    assert ridelog.record("rough-road", out, duration=60.0) == out and out.stat().st_size <= needed
+
+
+@pytest.mark.parametrize("duration", [1e12, 4294967.297])
+def test_the_api_refuses_a_duration_no_log_can_hold(duration, tmp_path):
+    import ridelog
+    from ridelog.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"is more than a log can hold: at most 4294967.296 s"):
+        ridelog.record("rough-road", tmp_path / "new" / "r.mcap", duration=duration)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("error", [OSError(28, "No space left on device"), MemoryError()], ids=["ENOSPC", "MemoryError"])
+def test_a_recording_that_fails_leaves_no_partial_file(error, monkeypatch, tmp_path):
+    """A failure after the recording started (a full disk, no memory) removes NAME.part; an older NAME stays."""
+    import ridelog
+    from ridelog.errors import RidelogFailure
+    from ridelog.recorder.recorder import Recorder
+
+    write_block, calls = Recorder._write_block, []
+
+    def failing(self, *args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise error
+        write_block(self, *args)
+
+    monkeypatch.setattr(Recorder, "_write_block", failing)
+    (tmp_path / "old.mcap").write_bytes(b"an older log")
+    expected = RidelogFailure if isinstance(error, OSError) else MemoryError
+    for out in (tmp_path / "old.mcap", tmp_path / "new" / "r.mcap"):
+        calls.clear()
+        with pytest.raises(expected) as info:
+            ridelog.record("rough-road", out, duration=5.0)
+        if expected is RidelogFailure:
+            assert str(info.value) == f"{out}: cannot write: No space left on device"
+        assert len(calls) == 3
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["old.mcap"]  # no .part, no folder left
+    assert (tmp_path / "old.mcap").read_bytes() == b"an older log"

@@ -117,3 +117,27 @@ def test_bad_files(tmp_path):
     nolandmarks.write_text("name = 'x'\n")
     with pytest.raises(ConfigError, match=r"nolandmarks.toml: landmarks"):
         load_scenario(nolandmarks)
+
+
+@pytest.mark.parametrize("overrides,duration,expected", [
+    ([], 1e12, "duration = 1e+12 s is more than a log can hold: at most 4294967.296 s at internal_rate_hz = 1000"),
+    ([], 4294967.297, "4294967296 steps: a channel's sample index is its messages' sequence number, 32-bit in MCAP"),
+    ([], 1e306, "duration = 1e+306 s is more than a log can hold"),  # duration × rate is inf: compared, not rounded
+    (["internal_rate_hz=1000000000", "accelerometer.rate_hz=1000", "wheel_state.rate_hz=1000"], 5.0,
+     "at most 4.294967296 s at internal_rate_hz = 1000000000"),
+    (["camera.latency=1e300"], None, "camera.latency + camera.latency_jitter = 1e+300 s is more than a log's times"),
+    (["camera.latency=9.2233e9"], 1e5, "steps: the log times, the camera's latency included, are int64 nanoseconds"),
+])
+def test_a_duration_no_log_can_hold_is_refused_in_one_line(overrides, duration, expected):
+    """More steps than a channel's 32-bit MCAP sequence number counts, or log times past int64 nanoseconds: a
+    ConfigError naming the option, found when the scenario is read (`ridelog record rough-road --duration 1e12`
+    was a MemoryError after allocating; 4294967.297 s would have failed after 49 days, in struct.pack)."""
+    with pytest.raises(ConfigError) as info:
+        load_scenario("rough-road", overrides, duration=duration)
+    message = str(info.value)
+    assert expected in message and "\n" not in message
+    assert message.startswith(f"--set {overrides[0]}" if overrides else f"--duration {duration:.10g}: "), message
+
+
+def test_the_longest_log_is_accepted():
+    assert load_scenario("rough-road", duration=4294967.296).steps == 2**32  # validated only, not recorded

@@ -29,19 +29,16 @@ CLOSED_PIPE_STATUS = 141
 def _cmd_record(args: argparse.Namespace) -> int:
     if args.output:
         check_output_file(args.output, "-o")
-    from ridelog.api import record
+    from ridelog.api import record_scenario
     from ridelog.recorder.scenario import load_scenario, resolve_scenario_path
-    from ridelog.replay.logfile import read_summary
 
     scenario = load_scenario(args.scenario, args.set or [], seed=args.seed, duration=args.duration)
     out = Path(args.output) if args.output else check_output_file(f"{scenario.name}.mcap", "")
-    option = "-o" if args.output else ""
-    check_apart([(out, option)], [(resolve_scenario_path(args.scenario), "the scenario file")])
-    with output_folders([(out, option)]):  # made now, before the recording; removed again if it fails
-        out = record(scenario, out, progress=_progress(args))
-    if not args.quiet:
-        messages = sum(channel.count for channel in read_summary(out).channels.values())
-        print(f"wrote {out} ({messages} messages, {out.stat().st_size / 1e3:.1f} kB)")
+    # apart from the scenario file, on a disk that holds it, its missing folders made (removed again if it fails)
+    written = record_scenario(scenario, out, option="-o" if args.output else "",
+                              source=resolve_scenario_path(args.scenario), progress=_progress(args))
+    if not args.quiet:  # the recorder's counts: reading the log's summary back would hold all its chunk indexes
+        print(f"wrote {written.path} ({written.total} messages, {written.path.stat().st_size / 1e3:.1f} kB)")
     return 0
 
 
