@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/record.py [--minutes 1 10 60] [--long] [--quick] [--json PATH]
 
-`--long` adds 600 simulated minutes (a 10 GB log; about half an hour in all, with its floor).
-For each duration it records the built-in `rough-road` scenario with `ridelog.recorder.recorder.record`,
+For each duration (1, 10 and 60 simulated minutes; `--long` adds 600, a 10 GB log, about half an hour
+in all with its floor) it records the built-in `rough-road` scenario with `ridelog.recorder.recorder.record`,
 then has the bare `mcap.writer.Writer` write the same number of messages, made of the recorder's
 own encoded bytes, channel ids and timestamps (a short recorded sample replayed with shifted
 timestamps), with the same compression, chunk size and one flush per simulated second. Every
